@@ -1,0 +1,100 @@
+"""A batch of UR5e task episodes held as arrays: the engine under the single and vector envs.
+
+:class:`TaskBatch` joins a simulation backend (where the arm goes) and a task (what the arm should
+do). The single environment is a batch of one, the vector environment a batch of N, so both run
+the same code and N vector environments reproduce N single ones exactly.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from conseq import robot
+from conseq.sim import Backend, make_backend
+from conseq.tasks import Task, distance, make_task
+
+
+def check_action(action: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """Validate an action array and clip it to [-1, 1].
+
+    Raises ValueError for a wrong shape or any NaN or infinite entry, naming the entries.
+    """
+    action = np.asarray(action, dtype=np.float64)
+    if action.shape != shape:
+        raise ValueError(f"action must have shape {shape}, got {action.shape}")
+    bad = ~np.isfinite(action)
+    if bad.any():
+        where = np.argwhere(bad)
+        entries = ", ".join(f"{tuple(int(i) for i in idx)}={action[tuple(idx)]}" for idx in where)
+        raise ValueError(f"action has non-finite entries: {entries}")
+    return np.clip(action, -1.0, 1.0)
+
+
+class TaskBatch:
+    """``num_envs`` independent episodes of one task on one backend.
+
+    Attributes after :meth:`reset` or :meth:`step`: ``q`` (N, 3) joint angles [rad], ``ee_pos``
+    (N, 3) flange positions [m], ``step_distance`` (N,) flange travel of the last step [m]
+    (0 after a reset).
+    """
+
+    def __init__(
+        self,
+        task: str,
+        num_envs: int = 1,
+        backend: str = "kinematic",
+        task_options: dict | None = None,
+        backend_options: dict | None = None,
+    ) -> None:
+        self.num_envs = num_envs
+        self.task: Task = make_task(task, num_envs, **(task_options or {}))
+        self.backend: Backend = make_backend(backend, num_envs, **(backend_options or {}))
+        self.step_distance = np.zeros(num_envs)
+
+    @property
+    def q(self) -> np.ndarray:
+        return self.backend.q
+
+    @property
+    def ee_pos(self) -> np.ndarray:
+        return self.backend.ee_pos
+
+    def reset(self, rows: np.ndarray, rngs: Sequence[np.random.Generator]) -> None:
+        """Start new episodes in ``rows``: targets first, then a valid start not at the goal."""
+        self.task.reset(rows, rngs)
+        start = robot.sample_joints(rngs, lambda r, q, p: self.task.accept_start(rows[r], q, p))
+        self.backend.reset(rows, start)
+        self.step_distance[rows] = 0.0
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
+        """Apply clipped actions (N, 3) to all arms: q' = clip(q + 0.125 a, limits).
+
+        Returns ``(reward, terminated, is_success, info)``, arrays of length N; ``info`` holds
+        ``distance``, ``error``, ``step_distance``, ``ee_pos`` and the task's own keys.
+        """
+        previous = self.backend.ee_pos
+        self.backend.move_to(robot.clip_joints(self.backend.q + robot.ACTION_SCALE * action))
+        self.step_distance = distance(self.backend.ee_pos, previous)
+        reward, terminated, success, info = self.task.evaluate(self.backend.ee_pos, self.step_distance)
+        info["step_distance"] = self.step_distance.copy()
+        info["ee_pos"] = self.backend.ee_pos.copy()
+        return reward, terminated, success, info
+
+    def observation(self) -> np.ndarray:
+        """Observations (N, dim) float32: theta 1-3, flange xyz, then the task's part."""
+        parts = [self.backend.q, self.backend.ee_pos, *self.task.observation_parts(self.step_distance)]
+        return np.concatenate(parts, axis=1).astype(np.float32)
+
+    def observation_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Low and high bounds of one observation."""
+        task_low, task_high = self.task.observation_bounds()
+        return (
+            np.concatenate([robot.JOINT_LOW, -EE_BOUND, task_low]).astype(np.float32),
+            np.concatenate([robot.JOINT_HIGH, EE_BOUND, task_high]).astype(np.float32),
+        )
+
+
+#: Bound [m] on every flange coordinate: the arm's reach from the base plus margin.
+EE_BOUND = np.full(3, 1.5)

@@ -1,0 +1,15 @@
+"""The ``conseq`` command. Each sub-command lives in its own module of this package."""
+
+from __future__ import annotations
+
+import typer
+
+from conseq.cli import demo as _demo
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, help="Consequential action selection on a UR5e arm.")
+_demo.register(app)
+
+
+def main() -> None:
+    """Entry point of the ``conseq`` script."""
+    app()

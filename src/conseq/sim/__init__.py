@@ -1,0 +1,47 @@
+"""Simulation backends: they carry out commanded joint targets and report joints and flange.
+
+A backend holds ``num_envs`` arms. ``reset(rows, q)`` places arms ``rows`` at joint angles q
+[rad]; ``move_to(target)`` commands all arms to joint targets (N, 3) [rad], already clipped to the
+limits. Afterwards ``q`` (N, 3) [rad] and ``ee_pos`` (N, 3) [m, base_link] hold what the arms
+reached. The kinematic backend reaches the target exactly; a physics backend runs its controllers.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+
+class Backend(Protocol):
+    """What the environments need from a simulator."""
+
+    name: str
+    q: np.ndarray
+    ee_pos: np.ndarray
+
+    def reset(self, rows: np.ndarray, q: np.ndarray) -> None: ...
+
+    def move_to(self, target: np.ndarray) -> None: ...
+
+
+def _kinematic(num_envs: int, **options) -> Backend:
+    from conseq.sim.kinematic import KinematicBackend
+
+    return KinematicBackend(num_envs, **options)
+
+
+def _mujoco(num_envs: int, **options) -> Backend:
+    from conseq.sim.mujoco import MujocoBackend
+
+    return MujocoBackend(num_envs, **options)
+
+
+BACKENDS = {"kinematic": _kinematic, "mujoco": _mujoco}
+
+
+def make_backend(name: str, num_envs: int, **options) -> Backend:
+    """Build a backend by name ('kinematic', 'mujoco') for ``num_envs`` arms."""
+    if name not in BACKENDS:
+        raise ValueError(f"unknown backend {name!r}; valid backends: {', '.join(BACKENDS)}")
+    return BACKENDS[name](num_envs, **options)

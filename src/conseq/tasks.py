@@ -1,0 +1,262 @@
+"""The thesis's three tasks (section 3.3): goal sampling, observations, rewards and termination.
+
+A task holds the targets of ``num_envs`` environments as arrays and works on whole batches; the
+environment classes run one (``num_envs=1``) or many. The rewards are pure array functions
+(:func:`reach_reward`, :func:`via_point_reward`, :func:`velocity_reward`) so they can be tested
+and reused on their own. Distances are metres.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+
+import numpy as np
+
+from conseq import robot
+
+#: Error e [m] below which the goal counts as reached (eq 3.6, 3.8, 3.11).
+GOAL_TOLERANCE = 0.1
+#: Error e [m] below which the via point counts as reached (eq 3.7).
+VIA_TOLERANCE = 0.2
+#: Allowed Euclidean distance [m] between via point and goal (section 3.3.2).
+VIA_DISTANCE_RANGE = (0.2, 0.4)
+#: Step distance [m] above which an arrival counts as fast (eq 3.11).
+FAST_STEP_DISTANCE = 0.07
+
+
+def distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Euclidean distance d [m] over the last axis (eq 3.4)."""
+    diff = a - b
+    x, y, z = diff[..., 0], diff[..., 1], diff[..., 2]
+    return np.sqrt(x * x + y * y + z * z)
+
+
+def error(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Max-norm (Chebyshev) error e [m] over the last axis (eq 3.5)."""
+    return np.abs(a - b).max(axis=-1)
+
+
+def reach_reward(error_to_goal: np.ndarray, distance_to_goal: np.ndarray) -> np.ndarray:
+    """Eq 3.6: 1 inside the goal region (e < 0.1), else the negative distance to the goal."""
+    return np.where(error_to_goal < GOAL_TOLERANCE, 1.0, -distance_to_goal)
+
+
+def via_point_reward(
+    ee_pos: np.ndarray, goal: np.ndarray, via: np.ndarray, via_reached: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Eqs 3.7 and 3.8 for one step of the via-point task.
+
+    ``via_reached`` is the phase before the step (False: heading for the via point). Returns
+    ``(reward, via_reached_after, success, distance_to_target)``. The step that first reaches the
+    via point (e < 0.2) earns 1; the goal phase starts with the next step, where e < 0.1 to the
+    goal earns 10 and succeeds. ``distance_to_target`` is to the target this step was scored on.
+    """
+    d_via, d_goal = distance(ee_pos, via), distance(ee_pos, goal)
+    at_goal = error(ee_pos, goal) < GOAL_TOLERANCE
+    reaches_via = ~via_reached & (error(ee_pos, via) < VIA_TOLERANCE)
+    reward = np.where(
+        via_reached, np.where(at_goal, 10.0, -d_goal), np.where(reaches_via, 1.0, -d_via)
+    )
+    success = via_reached & at_goal
+    return reward, via_reached | reaches_via, success, np.where(via_reached, d_goal, d_via)
+
+
+def velocity_reward(
+    error_to_goal: np.ndarray, distance_to_goal: np.ndarray, velocity: np.ndarray
+) -> np.ndarray:
+    """Eq 3.11: 10 for a fast arrival (v > 0.07 m/step), 1 for a slow one, else -d."""
+    at_goal = error_to_goal < GOAL_TOLERANCE
+    return np.where(at_goal, np.where(velocity > FAST_STEP_DISTANCE, 10.0, 1.0), -distance_to_goal)
+
+
+class Task(ABC):
+    """Targets, observation and reward of one task, for a batch of ``num_envs`` environments."""
+
+    #: Short name used by the CLI and configs.
+    name: str
+
+    def __init__(self, num_envs: int) -> None:
+        self.num_envs = num_envs
+        self.goal = np.zeros((num_envs, 3))
+
+    @property
+    @abstractmethod
+    def observation_dim(self) -> int:
+        """Length of the observation vector."""
+
+    @property
+    def target(self) -> np.ndarray:
+        """The position (N, 3) [m] the agent is heading for now (the via point, in its phase)."""
+        return self.goal
+
+    def reset(self, rows: np.ndarray, rngs: Sequence[np.random.Generator]) -> None:
+        """Draw new targets for the environments ``rows``, one generator each."""
+        self.goal[rows] = robot.flange_position(robot.sample_joints(rngs))
+
+    def accept_start(self, rows: np.ndarray, q: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """Whether candidate start positions p (m, B, 3) do not already meet the goal (e >= 0.1)."""
+        return error(p, self.goal[rows, None, :]) >= GOAL_TOLERANCE
+
+    def reset_info(self) -> dict[str, np.ndarray]:
+        """The task's own info keys for episodes that just began, arrays of length N."""
+        return {}
+
+    def markers(self, row: int) -> dict[str, np.ndarray]:
+        """Named target points [m] of environment ``row``, for drawing."""
+        return {"goal": self.goal[row]}
+
+    @abstractmethod
+    def evaluate(
+        self, ee_pos: np.ndarray, step_distance: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        """Score one step of all environments and advance any task phase.
+
+        Returns ``(reward, terminated, is_success, info)`` where ``info`` holds ``distance`` and
+        ``error`` to the step's target and the task's own keys, each an array of length N.
+        """
+
+    @abstractmethod
+    def observation_parts(self, step_distance: np.ndarray) -> list[np.ndarray]:
+        """The task's part of the observation, columns after (theta, x, y, z)."""
+
+    @abstractmethod
+    def observation_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Low and high bounds of the task's observation part."""
+
+
+def _goal_bounds() -> tuple[np.ndarray, np.ndarray]:
+    return robot.WORKSPACE_LOW, robot.WORKSPACE_HIGH
+
+
+class ReachTask(Task):
+    """Task 1: reach a goal (observation: theta 1-3, flange xyz, goal xyz; 9 values)."""
+
+    name = "reach"
+
+    @property
+    def observation_dim(self) -> int:
+        return 9
+
+    def evaluate(self, ee_pos, step_distance):
+        d, e = distance(ee_pos, self.goal), error(ee_pos, self.goal)
+        done = e < GOAL_TOLERANCE
+        return reach_reward(e, d), done, done, {"distance": d, "error": e}
+
+    def observation_parts(self, step_distance):
+        return [self.goal]
+
+    def observation_bounds(self):
+        return _goal_bounds()
+
+
+class ViaPointTask(Task):
+    """Task 2: pass a via point g2 (0.2-0.4 m from the goal), then reach the goal g1.
+
+    Observation: theta 1-3, flange xyz, goal g1 xyz, via point g2 xyz (12 values), and with
+    ``phase_in_obs=True`` a 13th value, 1.0 once the via point has been reached.
+    """
+
+    name = "via_point"
+
+    def __init__(self, num_envs: int, phase_in_obs: bool = False) -> None:
+        super().__init__(num_envs)
+        self.phase_in_obs = phase_in_obs
+        self.via = np.zeros((num_envs, 3))
+        self.via_reached = np.zeros(num_envs, dtype=bool)
+
+    @property
+    def observation_dim(self) -> int:
+        return 13 if self.phase_in_obs else 12
+
+    @property
+    def target(self) -> np.ndarray:
+        return np.where(self.via_reached[:, None], self.goal, self.via)
+
+    def reset(self, rows, rngs):
+        super().reset(rows, rngs)
+        low, high = VIA_DISTANCE_RANGE
+
+        def near_goal(rows_: np.ndarray, q: np.ndarray, p: np.ndarray) -> np.ndarray:
+            d = distance(p, self.goal[rows[rows_], None, :])
+            return (d >= low) & (d <= high)
+
+        self.via[rows] = robot.flange_position(robot.sample_joints(rngs, near_goal))
+        self.via_reached[rows] = False
+
+    def evaluate(self, ee_pos, step_distance):
+        scored_on = self.target
+        reward, self.via_reached, success, d = via_point_reward(
+            ee_pos, self.goal, self.via, self.via_reached
+        )
+        e = error(ee_pos, scored_on)
+        return reward, success, success, {
+            "distance": d,
+            "error": e,
+            "via_reached": self.via_reached.copy(),
+        }
+
+    def reset_info(self):
+        return {"via_reached": self.via_reached.copy()}
+
+    def markers(self, row):
+        return {"goal": self.goal[row], "via point": self.via[row]}
+
+    def observation_parts(self, step_distance):
+        parts = [self.goal, self.via]
+        if self.phase_in_obs:
+            parts.append(self.via_reached[:, None].astype(np.float64))
+        return parts
+
+    def observation_bounds(self):
+        low, high = _goal_bounds()
+        lows, highs = [low, low], [high, high]
+        if self.phase_in_obs:
+            lows.append(np.zeros(1))
+            highs.append(np.ones(1))
+        return np.concatenate(lows), np.concatenate(highs)
+
+
+#: Largest possible step distance [m]: every joint moving 0.125 rad at the arm's longest lever.
+MAX_STEP_DISTANCE = 1.0
+
+
+class VelocityTask(Task):
+    """Task 3: reach the goal with a step distance v > 0.07 m (observation: theta, xyz, v, goal).
+
+    Arriving in the goal region ends the episode either way (otherwise hovering would farm the
+    +1 of a slow arrival); only a fast arrival counts as success.
+    """
+
+    name = "velocity"
+
+    @property
+    def observation_dim(self) -> int:
+        return 10
+
+    def evaluate(self, ee_pos, step_distance):
+        d, e = distance(ee_pos, self.goal), error(ee_pos, self.goal)
+        arrived = e < GOAL_TOLERANCE
+        fast = step_distance > FAST_STEP_DISTANCE
+        info = {"distance": d, "error": e, "velocity": step_distance, "fast": fast}
+        return velocity_reward(e, d, step_distance), arrived, arrived & fast, info
+
+    def reset_info(self):
+        return {"velocity": np.zeros(self.num_envs), "fast": np.zeros(self.num_envs, dtype=bool)}
+
+    def observation_parts(self, step_distance):
+        return [step_distance[:, None], self.goal]
+
+    def observation_bounds(self):
+        low, high = _goal_bounds()
+        return np.concatenate([[0.0], low]), np.concatenate([[MAX_STEP_DISTANCE], high])
+
+
+TASKS: dict[str, type[Task]] = {t.name: t for t in (ReachTask, ViaPointTask, VelocityTask)}
+
+
+def make_task(name: str, num_envs: int, **options) -> Task:
+    """Build a task by name ('reach', 'via_point', 'velocity')."""
+    if name not in TASKS:
+        raise ValueError(f"unknown task {name!r}; valid tasks: {', '.join(TASKS)}")
+    return TASKS[name](num_envs, **options)
