@@ -5,9 +5,11 @@ from __future__ import annotations
 import typer
 
 from conseq.cli import demo as _demo
+from conseq.cli import train as _train
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Consequential action selection on a UR5e arm.")
 _demo.register(app)
+_train.register(app)
 
 
 def main() -> None:

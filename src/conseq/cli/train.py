@@ -1,0 +1,85 @@
+"""``conseq train``: train a population of SAC agents (one per seed) on one task."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+import typer
+from tqdm import tqdm
+
+from conseq.config import ConfigError, load_config, parse_seeds
+from conseq.train import Trainer, TrainingDiverged, resume, rolling_success, train
+
+
+class _Progress:
+    """A tqdm bar over all agents' episodes with rolling success and steps per second."""
+
+    def __init__(self) -> None:
+        self.bar: tqdm | None = None
+
+    def __call__(self, trainer: Trainer, seconds: float) -> None:
+        if self.bar is None:
+            self.bar = tqdm(total=trainer.num_agents * trainer.config.episodes, unit="ep", dynamic_ncols=True)
+        done = int(sum(min(e, trainer.config.episodes) for e in trainer.episode))
+        if done != self.bar.n:
+            self.bar.update(done - self.bar.n)
+            self.bar.set_postfix(success=f"{rolling_success(trainer):.2f}",
+                                 steps_s=f"{trainer.step_count * trainer.num_agents / max(seconds, 1e-9):.0f}")
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def register(app: typer.Typer) -> None:
+    @app.command(name="train")
+    def train_command(
+        task: str = typer.Option(None, help="reach, via_point or velocity."),
+        episodes: int = typer.Option(None, help="Episodes per agent (the thesis's epochs)."),
+        seeds: str = typer.Option(None, help="Seeds, one agent each: a range 0-4 or a list 0,2,5."),
+        out: Path = typer.Option(None, help="Run directory."),
+        backend: str = typer.Option(None, help="Simulator: kinematic or mujoco."),
+        device: str = typer.Option(None, help="cpu or cuda."),
+        selection: str = typer.Option(None, help="Action selection: none, def1 or def2."),
+        approx: str = typer.Option(None, help="State approximator for def1/def2: fk, mlp or learned."),
+        approx_path: Path = typer.Option(None, help="Saved approximator model (for mlp / learned)."),
+        config: Path = typer.Option(None, help="TOML or JSON config file."),
+        set_: list[str] = typer.Option([], "--set", help="Override a config key: --set sac.lr=1e-3 (repeatable)."),
+        resume_dir: Path = typer.Option(None, "--resume", help="Continue the run in this directory."),
+        force: bool = typer.Option(False, help="Overwrite a run directory that holds a run."),
+        threads: int = typer.Option(0, help="Torch threads (0: torch's default)."),
+    ) -> None:
+        """Train SAC agents, one per seed, in lockstep; logs, checkpoints and resumes."""
+        if threads:
+            torch.set_num_threads(threads)
+        torch.set_flush_denormal(True)
+        progress = _Progress()
+        try:
+            if resume_dir is not None:
+                trainer = resume(resume_dir, progress)
+                out_dir = resume_dir
+            else:
+                overrides = {k: v for k, v in {
+                    "task": task, "episodes": episodes, "backend": backend, "device": device,
+                    "selection.name": selection, "selection.approx": approx,
+                    "selection.approx_path": str(approx_path) if approx_path else None,
+                }.items() if v is not None}
+                if seeds is not None:
+                    overrides["seeds"] = parse_seeds(seeds)
+                cfg = load_config(config, overrides, set_)
+                if out is None:
+                    raise ConfigError("--out is required (the run directory)")
+                trainer = train(cfg, out, force=force, progress=progress)
+                out_dir = out
+        except ConfigError as exc:
+            progress.close()
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(2) from None
+        except TrainingDiverged as exc:
+            progress.close()
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(1) from None
+        progress.close()
+        typer.echo(f"finished: {trainer.num_agents} agents x {trainer.config.episodes} episodes, "
+                   f"{trainer.step_count} steps, rolling success {rolling_success(trainer):.2f} -> {out_dir}")

@@ -1,0 +1,84 @@
+"""The run directory: what a training run writes, and how (atomically).
+
+``config.json`` (written first), ``status.json`` ('running' or 'finished'), ``episodes.parquet``,
+``steps.parquet``, ``evals.parquet``, ``checkpoint.pt`` (everything needed to resume) and
+``policy.pt`` (each agent's actor when it finished its episodes).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+import pandas as pd
+
+
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
+
+def atomic_write(path: Path, write: Callable[[Path], None]) -> None:
+    """Call ``write(tmp)`` on a temporary file beside ``path``, then rename it over ``path``.
+
+    A reader (or a run killed midway) sees the old file or the new one, never half of one.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    os.chmod(tmp, 0o666 & ~_UMASK)
+    try:
+        write(Path(tmp))
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_json(path: Path, data: dict) -> None:
+    atomic_write(path, lambda tmp: tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n"))
+
+
+def write_parquet(path: Path, frame: pd.DataFrame) -> None:
+    atomic_write(path, lambda tmp: frame.to_parquet(tmp, index=False))
+
+
+def git_commit() -> str | None:
+    """The commit of the source tree this package runs from, if it is a git checkout."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent,
+                             capture_output=True, text=True, timeout=5)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None if out.returncode == 0 else None
+
+
+class RunDir:
+    """Paths and status of one run directory."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = Path(root)
+
+    config = property(lambda self: self.root / "config.json")
+    status_file = property(lambda self: self.root / "status.json")
+    episodes = property(lambda self: self.root / "episodes.parquet")
+    steps = property(lambda self: self.root / "steps.parquet")
+    evals = property(lambda self: self.root / "evals.parquet")
+    checkpoint = property(lambda self: self.root / "checkpoint.pt")
+    policy = property(lambda self: self.root / "policy.pt")
+
+    def status(self) -> str | None:
+        """'running', 'finished', or None where no run has started here."""
+        if not self.status_file.exists():
+            return None
+        return json.loads(self.status_file.read_text()).get("state")
+
+    def set_status(self, state: str, **extra) -> None:
+        write_json(self.status_file, {"state": state, **extra})
+
+    def read_config(self) -> dict:
+        return json.loads(self.config.read_text())

@@ -1,0 +1,181 @@
+"""Population Soft Actor-Critic: P independent agents trained in lockstep with stacked weights.
+
+Every agent has its own actor, twin critics, target critics, Adam state and random stream; the P
+copies of each layer are stored as one (P, in, out) tensor and evaluated with batched matrix
+products, so one update serves all agents. Summing the agents' losses keeps them independent: the
+gradient of the sum with respect to agent k's weights is the gradient of agent k's own loss, and
+Adam works elementwise. Losses follow the thesis (eqs 2.4-2.6) and Stable-Baselines3's order of
+operations (critic step, then actor step against the updated critics, then Polyak averaging).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
+#: Added inside log(1 - tanh(u)^2) for numerical safety, as in SB3 and CleanRL.
+TANH_EPS = 1e-6
+
+
+@dataclass(frozen=True)
+class SACConfig:
+    """SAC hyperparameters (thesis Appendix B; SPEC section 4 for the unstated ones)."""
+
+    hidden: tuple[int, ...] = (512, 256, 64)
+    lr: float = 3e-4
+    batch_size: int = 256
+    gamma: float = 0.99
+    tau: float = 0.01
+    alpha: float = 0.2
+    auto_alpha: bool = False
+    target_entropy: float = -3.0
+    replay_size: int = 1_000_000
+    warmup_steps: int = 1000
+    bootstrap_at_goal: bool = True
+
+
+class StackedMLP(torch.nn.Module):
+    """G independent ReLU MLPs stored as stacked weights; input (G, B, in) -> (G, B, out)."""
+
+    def __init__(self, groups: int, sizes: tuple[int, ...], generators: list[torch.Generator]) -> None:
+        super().__init__()
+        self.weights = torch.nn.ParameterList()
+        self.biases = torch.nn.ParameterList()
+        for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
+            bound = 1.0 / math.sqrt(fan_in)  # torch.nn.Linear's default initialisation
+            w = torch.empty(groups, fan_in, fan_out)
+            b = torch.empty(groups, 1, fan_out)
+            for g in range(groups):
+                gen = generators[g]
+                w[g].copy_(torch.rand(fan_out, fan_in, generator=gen).T.mul(2 * bound).sub(bound))
+                b[g].copy_(torch.rand(1, fan_out, generator=gen).mul(2 * bound).sub(bound))
+            self.weights.append(torch.nn.Parameter(w))
+            self.biases.append(torch.nn.Parameter(b))
+
+    def forward(self, x: Tensor, detach_params: bool = False) -> Tensor:
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            if detach_params:
+                w, b = w.detach(), b.detach()
+            x = torch.baddbmm(b, x, w)
+            if i < last:
+                x = torch.relu(x)
+        return x
+
+
+class PopulationSAC(torch.nn.Module):
+    """P SAC agents for observations of size ``obs_dim`` and actions in [-1, 1]^``act_dim``.
+
+    ``seeds`` (one per agent) seed the agents' initial weights and their torch random streams;
+    an agent's numbers do not depend on which other agents share the population.
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, seeds: list[int], config: SACConfig = SACConfig()) -> None:
+        super().__init__()
+        self.config = config
+        self.num_agents = len(seeds)
+        self.obs_dim, self.act_dim = obs_dim, act_dim
+        self.generators = [torch.Generator().manual_seed(int(s)) for s in seeds]
+        p, h = self.num_agents, config.hidden
+        # Actor trunk ends in one layer producing mean and log-std (the two heads on hidden 3).
+        self.actor = StackedMLP(p, (obs_dim, *h, 2 * act_dim), self.generators)
+        # Critic k of agent a is group 2a + k: twin critics interleaved per agent.
+        twin_gens = [g for g in self.generators for _ in range(2)]
+        self.critic = StackedMLP(2 * p, (obs_dim + act_dim, *h, 1), twin_gens)
+        self.critic_target = StackedMLP(2 * p, (obs_dim + act_dim, *h, 1), twin_gens)
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        self.critic_target.requires_grad_(False)
+        self.log_alpha = torch.nn.Parameter(torch.full((p, 1, 1), math.log(config.alpha)))
+        self.actor_optim = torch.optim.Adam(self.actor.parameters(), lr=config.lr)
+        self.critic_optim = torch.optim.Adam(self.critic.parameters(), lr=config.lr)
+        self.alpha_optim = torch.optim.Adam([self.log_alpha], lr=config.lr)
+
+    # ----- policy -------------------------------------------------------------------------
+    def policy(self, obs: Tensor) -> tuple[Tensor, Tensor]:
+        """Mean and log-std (P, B, act_dim) of the pre-tanh Gaussian for obs (P, B, obs_dim)."""
+        out = self.actor(obs)
+        mean, log_std = out[..., : self.act_dim], out[..., self.act_dim :]
+        return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+
+    def noise(self, shape_per_agent: tuple[int, ...]) -> Tensor:
+        """Standard normal noise (P, *shape) drawn from each agent's own generator."""
+        return torch.stack([torch.randn(shape_per_agent, generator=g) for g in self.generators])
+
+    def sample_actions(self, obs: Tensor, noise: Tensor) -> tuple[Tensor, Tensor]:
+        """Reparameterised tanh-Gaussian actions and their log-probabilities (P, B, 1)."""
+        mean, log_std = self.policy(obs)
+        std = log_std.exp()
+        u = mean + std * noise
+        action = torch.tanh(u)
+        log_prob = (-0.5 * noise.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1, keepdim=True)
+        log_prob = log_prob - torch.log(1 - action.pow(2) + TANH_EPS).sum(-1, keepdim=True)
+        return action, log_prob
+
+    @torch.no_grad()
+    def act(self, obs: Tensor, num_draws: int = 1, deterministic: bool = False) -> Tensor:
+        """Actions (P, K, act_dim) for one observation per agent (P, obs_dim): K policy draws
+        (or the tanh of the mean, repeated, when ``deterministic``)."""
+        mean, log_std = self.policy(obs[:, None, :])
+        if deterministic:
+            return torch.tanh(mean).expand(-1, num_draws, -1)
+        u = mean + log_std.exp() * self.noise((num_draws, self.act_dim))
+        return torch.tanh(u)
+
+    # ----- critics ------------------------------------------------------------------------
+    def _twin_q(self, net: StackedMLP, obs: Tensor, action: Tensor, detach_params: bool = False) -> Tensor:
+        """Both critics' values (P, 2, B) for obs (P, B, o) and actions (P, B, a)."""
+        x = torch.cat([obs, action], dim=-1).repeat_interleave(2, dim=0)
+        q = net(x, detach_params=detach_params)
+        return q.view(self.num_agents, 2, -1)
+
+    @property
+    def alpha(self) -> Tensor:
+        """Entropy coefficient per agent (P, 1, 1)."""
+        return self.log_alpha.exp().detach()
+
+    def update(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
+        """One gradient step for every agent on its own batch; returns per-agent losses (P,).
+
+        ``batch`` holds obs (P, B, o), action (P, B, a), reward (P, B), next_obs (P, B, o) and
+        done (P, B): 1 where the TD target must not bootstrap.
+        """
+        cfg = self.config
+        obs, action = batch["obs"], batch["action"]
+        b = obs.shape[1]
+        pi_action, log_prob = self.sample_actions(obs, self.noise((b, self.act_dim)))
+
+        alpha_loss = torch.zeros(self.num_agents)
+        if cfg.auto_alpha:
+            per_agent = -(self.log_alpha * (log_prob.detach() + cfg.target_entropy)).mean(dim=(1, 2))
+            self.alpha_optim.zero_grad(set_to_none=True)
+            per_agent.sum().backward()
+            self.alpha_optim.step()
+            alpha_loss = per_agent.detach()
+        alpha = self.alpha
+
+        with torch.no_grad():
+            next_action, next_log_prob = self.sample_actions(batch["next_obs"], self.noise((b, self.act_dim)))
+            next_q = self._twin_q(self.critic_target, batch["next_obs"], next_action).min(dim=1).values
+            next_v = next_q - alpha[:, :, 0] * next_log_prob[..., 0]
+            target = batch["reward"] + cfg.gamma * (1.0 - batch["done"]) * next_v
+
+        q = self._twin_q(self.critic, obs, action)
+        critic_loss = 0.5 * (q - target[:, None, :]).pow(2).mean(dim=2).sum(dim=1)
+        self.critic_optim.zero_grad(set_to_none=True)
+        critic_loss.sum().backward()
+        self.critic_optim.step()
+
+        q_pi = self._twin_q(self.critic, obs, pi_action, detach_params=True).min(dim=1).values
+        actor_loss = (alpha[:, :, 0] * log_prob[..., 0] - q_pi).mean(dim=1)
+        self.actor_optim.zero_grad(set_to_none=True)
+        actor_loss.sum().backward()
+        self.actor_optim.step()
+
+        with torch.no_grad():
+            for target_p, p in zip(self.critic_target.parameters(), self.critic.parameters()):
+                target_p.lerp_(p, cfg.tau)
+        return {"critic_loss": critic_loss.detach(), "actor_loss": actor_loss.detach(), "alpha_loss": alpha_loss}

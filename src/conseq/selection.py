@@ -1,0 +1,158 @@
+"""Consequential action selection (thesis section 3.4): reject the policy's small moves.
+
+A selector gets K candidate actions per agent, drawn from the current policy (or uniformly during
+warm-up), and picks one per agent. Drawing the K candidates at once and taking the first that
+qualifies is the thesis's rejection sampling ("draw again while not consequential, at most K
+draws") with the same distribution; if no draw qualifies, the one with the largest predicted
+displacement is taken. All arrays are batched over P agents; distances are metres.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from conseq.tasks import distance
+
+
+class Approximator(Protocol):
+    """Predicts the next flange position [m] (..., 3) from observations and actions."""
+
+    def predict(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray: ...
+
+
+@dataclass
+class SelectionContext:
+    """What a selector may look at: observations (P, o), flange (P, 3), target (P, 3) [m] and
+    each agent's episode index (P,)."""
+
+    obs: np.ndarray
+    ee_pos: np.ndarray
+    target: np.ndarray
+    episode: np.ndarray
+
+
+@dataclass
+class Selection:
+    """The chosen actions (P, 3) and what it took: draws used (P,), whether the chosen action
+    qualified (P,), and its predicted next flange position (P, 3) (None without a model)."""
+
+    action: np.ndarray
+    draws: np.ndarray
+    qualified: np.ndarray
+    predicted_pos: np.ndarray | None = None
+
+
+class Selector(Protocol):
+    name: str
+    num_draws: int
+
+    def select(self, candidates: np.ndarray, context: SelectionContext) -> Selection: ...
+
+
+class PlainSelector:
+    """``none``: plain SAC, the first (only) draw is executed."""
+
+    name = "none"
+    num_draws = 1
+
+    def select(self, candidates: np.ndarray, context: SelectionContext) -> Selection:
+        p = candidates.shape[0]
+        return Selection(candidates[:, 0], np.ones(p, dtype=np.int64), np.ones(p, dtype=bool))
+
+
+class _RejectionSelector(ABC):
+    """Shared rejection sampling; subclasses define the score and its threshold."""
+
+    name = ""
+
+    def __init__(self, approximator: Approximator, num_draws: int = 10) -> None:
+        if num_draws < 1:
+            raise ValueError(f"num_draws must be at least 1, got {num_draws}")
+        self.approximator = approximator
+        self.num_draws = num_draws
+
+    @abstractmethod
+    def score(self, displacement: np.ndarray, predicted: np.ndarray, context: SelectionContext) -> np.ndarray:
+        """How consequential each candidate is (P, K), from its predicted displacement [m]."""
+
+    @abstractmethod
+    def threshold(self, context: SelectionContext) -> np.ndarray:
+        """Per-agent threshold (P,) the score must exceed."""
+
+    def select(self, candidates: np.ndarray, context: SelectionContext) -> Selection:
+        p, k, _ = candidates.shape
+        obs = np.broadcast_to(context.obs[:, None, :], (p, k, context.obs.shape[-1]))
+        predicted = self.approximator.predict(obs, candidates)
+        displacement = distance(predicted, context.ee_pos[:, None, :])
+        ok = self.score(displacement, predicted, context) > self.threshold(context)[:, None]
+        any_ok = ok.any(axis=1)
+        pick = np.where(any_ok, ok.argmax(axis=1), displacement.argmax(axis=1))
+        rows = np.arange(p)
+        draws = np.where(any_ok, pick + 1, k)
+        return Selection(candidates[rows, pick], draws, any_ok, predicted[rows, pick])
+
+
+class NonBrownianSelector(_RejectionSelector):
+    """``def1`` (eq 3.13): consequential when the predicted displacement exceeds ``threshold``."""
+
+    name = "def1"
+
+    def __init__(self, approximator: Approximator, num_draws: int = 10, threshold: float = 0.05) -> None:
+        super().__init__(approximator, num_draws)
+        self.min_displacement = threshold
+
+    def score(self, displacement, predicted, context):
+        return displacement
+
+    def threshold(self, context):
+        return np.full(len(context.episode), self.min_displacement)
+
+
+def omega(episode: np.ndarray, start: float = 0.15, decay_episodes: float = 1000.0) -> np.ndarray:
+    """Eq 3.16: the definition-2 threshold [m], linear from ``start`` to 0 over
+    ``decay_episodes`` episodes, 0 afterwards."""
+    return np.maximum(start - start / decay_episodes * np.asarray(episode, dtype=np.float64), 0.0)
+
+
+class GoalAwareSelector(_RejectionSelector):
+    """``def2`` (eqs 3.14-3.16): consequential when displacement + |change of distance to the
+    target| exceeds omega(episode)."""
+
+    name = "def2"
+
+    def __init__(
+        self,
+        approximator: Approximator,
+        num_draws: int = 10,
+        omega_start: float = 0.15,
+        omega_decay_episodes: float = 1000.0,
+    ) -> None:
+        super().__init__(approximator, num_draws)
+        self.omega_start = omega_start
+        self.omega_decay_episodes = omega_decay_episodes
+
+    def score(self, displacement, predicted, context):
+        target = context.target[:, None, :]
+        delta_reward = np.abs(distance(context.ee_pos[:, None, :], target) - distance(predicted, target))
+        return displacement + delta_reward
+
+    def threshold(self, context):
+        return omega(context.episode, self.omega_start, self.omega_decay_episodes)
+
+
+SELECTORS = {"none": PlainSelector, "def1": NonBrownianSelector, "def2": GoalAwareSelector}
+
+
+def make_selector(name: str, approximator: Approximator | None = None, **options) -> Selector:
+    """Build a selector by name ('none', 'def1', 'def2'); def1/def2 need an approximator."""
+    if name not in SELECTORS:
+        raise ValueError(f"unknown selection {name!r}; valid selections: {', '.join(SELECTORS)}")
+    if name == "none":
+        return PlainSelector()
+    if approximator is None:
+        raise ValueError(f"selection {name!r} needs a state approximator")
+    return SELECTORS[name](approximator, **options)

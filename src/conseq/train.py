@@ -1,0 +1,363 @@
+"""The training loop: P agents (one per seed) learn one task in lockstep.
+
+Each environment step: every agent proposes K candidate actions (uniform during warm-up, its
+policy afterwards), the selector picks one per agent, all arms step together, the transitions go
+into the agents' replay buffers, and (after warm-up) every agent takes one gradient step. An
+agent is done when it has completed ``config.episodes`` episodes; its actor is kept as it was
+then, and the population runs until the last agent is done. Runs checkpoint everything (weights,
+optimisers, replay buffers, random states, environment state, logs) and resume bit for bit.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+from gymnasium.utils import seeding
+
+import conseq
+from conseq.batch import TaskBatch
+from conseq.config import ConfigError, TrainConfig, config_from_dict
+from conseq.envs import MAX_EPISODE_STEPS
+from conseq.replay import PopulationReplay
+from conseq.rundir import RunDir, atomic_write, git_commit, write_json, write_parquet
+from conseq.sac import PopulationSAC
+from conseq.selection import Selection, SelectionContext, make_selector
+
+#: Step distance [m] below which a step counts as Brownian (SPEC section 6).
+BROWNIAN_STEP = 0.05
+
+
+class TrainingDiverged(RuntimeError):
+    """A loss became NaN or infinite; the last good checkpoint is kept."""
+
+
+def _make_approximator(config: TrainConfig):
+    if config.selection.name == "none":
+        return None
+    from conseq.approx import make_approximator
+
+    return make_approximator(config.selection.approx, path=config.selection.approx_path)
+
+
+class Trainer:
+    """One population run of ``config`` writing into ``run_dir``."""
+
+    def __init__(self, config: TrainConfig, run_dir: Path) -> None:
+        self.config = config
+        self.run = RunDir(run_dir)
+        self.device = torch.device(config.device)
+        p = self.num_agents = len(config.seeds)
+        self.env = TaskBatch(config.task, p, config.backend, config.task_options, config.backend_options)
+        self.obs_dim = self.env.task.observation_dim
+        self.env_rngs = [seeding.np_random(int(s))[0] for s in config.seeds]
+        self.sac = PopulationSAC(self.obs_dim, 3, list(config.seeds), config.sac).to(self.device)
+        capacity = min(config.sac.replay_size, config.episodes * MAX_EPISODE_STEPS + MAX_EPISODE_STEPS)
+        self.replay = PopulationReplay(p, capacity, self.obs_dim, 3)
+        sel = config.selection
+        options = {"num_draws": sel.num_draws}
+        if sel.name == "def1":
+            options["threshold"] = sel.threshold
+        elif sel.name == "def2":
+            options.update(omega_start=sel.omega_start, omega_decay_episodes=sel.omega_decay_episodes)
+        self.selector = make_selector(sel.name, _make_approximator(config), **options) if sel.name != "none" \
+            else make_selector("none")
+        # Counters and per-episode accumulators, one entry per agent.
+        self.step_count = 0
+        self.episode = np.zeros(p, dtype=np.int64)
+        self.elapsed = np.zeros(p, dtype=np.int64)
+        self.acc = {k: np.zeros(p) for k in ("return", "step_distance", "brownian", "draws", "unqualified", "pred_error")}
+        self.done = np.zeros(p, dtype=bool)
+        self.final_actor = {k: v.detach().clone() for k, v in self.sac.actor.state_dict().items()}
+        self.episode_rows: list[dict] = []
+        self.eval_rows: list[dict] = []
+        self.step_log: list[np.ndarray] = []
+
+    # ----- setup and persistence ----------------------------------------------------------
+    def start(self) -> None:
+        """Begin a new run: config.json first, then the first episodes."""
+        write_json(self.run.config, {**self.config.to_dict(), "conseq_version": conseq.__version__,
+                                     "git_commit": git_commit()})
+        self.run.set_status("running")
+        self.env.reset(np.arange(self.num_agents), self.env_rngs)
+
+    def state_dict(self) -> dict:
+        env_state = {
+            "backend": _arrays(self.env.backend),
+            "task": _arrays(self.env.task),
+            "step_distance": torch.from_numpy(self.env.step_distance.copy()),
+        }
+        return {
+            "step_count": self.step_count,
+            "sac": self.sac.state_dict(),
+            "actor_optim": self.sac.actor_optim.state_dict(),
+            "critic_optim": self.sac.critic_optim.state_dict(),
+            "alpha_optim": self.sac.alpha_optim.state_dict(),
+            "torch_rng": [g.get_state() for g in self.sac.generators],
+            "env_rng": [r.bit_generator.state for r in self.env_rngs],
+            "env": env_state,
+            "replay": self.replay.state_dict(),
+            "episode": torch.from_numpy(self.episode.copy()),
+            "elapsed": torch.from_numpy(self.elapsed.copy()),
+            "acc": {k: torch.from_numpy(v.copy()) for k, v in self.acc.items()},
+            "done": torch.from_numpy(self.done.copy()),
+            "final_actor": self.final_actor,
+            "episode_rows": _columns(self.episode_rows),
+            "eval_rows": _columns(self.eval_rows),
+            "step_log": torch.from_numpy(np.concatenate(self.step_log)) if self.step_log else torch.zeros(0, 5),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.step_count = int(state["step_count"])
+        self.sac.load_state_dict(state["sac"])
+        self.sac.actor_optim.load_state_dict(state["actor_optim"])
+        self.sac.critic_optim.load_state_dict(state["critic_optim"])
+        self.sac.alpha_optim.load_state_dict(state["alpha_optim"])
+        for g, s in zip(self.sac.generators, state["torch_rng"]):
+            g.set_state(s)
+        for r, s in zip(self.env_rngs, state["env_rng"]):
+            r.bit_generator.state = s
+        _load_arrays(self.env.backend, state["env"]["backend"])
+        _load_arrays(self.env.task, state["env"]["task"])
+        self.env.step_distance = state["env"]["step_distance"].numpy().copy()
+        self.replay.load_state_dict(state["replay"])
+        self.episode = state["episode"].numpy().copy()
+        self.elapsed = state["elapsed"].numpy().copy()
+        self.acc = {k: v.numpy().copy() for k, v in state["acc"].items()}
+        self.done = state["done"].numpy().copy()
+        self.final_actor = state["final_actor"]
+        self.episode_rows = _rows(state["episode_rows"])
+        self.eval_rows = _rows(state["eval_rows"])
+        self.step_log = [state["step_log"].numpy()] if len(state["step_log"]) else []
+
+    def save(self, finished: bool = False) -> None:
+        """Write the logs, then the checkpoint (each atomically)."""
+        self.write_logs()
+        state = self.state_dict()
+        atomic_write(self.run.checkpoint, lambda tmp: torch.save(state, tmp))
+        if finished:
+            atomic_write(self.run.policy, lambda tmp: torch.save(
+                {"actor": self.final_actor, "obs_dim": self.obs_dim, "hidden": list(self.config.sac.hidden),
+                 "seeds": list(self.config.seeds)}, tmp))
+            self.run.set_status("finished", steps=self.step_count)
+
+    def write_logs(self) -> None:
+        write_parquet(self.run.episodes, pd.DataFrame(self.episode_rows))
+        write_parquet(self.run.evals, pd.DataFrame(self.eval_rows))
+        if self.config.log_steps:
+            log = np.concatenate(self.step_log) if self.step_log else np.zeros((0, 5))
+            steps = pd.DataFrame({
+                "agent": log[:, 0].astype(np.int16), "seed": np.asarray(self.config.seeds)[log[:, 0].astype(int)],
+                "episode": log[:, 1].astype(np.int32), "step": log[:, 2].astype(np.int16),
+                "step_distance": log[:, 3].astype(np.float32), "reward": log[:, 4].astype(np.float32),
+            })
+            write_parquet(self.run.steps, steps)
+
+    # ----- the loop -----------------------------------------------------------------------
+    def run_until_done(self, progress: Callable[[Trainer, float], None] | None = None) -> None:
+        """Train until every agent has completed its episodes, checkpointing on the way."""
+        autocast = torch.autocast("cpu", dtype=torch.bfloat16) if self.config.precision == "bfloat16" \
+            else contextlib.nullcontext()
+        started = time.perf_counter()
+        last_save = self.step_count
+        while not self.done.all():
+            self.env_step()
+            if self.step_count > self.config.sac.warmup_steps:
+                with autocast:
+                    losses = self.sac.update(self.replay.sample(self.config.sac.batch_size, self.sac.generators))
+                bad = ~torch.isfinite(losses["critic_loss"] + losses["actor_loss"])
+                if bad.any():
+                    raise TrainingDiverged(
+                        f"loss became NaN/inf at step {self.step_count} for seeds "
+                        f"{[self.config.seeds[i] for i in np.flatnonzero(bad.cpu().numpy())]}; "
+                        f"the last good checkpoint is {self.run.checkpoint}")
+            if self.step_count - last_save >= self.config.checkpoint_every and not self.done.all():
+                self.save()
+                last_save = self.step_count
+            if progress is not None:
+                progress(self, time.perf_counter() - started)
+        self.save(finished=True)
+
+    def env_step(self) -> None:
+        """One environment step of every agent, with logging and episode ends."""
+        cfg = self.config
+        obs = self.env.observation()
+        k = self.selector.num_draws
+        if self.step_count < cfg.sac.warmup_steps:
+            candidates = torch.stack([torch.rand((k, 3), generator=g) for g in self.sac.generators]) * 2 - 1
+        else:
+            candidates = self.sac.act(torch.from_numpy(obs).to(self.device), num_draws=k)
+        context = SelectionContext(obs, self.env.ee_pos.copy(), self.env.task.target.copy(), self.episode.copy())
+        chosen = self.selector.select(candidates.cpu().numpy().astype(np.float64), context)
+        reward, terminated, success, info = self.env.step(chosen.action)
+        next_obs = self.env.observation()
+        no_bootstrap = terminated & ~cfg.sac.bootstrap_at_goal
+        self.replay.add(torch.from_numpy(obs), torch.from_numpy(chosen.action.astype(np.float32)),
+                        torch.from_numpy(reward.astype(np.float32)), torch.from_numpy(next_obs),
+                        torch.from_numpy(no_bootstrap.astype(np.float32)))
+        self.step_count += 1
+        self.elapsed += 1
+        self._accumulate(reward, info["step_distance"], chosen)
+        ended = terminated | (self.elapsed >= MAX_EPISODE_STEPS)
+        if ended.any():
+            self._end_episodes(np.flatnonzero(ended), success, info)
+
+    def _accumulate(self, reward: np.ndarray, step_distance: np.ndarray, chosen: Selection) -> None:
+        live = ~self.done
+        a = self.acc
+        a["return"] += reward
+        a["step_distance"] += step_distance
+        a["brownian"] += step_distance < BROWNIAN_STEP
+        a["draws"] += chosen.draws
+        a["unqualified"] += ~chosen.qualified
+        if chosen.predicted_pos is not None:
+            a["pred_error"] += np.linalg.norm(chosen.predicted_pos - self.env.ee_pos, axis=1)
+        if self.config.log_steps and live.any():
+            rows = np.flatnonzero(live)
+            self.step_log.append(np.stack([rows, self.episode[rows], self.elapsed[rows] - 1,
+                                           step_distance[rows], reward[rows]], axis=1))
+
+    def _end_episodes(self, rows: np.ndarray, success: np.ndarray, info: dict) -> None:
+        has_model = self.config.selection.name != "none"
+        for i in rows:
+            if self.done[i]:
+                continue
+            n = float(self.elapsed[i])
+            row = {
+                "agent": int(i), "seed": int(self.config.seeds[i]), "episode": int(self.episode[i]),
+                "env_steps": self.step_count, "return": float(self.acc["return"][i]), "length": int(n),
+                "is_success": bool(success[i]), "final_distance": float(info["distance"][i]),
+                "mean_step_distance": self.acc["step_distance"][i] / n,
+                "brownian_fraction": self.acc["brownian"][i] / n,
+            }
+            if has_model:
+                row.update(mean_draws=self.acc["draws"][i] / n, no_qualified_fraction=self.acc["unqualified"][i] / n,
+                           mean_prediction_error=self.acc["pred_error"][i] / n)
+            self.episode_rows.append(row)
+        for v in self.acc.values():
+            v[rows] = 0.0
+        self.episode[rows] += 1
+        self.elapsed[rows] = 0
+        finished_now = rows[(self.episode[rows] >= self.config.episodes) & ~self.done[rows]]
+        due = rows[(self.episode[rows] % self.config.eval_every == 0) & ~self.done[rows]]
+        due = np.union1d(due, finished_now)
+        if len(due) and self.config.eval_episodes:
+            self._evaluate(due)
+        if len(finished_now):
+            for name, value in self.sac.actor.state_dict().items():
+                self.final_actor[name][finished_now] = value[finished_now]
+            self.done[finished_now] = True
+        self.env.reset(rows, [self.env_rngs[i] for i in rows])
+
+    @torch.no_grad()
+    def _evaluate(self, agents: np.ndarray) -> None:
+        """Deterministic episodes (policy mean) on fixed evaluation seeds for ``agents``."""
+        results = evaluate_policy(self.sac, self.config, self.device)
+        for i in agents:
+            self.eval_rows.append({"agent": int(i), "seed": int(self.config.seeds[i]), "episode": int(self.episode[i]),
+                                   "env_steps": self.step_count, **{k: float(v[i]) for k, v in results.items()}})
+
+
+@torch.no_grad()
+def evaluate_policy(sac: PopulationSAC, config: TrainConfig, device: torch.device) -> dict[str, np.ndarray]:
+    """Success rate, mean return and mean final distance (P,) of each agent's deterministic
+    policy over ``config.eval_episodes`` episodes seeded ``eval_seed + e`` (the same for all)."""
+    p, e = sac.num_agents, config.eval_episodes
+    env = TaskBatch(config.task, p * e, config.backend, config.task_options, config.backend_options)
+    env.reset(np.arange(p * e), [seeding.np_random(config.eval_seed + j)[0] for _ in range(p) for j in range(e)])
+    ended = np.zeros(p * e, dtype=bool)
+    success = np.zeros(p * e, dtype=bool)
+    returns = np.zeros(p * e)
+    final_distance = np.zeros(p * e)
+    for _ in range(MAX_EPISODE_STEPS):
+        obs = torch.from_numpy(env.observation()).to(device).view(p, e, -1)
+        mean, _ = sac.policy(obs)
+        reward, terminated, succ, info = env.step(torch.tanh(mean).reshape(p * e, 3).cpu().numpy().astype(np.float64))
+        live = ~ended
+        returns[live] += reward[live]
+        final_distance[live] = info["distance"][live]
+        success |= live & succ
+        ended |= terminated
+        if ended.all():
+            break
+    shape = (p, e)
+    return {"eval_success": success.reshape(shape).mean(1), "eval_return": returns.reshape(shape).mean(1),
+            "eval_final_distance": final_distance.reshape(shape).mean(1)}
+
+
+def _arrays(obj) -> dict[str, torch.Tensor]:
+    """The numpy-array attributes of a backend or task, as tensors (its resumable state)."""
+    getter = getattr(obj, "get_state", None)
+    if getter is not None:
+        return getter()
+    return {k: torch.from_numpy(np.array(v)) for k, v in vars(obj).items() if isinstance(v, np.ndarray)}
+
+
+def _load_arrays(obj, state: dict[str, torch.Tensor]) -> None:
+    setter = getattr(obj, "set_state", None)
+    if setter is not None:
+        setter(state)
+        return
+    for k, v in state.items():
+        setattr(obj, k, v.numpy().copy())
+
+
+def _columns(rows: list[dict]) -> dict:
+    """Log rows as a dict of column lists (loadable with weights_only=True)."""
+    keys = list(rows[0]) if rows else []
+    return {"keys": keys, "values": [[r.get(k) for r in rows] for k in keys]}
+
+
+def _rows(columns: dict) -> list[dict]:
+    return [dict(zip(columns["keys"], values)) for values in zip(*columns["values"])]
+
+
+def train(config: TrainConfig, out: Path, force: bool = False, progress=None) -> Trainer:
+    """Start a run of ``config`` in ``out`` and train it to the end.
+
+    A directory holding a finished run is refused unless ``force``; one holding an unfinished run
+    must be continued with :func:`resume` (or overwritten with ``force``).
+    """
+    run = RunDir(out)
+    state = run.status()
+    if state is not None and not force:
+        hint = "pass --force to overwrite" + (", or --resume to continue it" if state == "running" else "")
+        raise ConfigError(f"{str(out)!r} already holds a {state} run; {hint}")
+    if force and run.checkpoint.exists():
+        run.checkpoint.unlink()
+    trainer = Trainer(config, out)
+    trainer.start()
+    trainer.run_until_done(progress)
+    return trainer
+
+
+def resume(out: Path, progress=None) -> Trainer:
+    """Continue the run in ``out`` from its last checkpoint (or from the start if it has none)."""
+    run = RunDir(out)
+    if not run.config.exists():
+        raise ConfigError(f"{str(out)!r} holds no run to resume (no config.json)")
+    values = run.read_config()
+    values.pop("conseq_version", None)
+    values.pop("git_commit", None)
+    config = config_from_dict(values)
+    trainer = Trainer(config, out)
+    if run.status() == "finished":
+        return trainer
+    if run.checkpoint.exists():
+        trainer.load_state_dict(torch.load(run.checkpoint, weights_only=True))
+    else:
+        trainer.start()
+    trainer.run_until_done(progress)
+    return trainer
+
+
+def rolling_success(trainer: Trainer, window: int = 100) -> float:
+    """Mean over agents of the success rate of their last ``window`` episodes (NaN before any)."""
+    rows = trainer.episode_rows[-window * trainer.num_agents:]
+    return float(np.mean([r["is_success"] for r in rows])) if rows else math.nan
