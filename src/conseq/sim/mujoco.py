@@ -1,0 +1,248 @@
+"""MuJoCo physics backend: position servos carry out each commanded joint change.
+
+The model (``assets/ur5e.xml``, written from ``UR5E_FACTS.md``) is a six-joint UR5e whose body tree
+follows the DH chain, so its ``flange`` site is the analytic :func:`conseq.robot.flange_position`
+to rounding. Each step sets the servo targets of shoulder_pan, shoulder_lift and elbow to the
+commanded joint vector (``q + 0.125 a``, clipped by the caller) and advances the physics; the wrist
+servos hold :data:`conseq.robot.WRIST_POSE`. Observations are measured: joint angles from
+``qpos`` and the flange from the site, recomputed after the last physics step.
+
+Modes (``mode=``):
+
+* ``"dynamic"`` (default): every step advances a fixed control period, :data:`CONTROL_PERIOD` =
+  0.2 s (100 physics steps of 0.002 s) unless ``control_period`` says otherwise. The servos
+  (kp 2000 N m/rad, kd 400 N m s/rad, heavily overdamped) have a slow time constant
+  tau = kd/kp = 0.2 s, and each step's target is measured q + 0.125 a, so in one period an arm
+  covers about 1 - exp(-T/tau) of the commanded change, from rest or in motion: 63% at 0.2 s
+  (0.079 rad of 0.125), 22% at 0.05 s. At 0.2 s a fast arrival of the velocity task (v > 0.07 m
+  per step) stays possible (full actions reach 0.07-0.12 m per step from almost every start); at
+  0.05 s the flange could not move more than about 0.045 m per step. The arm lags, carries
+  momentum between steps (joint velocities are not in the observation) and needs a step or two to
+  speed up or stop: step distance, and so the velocity task, depend on the dynamics.
+* ``"settle"``: every step runs until all six joint speeds are below ``settle_velocity``
+  (:data:`SETTLE_VELOCITY` = 0.005 rad/s, checked every 0.01 s) or ``settle_max_time``
+  (:data:`SETTLE_MAX_TIME` = 2 s) of simulated time has passed. Near rest the residual joint error
+  is about kd/kp * |qdot| = 1 mrad per joint, a millimetre or two at the flange, so a settled step
+  lands where the kinematic backend would put it.
+
+The simulation has no randomness: the same start and the same commands give bitwise the same
+trajectory, and :meth:`MujocoBackend.reset` restores the whole state (``mj_resetData``, joints,
+zero velocities, servo targets at the start pose, ``mj_forward``). Floor contact is off unless
+``floor_contact=True`` (the arm then passes through the floor, as on the kinematic backend).
+
+Rendering is headless through MuJoCo's offscreen renderer; without a display the backend sets
+``MUJOCO_GL=osmesa`` (Debian package ``libosmesa6`` plus PyOpenGL) unless the variable is already
+set (``egl`` is faster where a GPU driver is present).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from importlib import resources
+
+import numpy as np
+
+if sys.platform.startswith("linux") and not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
+    os.environ.setdefault("MUJOCO_GL", "osmesa")
+
+import mujoco  # noqa: E402
+
+from conseq import robot  # noqa: E402
+
+#: Path of the packaged MJCF model.
+MODEL_PATH = resources.files("conseq.sim") / "assets" / "ur5e.xml"
+#: Physics timestep [s] (set in the model).
+TIMESTEP = 0.002
+#: Control period [s] of the dynamic mode: 100 physics steps, the servos' time constant kd/kp.
+CONTROL_PERIOD = 0.2
+#: Settle mode: a step ends when every joint speed is below this [rad/s] ...
+SETTLE_VELOCITY = 0.005
+#: ... or after this much simulated time [s].
+SETTLE_MAX_TIME = 2.0
+#: Settle mode checks the joint speeds every this many physics steps (0.01 s).
+SETTLE_CHECK_STEPS = 5
+MODES = ("dynamic", "settle")
+
+_ACTIVE = slice(0, 3)
+_WRISTS = slice(3, 6)
+_MARKER_BODIES = {"goal": "goal_marker", "via point": "via_marker"}
+_HIDDEN = np.array([0.0, 0.0, -5.0])
+
+
+def load_model() -> mujoco.MjModel:
+    """The packaged UR5e model."""
+    with resources.as_file(MODEL_PATH) as path:
+        return mujoco.MjModel.from_xml_path(str(path))
+
+
+class MujocoBackend:
+    """``num_envs`` simulated UR5e arms, one ``MjData`` each, sharing one model.
+
+    Args:
+        num_envs: number of arms N.
+        mode: ``"dynamic"`` (fixed control period) or ``"settle"`` (run until at rest).
+        control_period: seconds of simulation per step in dynamic mode (a multiple of 0.002).
+        settle_velocity: joint-speed bound [rad/s] that ends a settle-mode step.
+        settle_max_time: cap [s] on the simulated time of one settle-mode step.
+        floor_contact: whether the arm collides with the floor. Off by default: the arm passes
+            through the floor like the kinematic backend (goals lie 0.242 m or more above it),
+            and a step is about 40% cheaper; on, a pose pressed into the floor stops short of FK.
+
+    Attributes ``q`` (N, 3) [rad] and ``ee_pos`` (N, 3) [m, base_link] are the measured joint
+    angles and flange positions; ``move_to`` replaces them with new arrays (callers may keep the
+    old ones, as the step distance does).
+    """
+
+    name = "mujoco"
+
+    def __init__(
+        self,
+        num_envs: int,
+        mode: str = "dynamic",
+        control_period: float = CONTROL_PERIOD,
+        settle_velocity: float = SETTLE_VELOCITY,
+        settle_max_time: float = SETTLE_MAX_TIME,
+        floor_contact: bool = False,
+    ) -> None:
+        if mode not in MODES:
+            raise ValueError(f"unknown MuJoCo mode {mode!r}; valid modes: {', '.join(MODES)}")
+        self.model = load_model()
+        self.mode = mode
+        self.floor_contact = bool(floor_contact)
+        if not self.floor_contact:
+            self.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+        steps = control_period / self.model.opt.timestep
+        if control_period <= 0 or abs(steps - round(steps)) > 1e-6:
+            raise ValueError(
+                f"control_period must be a positive multiple of {self.model.opt.timestep} s, got {control_period}"
+            )
+        if settle_velocity <= 0 or settle_max_time <= 0:
+            raise ValueError("settle_velocity and settle_max_time must be positive")
+        self.control_period = float(control_period)
+        self.control_steps = int(round(steps))
+        self.settle_velocity = float(settle_velocity)
+        self.settle_max_steps = int(np.ceil(settle_max_time / self.model.opt.timestep))
+        self.data = [mujoco.MjData(self.model) for _ in range(num_envs)]
+        self._flange = self.model.site("flange").id
+        #: Simulated seconds the last step took per arm (the control period in dynamic mode).
+        self.last_step_time = np.zeros(num_envs)
+        self.q = np.zeros((num_envs, 3))
+        self.ee_pos = np.zeros((num_envs, 3))
+        self.reset(np.arange(num_envs), np.zeros((num_envs, 3)))
+        self._renderer: mujoco.Renderer | None = None
+        self._render_data: mujoco.MjData | None = None
+
+    @property
+    def num_envs(self) -> int:
+        return len(self.data)
+
+    def reset(self, rows: np.ndarray, q: np.ndarray) -> None:
+        """Restore arms ``rows`` to rest at joints ``q`` (len(rows), 3) [rad], wrists at WRIST_POSE."""
+        q = np.asarray(q, dtype=np.float64).reshape(len(rows), 3)
+        for row, q_row in zip(np.asarray(rows).tolist(), q):
+            d = self.data[row]
+            mujoco.mj_resetData(self.model, d)
+            d.qpos[_ACTIVE] = q_row
+            d.qpos[_WRISTS] = robot.WRIST_POSE
+            d.qvel[:] = 0.0
+            d.ctrl[_ACTIVE] = q_row
+            d.ctrl[_WRISTS] = robot.WRIST_POSE
+            mujoco.mj_forward(self.model, d)
+            self.q[row] = d.qpos[_ACTIVE]
+            self.ee_pos[row] = d.site_xpos[self._flange]
+
+    def move_to(self, target: np.ndarray) -> None:
+        """Command joint targets (N, 3) [rad] and advance every arm by one control step."""
+        m = self.model
+        q = np.empty((self.num_envs, 3))
+        ee = np.empty((self.num_envs, 3))
+        for row, d in enumerate(self.data):
+            d.ctrl[_ACTIVE] = target[row]
+            t0 = d.time
+            if self.mode == "dynamic":
+                mujoco.mj_step(m, d, nstep=self.control_steps)
+            else:
+                self._settle(d)
+            self.last_step_time[row] = d.time - t0
+            mujoco.mj_kinematics(m, d)  # positions of the state reached, not of the last substep
+            q[row] = d.qpos[_ACTIVE]
+            ee[row] = d.site_xpos[self._flange]
+        self.q, self.ee_pos = q, ee
+
+    def _settle(self, d: mujoco.MjData) -> None:
+        steps = 0
+        while steps < self.settle_max_steps:
+            n = min(SETTLE_CHECK_STEPS, self.settle_max_steps - steps)
+            mujoco.mj_step(self.model, d, nstep=n)
+            steps += n
+            if np.abs(d.qvel).max() < self.settle_velocity:
+                break
+
+    def state(self, row: int) -> np.ndarray:
+        """The full physics state of arm ``row`` (``mjSTATE_PHYSICS``: time, qpos, qvel, act)."""
+        spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        out = np.empty(mujoco.mj_stateSize(self.model, spec))
+        mujoco.mj_getState(self.model, self.data[row], out, spec)
+        return out
+
+    def render(
+        self,
+        markers: dict[str, np.ndarray],
+        path: np.ndarray | None = None,
+        row: int = 0,
+        width: int = 480,
+        height: int = 480,
+    ) -> np.ndarray:
+        """RGB frame (height, width, 3) uint8 of arm ``row`` from the model's ``overview`` camera.
+
+        ``markers`` maps 'goal' and 'via point' to positions [m] (others are ignored); ``path``
+        (T, 3) [m], if given, is drawn as a red flange trail. Rendering uses its own ``MjData``,
+        so it never changes the simulation.
+        """
+        m = self.model
+        if self._renderer is None or (self._renderer.width, self._renderer.height) != (width, height):
+            if self._renderer is not None:
+                self._renderer.close()
+            self._renderer = mujoco.Renderer(m, height=height, width=width)
+            self._render_data = mujoco.MjData(m)
+        rd, d = self._render_data, self.data[row]
+        rd.qpos[:] = d.qpos
+        rd.qvel[:] = d.qvel
+        for name, body in _MARKER_BODIES.items():
+            mocap = m.body(body).mocapid[0]
+            rd.mocap_pos[mocap] = np.asarray(markers[name], dtype=np.float64) if name in markers else _HIDDEN
+        mujoco.mj_kinematics(m, rd)
+        mujoco.mj_camlight(m, rd)  # camera and light poses
+        self._renderer.update_scene(rd, camera="overview")
+        if path is not None and len(path) > 1:
+            _add_trail(self._renderer.scene, np.asarray(path, dtype=np.float64))
+        return self._renderer.render().copy()
+
+    def close(self) -> None:
+        """Free the offscreen renderer, if one was made."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def __del__(self) -> None:  # the GL context is not freed by garbage collection alone
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+_TRAIL_RGBA = np.array([0.85, 0.1, 0.1, 1.0], dtype=np.float32)
+
+
+def _add_trail(scene: mujoco.MjvScene, path: np.ndarray, width: float = 0.006) -> None:
+    """Append the polyline ``path`` (T, 3) to ``scene`` as thin capsules, as many as fit."""
+    for a, b in zip(path[:-1], path[1:]):
+        if scene.ngeom >= scene.maxgeom:
+            return
+        if np.linalg.norm(b - a) < 1e-6:
+            continue
+        geom = scene.geoms[scene.ngeom]
+        mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_CAPSULE, np.zeros(3), np.zeros(3), np.eye(3).ravel(), _TRAIL_RGBA)
+        mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_CAPSULE, width, a, b)
+        scene.ngeom += 1
