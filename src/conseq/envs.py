@@ -113,9 +113,13 @@ class UR5eTaskEnv(gym.Env):
             return None
         if not self._started:
             raise RuntimeError("call reset() before render()")
+        markers, path = self._batch.task.markers(0), np.asarray(self._path)
+        backend_render = getattr(self._batch.backend, "render", None)
+        if backend_render is not None:  # a simulator with its own renderer (MuJoCo)
+            return backend_render(markers, path)
         from conseq.render import draw_scene
 
-        return draw_scene(self._batch.q[0], np.asarray(self._path), self._batch.task.markers(0))
+        return draw_scene(self._batch.q[0], path, markers)
 
 
 def _scalar(value: np.ndarray):
