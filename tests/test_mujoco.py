@@ -1,0 +1,192 @@
+"""The MuJoCo backend: model kinematics, modes, determinism, reset, rendering, same task code."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import conseq
+from conseq import robot
+from conseq.envs import UR5eTaskEnv, UR5eTaskVectorEnv
+from conseq.sim import make_backend
+from conseq.sim.mujoco import MujocoBackend, load_model
+from conseq.tasks import distance, error, reach_reward
+
+mujoco = pytest.importorskip("mujoco")
+
+
+def _random_joints(n: int, seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).uniform(robot.JOINT_LOW, robot.JOINT_HIGH, size=(n, 3))
+
+
+def _rollout(env_id: str, seed: int, steps: int, **kwargs):
+    env = gym.make(env_id, backend="mujoco", **kwargs)
+    obs, _ = env.reset(seed=seed)
+    env.action_space.seed(seed)
+    out = [obs]
+    for _ in range(steps):
+        obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+        out.append(np.concatenate([obs, [reward, terminated, info["step_distance"]]]))
+        if terminated or truncated:
+            out.append(env.reset()[0])
+    return np.concatenate(out)
+
+
+@pytest.mark.parametrize("env_id", list(conseq.ENV_IDS.values()))
+def test_check_env(env_id):
+    env = gym.make(env_id, backend="mujoco")
+    check_env(env.unwrapped, skip_render_check=True)
+
+
+def test_site_matches_analytic_fk():
+    model = load_model()
+    data = mujoco.MjData(model)
+    site = model.site("flange").id
+    q = _random_joints(200)
+    got = np.empty_like(q)
+    for i, q_i in enumerate(q):
+        data.qpos[:3], data.qpos[3:] = q_i, robot.WRIST_POSE
+        mujoco.mj_kinematics(model, data)
+        got[i] = data.site_xpos[site]
+    assert np.abs(got - robot.flange_position(q)).max() < 1e-3  # in fact about 1e-15
+
+
+def test_model_facts():
+    model = load_model()
+    assert model.opt.timestep == pytest.approx(0.002)
+    assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    masses = [model.body(n).mass[0] for n in ("shoulder_link", "upper_arm_link", "forearm_link")]
+    assert masses == pytest.approx([3.761, 8.058, 2.846])
+    assert model.actuator("shoulder_lift").gainprm[0] == 2000
+    assert model.actuator("wrist_1").gainprm[0] == 500
+
+
+def test_reset_places_arm_at_rest():
+    backend = MujocoBackend(3)
+    q = _random_joints(3, seed=1)
+    backend.reset(np.arange(3), q)
+    np.testing.assert_allclose(backend.q, q, atol=1e-12)
+    np.testing.assert_allclose(backend.ee_pos, robot.flange_position(q), atol=1e-9)
+    for d in backend.data:
+        assert np.all(d.qvel == 0) and d.time == 0
+
+
+def test_reset_restores_full_state():
+    backend = MujocoBackend(1)
+    q0 = _random_joints(1, seed=2)
+    backend.reset(np.array([0]), q0)
+    fresh = backend.state(0)
+    for _ in range(3):
+        backend.move_to(robot.clip_joints(backend.q + 0.125))
+    assert not np.array_equal(backend.state(0), fresh)
+    backend.reset(np.array([0]), q0)
+    np.testing.assert_array_equal(backend.state(0), fresh)
+
+
+@pytest.mark.parametrize("env_id", list(conseq.ENV_IDS.values()))
+def test_determinism_with_seed(env_id):
+    a = _rollout(env_id, seed=7, steps=30)
+    b = _rollout(env_id, seed=7, steps=30)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, _rollout(env_id, seed=8, steps=30))
+
+
+def test_settle_reaches_commanded_joints():
+    backend = MujocoBackend(1, mode="settle")
+    rng = np.random.default_rng(3)
+    backend.reset(np.array([0]), robot.sample_joints([rng]))
+    for _ in range(15):
+        target = robot.clip_joints(backend.q + 0.125 * rng.uniform(-1, 1, (1, 3)))
+        backend.move_to(target)
+        assert np.linalg.norm(backend.ee_pos - robot.flange_position(target)) < 5e-3
+        assert backend.last_step_time[0] < 2.0
+
+
+def test_dynamic_mode_runs_and_lags():
+    backend = MujocoBackend(1, mode="dynamic")
+    q0 = np.array([[0.2, -1.2, 1.2]])
+    backend.reset(np.array([0]), q0)
+    target = q0 + 0.125
+    backend.move_to(target)
+    assert backend.last_step_time[0] == pytest.approx(0.2)
+    moved = backend.q - q0
+    assert np.all(moved > 0.03) and np.all(moved < 0.125)  # part of the way in one period
+    np.testing.assert_allclose(backend.ee_pos[0], backend.data[0].site_xpos[backend._flange])
+    for _ in range(5):  # each period covers about 1 - exp(-T / (kd/kp)) of the commanded change
+        previous = backend.q
+        backend.move_to(backend.q + 0.125)
+    np.testing.assert_allclose(backend.q - previous, 0.125 * (1 - np.exp(-1)), atol=0.01)
+
+
+def test_move_to_returns_new_arrays():
+    backend = make_backend("mujoco", 2, control_period=0.05)
+    q, ee = backend.q, backend.ee_pos
+    backend.move_to(robot.clip_joints(q + 0.1))
+    assert backend.q is not q and backend.ee_pos is not ee
+
+
+def test_bad_options():
+    with pytest.raises(ValueError, match="mode"):
+        MujocoBackend(1, mode="fast")
+    with pytest.raises(ValueError, match="control_period"):
+        MujocoBackend(1, control_period=0.003)
+
+
+def test_same_task_code_on_both_backends():
+    """Both backends run the one TaskBatch/Task code: same goals, rewards from reported positions."""
+    kin = UR5eTaskEnv("reach", backend="kinematic")
+    muj = UR5eTaskEnv("reach", backend="mujoco")
+    assert type(kin.batch.task) is type(muj.batch.task)
+    obs_k, _ = kin.reset(seed=11)
+    obs_m, _ = muj.reset(seed=11)
+    np.testing.assert_allclose(obs_m, obs_k, atol=1e-6)  # same start and goal, arm at rest
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        obs, reward, terminated, _, info = muj.step(rng.uniform(-1, 1, 3).astype(np.float32))
+        goal = muj.batch.task.goal[0]
+        np.testing.assert_allclose(obs[3:6], info["ee_pos"], atol=1e-6)
+        expected = reach_reward(error(info["ee_pos"], goal), distance(info["ee_pos"], goal))
+        assert reward == pytest.approx(float(expected))
+        if terminated:
+            break
+
+
+def test_vector_env_matches_single_envs():
+    vec = UR5eTaskVectorEnv(2, task="velocity", backend="mujoco")
+    obs_v, _ = vec.reset(seed=5)
+    singles = [UR5eTaskEnv("velocity", backend="mujoco") for _ in range(2)]
+    obs_s = [env.reset(seed=5 + i)[0] for i, env in enumerate(singles)]
+    np.testing.assert_array_equal(obs_v, np.stack(obs_s))
+    actions = np.random.default_rng(1).uniform(-1, 1, (5, 2, 3)).astype(np.float32)
+    for a in actions:
+        obs_v, *_ = vec.step(a)
+        obs_s = [env.step(a[i])[0] for i, env in enumerate(singles)]
+        np.testing.assert_array_equal(obs_v, np.stack(obs_s))
+
+
+@pytest.mark.parametrize("task", ["reach", "via_point"])
+def test_render_frames(task):
+    env = UR5eTaskEnv(task, backend="mujoco", render_mode="rgb_array")
+    env.reset(seed=0)
+    first = env.render()
+    for a in np.random.default_rng(0).uniform(-1, 1, (3, 3)):
+        env.step(a.astype(np.float32))
+    frame = env.render()
+    for image in (first, frame):
+        assert image.shape == (480, 480, 3) and image.dtype == np.uint8
+        assert image.std() > 20  # not blank
+    assert not np.array_equal(first, frame)  # the arm moved
+    # the goal marker (green) is drawn
+    green = (frame[..., 1].astype(int) - frame[..., 0] > 60) & (frame[..., 1].astype(int) - frame[..., 2] > 60)
+    assert green.sum() > 20
+
+
+def test_render_does_not_change_simulation():
+    a = UR5eTaskEnv("reach", backend="mujoco", render_mode="rgb_array")
+    b = UR5eTaskEnv("reach", backend="mujoco")
+    a.reset(seed=3), b.reset(seed=3)
+    for action in np.random.default_rng(2).uniform(-1, 1, (4, 3)).astype(np.float32):
+        a.render()
+        np.testing.assert_array_equal(a.step(action)[0], b.step(action)[0])
