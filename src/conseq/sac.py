@@ -38,6 +38,23 @@ class SACConfig:
     bootstrap_at_goal: bool = True
 
 
+def td_target(reward: Tensor, done: Tensor, next_q: Tensor, next_log_prob: Tensor, alpha: Tensor,
+              gamma: float) -> Tensor:
+    """Eqs 2.4-2.5: r + gamma (1 - done) (min Q_target(s', a') - alpha log pi(a'|s')), shape (P, B)."""
+    return reward + gamma * (1.0 - done) * (next_q - alpha * next_log_prob)
+
+
+def twin_critic_loss(q: Tensor, target: Tensor) -> Tensor:
+    """Eq 2.4 for both critics, per agent (P,): 0.5 * sum over the twins of the mean squared TD
+    error (the scale Stable-Baselines3 uses). ``q`` is (P, 2, B), ``target`` (P, B)."""
+    return 0.5 * (q - target[:, None, :]).pow(2).mean(dim=2).sum(dim=1)
+
+
+def policy_loss(alpha: Tensor, log_prob: Tensor, q_pi: Tensor) -> Tensor:
+    """Eq 2.6 per agent (P,): mean over the batch of alpha log pi(a|s) - min Q(s, a)."""
+    return (alpha * log_prob - q_pi).mean(dim=1)
+
+
 class StackedMLP(torch.nn.Module):
     """G independent ReLU MLPs stored as stacked weights; input (G, B, in) -> (G, B, out)."""
 
@@ -148,6 +165,7 @@ class PopulationSAC(torch.nn.Module):
         b = obs.shape[1]
         pi_action, log_prob = self.sample_actions(obs, self.noise((b, self.act_dim)))
 
+        alpha = self.alpha  # this step uses the coefficient from before its own update, as SB3 does
         alpha_loss = torch.zeros(self.num_agents)
         if cfg.auto_alpha:
             per_agent = -(self.log_alpha * (log_prob.detach() + cfg.target_entropy)).mean(dim=(1, 2))
@@ -155,22 +173,19 @@ class PopulationSAC(torch.nn.Module):
             per_agent.sum().backward()
             self.alpha_optim.step()
             alpha_loss = per_agent.detach()
-        alpha = self.alpha
 
         with torch.no_grad():
             next_action, next_log_prob = self.sample_actions(batch["next_obs"], self.noise((b, self.act_dim)))
             next_q = self._twin_q(self.critic_target, batch["next_obs"], next_action).min(dim=1).values
-            next_v = next_q - alpha[:, :, 0] * next_log_prob[..., 0]
-            target = batch["reward"] + cfg.gamma * (1.0 - batch["done"]) * next_v
+            target = td_target(batch["reward"], batch["done"], next_q, next_log_prob[..., 0], alpha[:, :, 0], cfg.gamma)
 
-        q = self._twin_q(self.critic, obs, action)
-        critic_loss = 0.5 * (q - target[:, None, :]).pow(2).mean(dim=2).sum(dim=1)
+        critic_loss = twin_critic_loss(self._twin_q(self.critic, obs, action), target)
         self.critic_optim.zero_grad(set_to_none=True)
         critic_loss.sum().backward()
         self.critic_optim.step()
 
         q_pi = self._twin_q(self.critic, obs, pi_action, detach_params=True).min(dim=1).values
-        actor_loss = (alpha[:, :, 0] * log_prob[..., 0] - q_pi).mean(dim=1)
+        actor_loss = policy_loss(alpha[:, :, 0], log_prob[..., 0], q_pi)
         self.actor_optim.zero_grad(set_to_none=True)
         actor_loss.sum().backward()
         self.actor_optim.step()

@@ -22,6 +22,7 @@ import torch
 from gymnasium.utils import seeding
 
 import conseq
+from conseq.analysis.metrics import BROWNIAN_STEP
 from conseq.batch import TaskBatch
 from conseq.config import ConfigError, TrainConfig, config_from_dict
 from conseq.envs import MAX_EPISODE_STEPS
@@ -30,13 +31,8 @@ from conseq.rundir import RunDir, atomic_write, git_commit, write_json, write_pa
 from conseq.sac import PopulationSAC
 from conseq.selection import Selection, SelectionContext, make_selector
 
-#: Step distance [m] below which a step counts as Brownian (SPEC section 6).
-BROWNIAN_STEP = 0.05
-
-
 class TrainingDiverged(RuntimeError):
     """A loss became NaN or infinite; the last good checkpoint is kept."""
-
 
 def _make_approximator(config: TrainConfig):
     if config.selection.name == "none":
@@ -44,7 +40,6 @@ def _make_approximator(config: TrainConfig):
     from conseq.approx import make_approximator
 
     return make_approximator(config.selection.approx, path=config.selection.approx_path)
-
 
 class Trainer:
     """One population run of ``config`` writing into ``run_dir``."""
@@ -263,7 +258,6 @@ class Trainer:
             self.eval_rows.append({"agent": int(i), "seed": int(self.config.seeds[i]), "episode": int(self.episode[i]),
                                    "env_steps": self.step_count, **{k: float(v[i]) for k, v in results.items()}})
 
-
 @torch.no_grad()
 def evaluate_policy(sac: PopulationSAC, config: TrainConfig, device: torch.device) -> dict[str, np.ndarray]:
     """Success rate, mean return and mean final distance (P,) of each agent's deterministic
@@ -290,14 +284,12 @@ def evaluate_policy(sac: PopulationSAC, config: TrainConfig, device: torch.devic
     return {"eval_success": success.reshape(shape).mean(1), "eval_return": returns.reshape(shape).mean(1),
             "eval_final_distance": final_distance.reshape(shape).mean(1)}
 
-
 def _arrays(obj) -> dict[str, torch.Tensor]:
     """The numpy-array attributes of a backend or task, as tensors (its resumable state)."""
     getter = getattr(obj, "get_state", None)
     if getter is not None:
         return getter()
     return {k: torch.from_numpy(np.array(v)) for k, v in vars(obj).items() if isinstance(v, np.ndarray)}
-
 
 def _load_arrays(obj, state: dict[str, torch.Tensor]) -> None:
     setter = getattr(obj, "set_state", None)
@@ -307,16 +299,18 @@ def _load_arrays(obj, state: dict[str, torch.Tensor]) -> None:
     for k, v in state.items():
         setattr(obj, k, v.numpy().copy())
 
-
 def _columns(rows: list[dict]) -> dict:
     """Log rows as a dict of column lists (loadable with weights_only=True)."""
     keys = list(rows[0]) if rows else []
-    return {"keys": keys, "values": [[r.get(k) for r in rows] for k in keys]}
+    return {"keys": keys, "values": [[_plain(r.get(k)) for r in rows] for k in keys]}
 
+
+def _plain(value):
+    """A numpy scalar as the Python scalar it holds."""
+    return value.item() if isinstance(value, np.generic) else value
 
 def _rows(columns: dict) -> list[dict]:
     return [dict(zip(columns["keys"], values)) for values in zip(*columns["values"])]
-
 
 def train(config: TrainConfig, out: Path, force: bool = False, progress=None) -> Trainer:
     """Start a run of ``config`` in ``out`` and train it to the end.
@@ -336,7 +330,6 @@ def train(config: TrainConfig, out: Path, force: bool = False, progress=None) ->
     trainer.run_until_done(progress)
     return trainer
 
-
 def resume(out: Path, progress=None) -> Trainer:
     """Continue the run in ``out`` from its last checkpoint (or from the start if it has none)."""
     run = RunDir(out)
@@ -355,7 +348,6 @@ def resume(out: Path, progress=None) -> Trainer:
         trainer.start()
     trainer.run_until_done(progress)
     return trainer
-
 
 def rolling_success(trainer: Trainer, window: int = 100) -> float:
     """Mean over agents of the success rate of their last ``window`` episodes (NaN before any)."""

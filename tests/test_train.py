@@ -1,0 +1,149 @@
+"""The training pipeline: a real learning check, resume after SIGKILL, and bad input."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from conseq.cli import app
+from conseq.config import ConfigError, load_config
+from conseq.train import TrainingDiverged, resume, train
+
+TINY = ["episodes=30", 'seeds="0-1"', "sac.hidden=[32,32]", "sac.batch_size=64", "sac.warmup_steps=100",
+        "checkpoint_every=150", "eval_every=10", "eval_episodes=3"]
+
+
+def _frames(run):
+    return {name: pd.read_parquet(run / f"{name}.parquet") for name in ("episodes", "steps", "evals")}
+
+
+def test_run_directory_contents(tmp_path):
+    trainer = train(load_config(assignments=TINY), tmp_path / "run")
+    run = tmp_path / "run"
+    config = json.loads((run / "config.json").read_text())
+    assert config["task"] == "reach" and config["seeds"] == [0, 1] and "conseq_version" in config
+    frames = _frames(run)
+    episodes = frames["episodes"]
+    assert sorted(episodes.groupby("seed").size().tolist()) == [30, 30]
+    assert {"return", "length", "is_success", "final_distance", "mean_step_distance", "brownian_fraction"} <= set(episodes)
+    steps = frames["steps"]
+    assert len(steps) == episodes["length"].sum()
+    # per-episode means agree with the per-step log
+    agg = steps.groupby(["seed", "episode"]).step_distance.mean().reset_index()
+    merged = episodes.merge(agg, on=["seed", "episode"], suffixes=("", "_steps"))
+    assert np.allclose(merged["mean_step_distance"], merged["step_distance"], atol=1e-6)
+    assert set(frames["evals"].episode) == {10, 20, 30}
+    policy = torch.load(run / "policy.pt", weights_only=True)
+    assert policy["seeds"] == [0, 1]
+    assert json.loads((run / "status.json").read_text())["state"] == "finished"
+    assert trainer.done.all()
+
+
+def test_resume_after_sigkill_equals_uninterrupted(tmp_path):
+    whole = tmp_path / "whole"
+    train(load_config(assignments=TINY), whole)
+
+    killed = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "conseq", "train", "--out", str(killed), "--threads", "1"]
+    for item in TINY:
+        cmd += ["--set", item]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while not (killed / "checkpoint.pt").exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.3)  # let it run on past the checkpoint, then kill it mid-step
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert json.loads((killed / "status.json").read_text())["state"] == "running"
+
+    resume(killed)
+    for name, frame in _frames(whole).items():
+        pd.testing.assert_frame_equal(frame, _frames(killed)[name], check_exact=True, obj=name)
+
+
+def test_reach_shows_learning(tmp_path):
+    """Two agents, 120 episodes (about 4,500 steps) with small networks.
+
+    A random policy succeeds in about 10% of reach episodes. The bound: over the last 30
+    episodes of both agents the success rate must be at least 0.45 and at least 0.25 above the
+    first 30, and the deterministic policy must end at least 40% closer to the goal than at the
+    first evaluation. Measured when written: first 0.12, last 0.7-0.9; distance 0.44 -> 0.15 m.
+    """
+    cfg = load_config(assignments=["episodes=120", 'seeds="0-1"', "sac.hidden=[64,64]", "sac.warmup_steps=500",
+                                   "eval_every=20", "eval_episodes=20", "log_steps=false"])
+    train(cfg, tmp_path / "learn")
+    episodes = pd.read_parquet(tmp_path / "learn" / "episodes.parquet")
+    first = episodes[episodes.episode < 30].is_success.mean()
+    last = episodes[episodes.episode >= 90].is_success.mean()
+    assert last >= 0.45 and last >= first + 0.25, (first, last)
+    evals = pd.read_parquet(tmp_path / "learn" / "evals.parquet").groupby("episode").eval_final_distance.mean()
+    assert evals.iloc[-1] <= 0.6 * evals.iloc[0], evals
+
+
+def test_nan_loss_stops_and_keeps_last_checkpoint(tmp_path, monkeypatch):
+    from conseq.sac import PopulationSAC
+
+    real_update = PopulationSAC.update
+    calls = {"n": 0}
+
+    def poisoned(self, batch):
+        out = real_update(self, batch)
+        calls["n"] += 1
+        if calls["n"] > 200:
+            out["critic_loss"] = out["critic_loss"] * float("nan")
+        return out
+
+    monkeypatch.setattr(PopulationSAC, "update", poisoned)
+    with pytest.raises(TrainingDiverged, match="NaN"):
+        train(load_config(assignments=TINY), tmp_path / "run")
+    state = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)
+    assert state["step_count"] <= 100 + 200
+    assert json.loads((tmp_path / "run" / "status.json").read_text())["state"] == "running"
+
+
+def test_finished_run_is_not_overwritten(tmp_path):
+    cfg = load_config(assignments=TINY[:1] + ["episodes=2", "sac.warmup_steps=1000", "eval_episodes=0"])
+    train(cfg, tmp_path / "run")
+    before = (tmp_path / "run" / "episodes.parquet").read_bytes()
+    with pytest.raises(ConfigError, match="already holds a finished run"):
+        train(cfg, tmp_path / "run")
+    assert (tmp_path / "run" / "episodes.parquet").read_bytes() == before
+    train(cfg, tmp_path / "run", force=True)
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--task", "fly"], "unknown task 'fly'"),
+        (["--episodes", "0"], "episodes must be positive"),
+        (["--episodes", "-3"], "episodes must be positive"),
+        (["--seeds", "1-x"], "malformed seeds '1-x'"),
+        (["--seeds", "5-2"], "malformed seeds '5-2'"),
+        (["--set", "sac.learning=3"], "unknown config key 'sac.learning'"),
+        (["--selection", "def9"], "unknown selection 'def9'"),
+    ],
+)
+def test_bad_input_exits_2_and_writes_nothing(tmp_path, args, message):
+    out = tmp_path / "run"
+    result = CliRunner().invoke(app, ["train", "--out", str(out), *args])
+    assert result.exit_code == 2
+    assert message in result.output
+    assert not out.exists()
+
+
+def test_config_file_that_does_not_parse(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("task = = reach\n")
+    result = CliRunner().invoke(app, ["train", "--out", str(tmp_path / "run"), "--config", str(bad)])
+    assert result.exit_code == 2 and "does not parse" in result.output
+    good = tmp_path / "good.toml"
+    good.write_text('task = "velocity"\nepisodes = 7\n[sac]\nlr = 0.001\n')
+    cfg = load_config(good)
+    assert (cfg.task, cfg.episodes, cfg.sac.lr) == ("velocity", 7, 0.001)
