@@ -111,7 +111,10 @@ class MujocoBackend:
         self.mode = mode
         self.floor_contact = bool(floor_contact)
         if not self.floor_contact:
+            # Without contacts the only constraints left are the model's joint ranges (+-2 pi,
+            # elbow +-pi), which targets clipped to the thesis's limits never come near.
             self.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+            self.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
         steps = control_period / self.model.opt.timestep
         if control_period <= 0 or abs(steps - round(steps)) > 1e-6:
             raise ValueError(
