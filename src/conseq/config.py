@@ -14,6 +14,10 @@ from pathlib import Path
 from typing import Any
 
 from conseq.sac import SACConfig
+
+#: Names of the state approximators (conseq.approx.APPROXIMATORS; listed here to keep torch
+#: models out of config parsing).
+APPROX_NAMES = ("fk", "mlp", "learned")
 from conseq.selection import SELECTORS
 from conseq.sim import BACKENDS
 from conseq.tasks import TASKS
@@ -67,6 +71,11 @@ class TrainConfig:
             (self.device in ("cpu", "cuda"), f"unknown device {self.device!r}; valid: cpu, cuda"),
             (self.precision in ("float32", "bfloat16"), f"unknown precision {self.precision!r}; valid: float32, bfloat16"),
             (self.selection.name in SELECTORS, f"unknown selection {self.selection.name!r}; valid: {', '.join(SELECTORS)}"),
+            (self.selection.approx in APPROX_NAMES,
+             f"unknown approximator {self.selection.approx!r}; valid: {', '.join(APPROX_NAMES)}"),
+            (self.selection.name == "none" or self.selection.approx == "fk" or self.selection.approx_path,
+             f"approximator {self.selection.approx!r} must be fitted first: give selection.approx_path "
+             "(conseq approx fit writes one)"),
             (self.selection.num_draws >= 1, f"selection.num_draws must be at least 1, got {self.selection.num_draws}"),
             (self.eval_every > 0, f"eval_every must be positive, got {self.eval_every}"),
             (self.eval_episodes >= 0, f"eval_episodes must not be negative, got {self.eval_episodes}"),

@@ -39,7 +39,10 @@ def _make_approximator(config: TrainConfig):
         return None
     from conseq.approx import make_approximator
 
-    return make_approximator(config.selection.approx, path=config.selection.approx_path)
+    try:
+        return make_approximator(config.selection.approx, path=config.selection.approx_path)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
 
 class Trainer:
     """One population run of ``config`` writing into ``run_dir``."""
