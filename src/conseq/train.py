@@ -77,6 +77,12 @@ class Trainer:
         self.eval_rows: list[dict] = []
         self.step_log: list[np.ndarray] = []
 
+    def _autocast(self):
+        """bfloat16 matrix products when the config asks for them (float32 otherwise)."""
+        if self.config.precision == "bfloat16":
+            return torch.autocast(self.device.type, dtype=torch.bfloat16)
+        return contextlib.nullcontext()
+
     # ----- setup and persistence ----------------------------------------------------------
     def start(self) -> None:
         """Begin a new run: config.json first, then the first episodes."""
@@ -160,27 +166,30 @@ class Trainer:
     # ----- the loop -----------------------------------------------------------------------
     def run_until_done(self, progress: Callable[[Trainer, float], None] | None = None) -> None:
         """Train until every agent has completed its episodes, checkpointing on the way."""
-        autocast = torch.autocast("cpu", dtype=torch.bfloat16) if self.config.precision == "bfloat16" \
-            else contextlib.nullcontext()
         started = time.perf_counter()
         last_save = self.step_count
         while not self.done.all():
-            self.env_step()
-            if self.step_count > self.config.sac.warmup_steps:
-                with autocast:
-                    losses = self.sac.update(self.replay.sample(self.config.sac.batch_size, self.sac.generators))
-                bad = ~torch.isfinite(losses["critic_loss"] + losses["actor_loss"])
-                if bad.any():
-                    raise TrainingDiverged(
-                        f"loss became NaN/inf at step {self.step_count} for seeds "
-                        f"{[self.config.seeds[i] for i in np.flatnonzero(bad.cpu().numpy())]}; "
-                        f"the last good checkpoint is {self.run.checkpoint}")
+            self.train_step()
             if self.step_count - last_save >= self.config.checkpoint_every and not self.done.all():
                 self.save()
                 last_save = self.step_count
             if progress is not None:
                 progress(self, time.perf_counter() - started)
         self.save(finished=True)
+
+    def train_step(self) -> None:
+        """One environment step of every agent, then (after warm-up) one gradient step each."""
+        self.env_step()
+        if self.step_count <= self.config.sac.warmup_steps:
+            return
+        with self._autocast():
+            losses = self.sac.update(self.replay.sample(self.config.sac.batch_size, self.sac.generators))
+        bad = ~torch.isfinite(losses["critic_loss"] + losses["actor_loss"])
+        if bad.any():
+            raise TrainingDiverged(
+                f"loss became NaN/inf at step {self.step_count} for seeds "
+                f"{[self.config.seeds[i] for i in np.flatnonzero(bad.cpu().numpy())]}; "
+                f"the last good checkpoint is {self.run.checkpoint}")
 
     def env_step(self) -> None:
         """One environment step of every agent, with logging and episode ends."""
