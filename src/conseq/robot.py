@@ -43,21 +43,33 @@ _LATERAL = DH_D[3] + DH_D[5]  # 0.2329 m, sideways offset of the flange
 _BASE_HEIGHT = DH_D[0]  # 0.1625 m
 
 
+# Per-column factors of the closed form: (L*cos q1, U*cos q2, F*cos q23) and the same with sin.
+_LEVERS = np.array([_LATERAL, _UPPER_ARM, _FOREARM])
+# 0-d arrays: ufuncs take them as fast as arrays, faster than Python or NumPy scalars.
+_WRIST_DROP_0D = np.array(_WRIST_DROP)
+_BASE_HEIGHT_0D = np.array(_BASE_HEIGHT)
+
+
 def flange_position(q: np.ndarray) -> np.ndarray:
     """Flange position [m] in base_link for joint angles ``q`` [rad] of shape (..., 3).
 
     Closed form of the DH chain with the wrists at (0, 0, 0); agrees with :func:`frame_positions`
-    to rounding. Elementwise only, so one row gives the same bits in any batch.
+    to rounding. Elementwise only, so one row gives the same bits in any batch. With
+    q23 = q2 + q3 and r = 0.425 cos q2 + 0.3922 cos q23 - 0.0997 sin q23 (the reach in the arm's
+    plane): x = r cos q1 - 0.2329 sin q1, y = r sin q1 + 0.2329 cos q1,
+    z = 0.1625 - 0.425 sin q2 - 0.3922 sin q23 - 0.0997 cos q23.
     """
-    q1, q2, q3 = q[..., 0], q[..., 1], q[..., 2]
-    q23 = q2 + q3
-    s23, c23 = np.sin(q23), np.cos(q23)
-    radial = _UPPER_ARM * np.cos(q2) + _FOREARM * c23 - _WRIST_DROP * s23
-    s1, c1 = np.sin(q1), np.cos(q1)
-    out = np.empty(q.shape, dtype=np.float64)
-    out[..., 0] = c1 * radial - _LATERAL * s1
-    out[..., 1] = s1 * radial + _LATERAL * c1
-    out[..., 2] = _BASE_HEIGHT - _UPPER_ARM * np.sin(q2) - _FOREARM * s23 - _WRIST_DROP * c23
+    # Few, whole-array operations: this runs in every environment step.
+    angle = np.array(q, dtype=np.float64)  # (q1, q2, q23)
+    np.add(angle[..., 1], angle[..., 2], out=angle[..., 2])
+    s, c = np.sin(angle), np.cos(angle)
+    ls, lc = s * _LEVERS, c * _LEVERS  # (L s1, U s2, F s23), (L c1, U c2, F c23)
+    s1, c1 = s[..., 0], c[..., 0]
+    radial = lc[..., 1] + lc[..., 2] - _WRIST_DROP_0D * s[..., 2]
+    out = np.empty(angle.shape)
+    np.subtract(c1 * radial, ls[..., 0], out=out[..., 0])
+    np.add(s1 * radial, lc[..., 0], out=out[..., 1])
+    np.subtract(_BASE_HEIGHT_0D - ls[..., 1] - ls[..., 2], _WRIST_DROP_0D * c[..., 2], out=out[..., 2])
     return out
 
 
@@ -89,7 +101,7 @@ def frame_positions(q: np.ndarray, wrist: np.ndarray = WRIST_POSE) -> np.ndarray
 
 def clip_joints(q: np.ndarray) -> np.ndarray:
     """Joint angles clipped to the hard limits."""
-    return np.clip(q, JOINT_LOW, JOINT_HIGH)
+    return np.minimum(np.maximum(q, JOINT_LOW), JOINT_HIGH)
 
 
 def in_workspace(p: np.ndarray) -> np.ndarray:
@@ -102,6 +114,7 @@ AcceptRule = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
 #: Candidates drawn per generator call in :func:`sample_joints`.
 SAMPLE_BLOCK = 32
+_JOINT_RANGE = JOINT_HIGH - JOINT_LOW
 
 
 def sample_joints(
@@ -120,7 +133,12 @@ def sample_joints(
     out = np.empty((len(rngs), 3))
     pending = np.arange(len(rngs))
     while pending.size:
-        q = np.stack([rngs[i].uniform(JOINT_LOW, JOINT_HIGH, size=(block, 3)) for i in pending])
+        # rng.random + scaling gives the same bits as rng.uniform(JOINT_LOW, JOINT_HIGH), which
+        # validates its array bounds on every call (the cost of vector-env resets).
+        u = np.empty((pending.size, block, 3))
+        for row, i in enumerate(pending):
+            rngs[i].random(out=u[row])
+        q = JOINT_LOW + _JOINT_RANGE * u
         p = flange_position(q)
         ok = in_workspace(p)
         if accept is not None:

@@ -1,0 +1,129 @@
+"""UR5e kinematics: forward kinematics, limits, workspace box and the valid-joint sampler."""
+
+import numpy as np
+import pytest
+
+from conseq import robot
+
+# Check values of UR5E_FACTS.md: q (base, shoulder, elbow) with the wrists at 0 -> flange in base_link.
+CHECK_VALUES = [
+    ((0.0, -np.pi / 2, np.pi / 2), (0.392, 0.233, 0.488)),
+    ((0.0, -0.2, 0.0), (0.821, 0.233, 0.227)),
+    ((1.3, -1.0, 1.5), (-0.084, 0.569, 0.245)),
+    ((0.5, -2.0, 1.0), (-0.007, 0.261, 0.825)),
+]
+
+
+@pytest.mark.parametrize(("q", "flange"), CHECK_VALUES)
+def test_flange_position_matches_check_values(q, flange):
+    np.testing.assert_allclose(robot.flange_position(np.array(q)), flange, atol=1e-3)
+    np.testing.assert_allclose(robot.frame_positions(np.array(q))[6], flange, atol=1e-3)
+
+
+def test_flange_position_batched_check_values():
+    q = np.array([c[0] for c in CHECK_VALUES])
+    np.testing.assert_allclose(robot.flange_position(q), [c[1] for c in CHECK_VALUES], atol=1e-3)
+
+
+def test_q_zero_stretches_along_x():
+    p = robot.frame_positions(np.zeros(3))
+    assert p[6, 0] > 0.8  # the arm reaches forward along +x of base_link
+    np.testing.assert_allclose(p[0], 0.0)
+    np.testing.assert_allclose(p[1], [0.0, 0.0, 0.1625], atol=1e-12)
+
+
+def test_closed_form_equals_dh_chain_on_random_joints():
+    rng = np.random.default_rng(0)
+    q = rng.uniform(-2 * np.pi, 2 * np.pi, size=(5000, 3))
+    np.testing.assert_allclose(robot.flange_position(q), robot.frame_positions(q)[..., 6, :], rtol=0, atol=1e-12)
+    q3 = q.reshape(50, 100, 3)  # any leading shape
+    np.testing.assert_allclose(robot.flange_position(q3), robot.frame_positions(q3)[..., 6, :], rtol=0, atol=1e-12)
+
+
+def test_flange_position_row_is_batch_independent():
+    rng = np.random.default_rng(1)
+    q = rng.uniform(robot.JOINT_LOW, robot.JOINT_HIGH, size=(1000, 3))
+    batch = robot.flange_position(q)
+    for i in range(0, 1000, 37):
+        assert np.array_equal(robot.flange_position(q[i]), batch[i])
+        assert np.array_equal(robot.flange_position(q[i : i + 1])[0], batch[i])
+    # Non-contiguous input gives the same bits.
+    assert np.array_equal(robot.flange_position(np.asfortranarray(q)), batch)
+
+
+def test_flange_position_does_not_modify_input():
+    q = np.array([[0.1, -1.0, 1.0]])
+    before = q.copy()
+    robot.flange_position(q)
+    assert np.array_equal(q, before)
+
+
+def test_joint_limits_are_the_thesis_table():
+    np.testing.assert_array_equal(robot.JOINT_LOW, [-0.8, -2.5, 0.0])
+    np.testing.assert_array_equal(robot.JOINT_HIGH, [1.3, -0.2, 2.5])
+    np.testing.assert_array_equal(robot.WORKSPACE_LOW, [0.01, -0.3, 0.242])
+    np.testing.assert_array_equal(robot.WORKSPACE_HIGH, [0.8, 0.8, 0.842])
+
+
+def test_clip_joints():
+    q = np.array([[-5.0, 0.0, 3.0], [2.0, -3.0, -1.0], [0.1, -1.0, 1.0]])
+    np.testing.assert_array_equal(
+        robot.clip_joints(q), [[-0.8, -0.2, 2.5], [1.3, -2.5, 0.0], [0.1, -1.0, 1.0]]
+    )
+
+
+def test_in_workspace():
+    low, high = robot.WORKSPACE_LOW, robot.WORKSPACE_HIGH
+    centre = (low + high) / 2
+    assert robot.in_workspace(centre)
+    assert robot.in_workspace(low) and robot.in_workspace(high)  # bounds included
+    for axis in range(3):
+        for bound, sign in ((low, -1), (high, 1)):
+            p = centre.copy()
+            p[axis] = bound[axis] + sign * 1e-9
+            assert not robot.in_workspace(p)
+    batch = np.stack([centre, low - 1, high + 1, high])
+    np.testing.assert_array_equal(robot.in_workspace(batch), [True, False, False, True])
+
+
+def test_sample_joints_valid():
+    rngs = [np.random.default_rng(s) for s in range(400)]
+    q = np.concatenate([robot.sample_joints(rngs) for _ in range(5)])
+    assert q.shape == (2000, 3)
+    assert np.all(q >= robot.JOINT_LOW) and np.all(q <= robot.JOINT_HIGH)
+    assert np.all(robot.in_workspace(robot.flange_position(q)))
+    assert len(np.unique(q[:, 0])) == len(q)  # independent draws
+
+
+def test_sample_joints_accept_rule():
+    goal = np.array([0.4, 0.2, 0.5])
+
+    def near(rows, q, p):
+        return np.linalg.norm(p - goal, axis=-1) < 0.15
+
+    q = robot.sample_joints([np.random.default_rng(s) for s in range(100)], near)
+    assert np.all(np.linalg.norm(robot.flange_position(q) - goal, axis=-1) < 0.15)
+
+
+def test_sampling_alone_equals_sampling_in_batch():
+    seeds = list(range(10, 74))
+    alone = np.stack([robot.sample_joints([np.random.default_rng(s)])[0] for s in seeds])
+    together = robot.sample_joints([np.random.default_rng(s) for s in seeds])
+    assert np.array_equal(alone, together)
+    # ... also for later draws of the same generators, and with an accept rule.
+    rngs_a = [np.random.default_rng(s) for s in seeds]
+    rngs_b = [np.random.default_rng(s) for s in seeds]
+
+    def accept(rows, q, p):
+        return p[..., 2] > 0.6
+
+    for _ in range(3):
+        alone = np.stack([robot.sample_joints([r], accept)[0] for r in rngs_a])
+        assert np.array_equal(alone, robot.sample_joints(rngs_b, accept))
+    assert all(a.random() == b.random() for a, b in zip(rngs_a, rngs_b, strict=True))
+
+
+def test_sample_joints_reproducible():
+    a = robot.sample_joints([np.random.default_rng(3), np.random.default_rng(4)])
+    b = robot.sample_joints([np.random.default_rng(3), np.random.default_rng(4)])
+    assert np.array_equal(a, b)
