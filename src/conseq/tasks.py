@@ -24,22 +24,32 @@ VIA_DISTANCE_RANGE = (0.2, 0.4)
 #: Step distance [m] above which an arrival counts as fast (eq 3.11).
 FAST_STEP_DISTANCE = 0.07
 
+# The same thresholds as 0-d arrays: ufuncs take them faster than Python floats (hot path).
+_GOAL_TOL = np.array(GOAL_TOLERANCE)
+_VIA_TOL = np.array(VIA_TOLERANCE)
+_FAST = np.array(FAST_STEP_DISTANCE)
+
 
 def distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Euclidean distance d [m] over the last axis (eq 3.4)."""
     diff = a - b
-    x, y, z = diff[..., 0], diff[..., 1], diff[..., 2]
-    return np.sqrt(x * x + y * y + z * z)
+    return np.sqrt(np.add.reduce(diff * diff, axis=-1))
 
 
 def error(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Max-norm (Chebyshev) error e [m] over the last axis (eq 3.5)."""
-    return np.abs(a - b).max(axis=-1)
+    return np.maximum.reduce(np.abs(a - b), axis=-1)
+
+
+def distance_error(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`distance` and :func:`error` together (one subtraction); the same values."""
+    diff = a - b
+    return np.sqrt(np.add.reduce(diff * diff, axis=-1)), np.maximum.reduce(np.abs(diff), axis=-1)
 
 
 def reach_reward(error_to_goal: np.ndarray, distance_to_goal: np.ndarray) -> np.ndarray:
     """Eq 3.6: 1 inside the goal region (e < 0.1), else the negative distance to the goal."""
-    return np.where(error_to_goal < GOAL_TOLERANCE, 1.0, -distance_to_goal)
+    return np.where(error_to_goal < _GOAL_TOL, 1.0, -distance_to_goal)
 
 
 def via_point_reward(
@@ -52,22 +62,33 @@ def via_point_reward(
     via point (e < 0.2) earns 1; the goal phase starts with the next step, where e < 0.1 to the
     goal earns 10 and succeeds. ``distance_to_target`` is to the target this step was scored on.
     """
-    d_via, d_goal = distance(ee_pos, via), distance(ee_pos, goal)
-    at_goal = error(ee_pos, goal) < GOAL_TOLERANCE
-    reaches_via = ~via_reached & (error(ee_pos, via) < VIA_TOLERANCE)
-    reward = np.where(
-        via_reached, np.where(at_goal, 10.0, -d_goal), np.where(reaches_via, 1.0, -d_via)
-    )
-    success = via_reached & at_goal
-    return reward, via_reached | reaches_via, success, np.where(via_reached, d_goal, d_via)
+    points = np.stack(np.broadcast_arrays(via, goal), axis=-2)
+    return _via_point_step(ee_pos, points, np.asarray(via_reached, dtype=bool))[:4]
+
+
+# Per phase (index: via_reached): the tolerance of the phase's target and the reward for hitting it.
+_PHASE_TOL = np.array([VIA_TOLERANCE, GOAL_TOLERANCE])
+_PHASE_BONUS = np.array([1.0, 10.0])
+
+
+def _via_point_step(ee_pos, points, via_reached):
+    """:func:`via_point_reward` with the targets stacked, ``points[..., 0, :]`` the via point and
+    ``points[..., 1, :]`` the goal; also returns the error to the target the step was scored on."""
+    d2, e2 = distance_error(ee_pos[..., None, :], points)
+    # The phase's target: the via point before it is reached, the goal afterwards.
+    d = np.where(via_reached, d2[..., 1], d2[..., 0])
+    e = np.where(via_reached, e2[..., 1], e2[..., 0])
+    hit = e < _PHASE_TOL.take(via_reached)  # via phase: e < 0.2 to g2; goal phase: e < 0.1 to g1
+    reward = np.where(hit, _PHASE_BONUS.take(via_reached), -d)
+    return reward, via_reached | hit, via_reached & hit, d, e
 
 
 def velocity_reward(
     error_to_goal: np.ndarray, distance_to_goal: np.ndarray, velocity: np.ndarray
 ) -> np.ndarray:
     """Eq 3.11: 10 for a fast arrival (v > 0.07 m/step), 1 for a slow one, else -d."""
-    at_goal = error_to_goal < GOAL_TOLERANCE
-    return np.where(at_goal, np.where(velocity > FAST_STEP_DISTANCE, 10.0, 1.0), -distance_to_goal)
+    at_goal = error_to_goal < _GOAL_TOL
+    return np.where(at_goal, np.where(velocity > _FAST, 10.0, 1.0), -distance_to_goal)
 
 
 class Task(ABC):
@@ -96,7 +117,7 @@ class Task(ABC):
 
     def accept_start(self, rows: np.ndarray, q: np.ndarray, p: np.ndarray) -> np.ndarray:
         """Whether candidate start positions p (m, B, 3) do not already meet the goal (e >= 0.1)."""
-        return error(p, self.goal[rows, None, :]) >= GOAL_TOLERANCE
+        return error(p, self.goal[rows, None, :]) >= _GOAL_TOL
 
     def reset_info(self) -> dict[str, np.ndarray]:
         """The task's own info keys for episodes that just began, arrays of length N."""
@@ -113,7 +134,9 @@ class Task(ABC):
         """Score one step of all environments and advance any task phase.
 
         Returns ``(reward, terminated, is_success, info)`` where ``info`` holds ``distance`` and
-        ``error`` to the step's target and the task's own keys, each an array of length N.
+        ``error`` to the step's target and the task's own keys, each an array of length N. All
+        returned arrays are fresh (never the task's own buffers); ``is_success`` may be the same
+        object as ``terminated``.
         """
 
     @abstractmethod
@@ -139,8 +162,8 @@ class ReachTask(Task):
         return 9
 
     def evaluate(self, ee_pos, step_distance):
-        d, e = distance(ee_pos, self.goal), error(ee_pos, self.goal)
-        done = e < GOAL_TOLERANCE
+        d, e = distance_error(ee_pos, self.goal)
+        done = e < _GOAL_TOL
         return reach_reward(e, d), done, done, {"distance": d, "error": e}
 
     def observation_parts(self, step_distance):
@@ -160,10 +183,30 @@ class ViaPointTask(Task):
     name = "via_point"
 
     def __init__(self, num_envs: int, phase_in_obs: bool = False) -> None:
+        # Via point and goal side by side, so one step scores both at once; ``goal`` and ``via``
+        # are views of it (assigning to them copies into it).
+        self._points = np.zeros((num_envs, 2, 3))
         super().__init__(num_envs)
         self.phase_in_obs = phase_in_obs
-        self.via = np.zeros((num_envs, 3))
         self.via_reached = np.zeros(num_envs, dtype=bool)
+
+    @property
+    def goal(self) -> np.ndarray:
+        """Final goal g1 (N, 3) [m]."""
+        return self._points[:, 1]
+
+    @goal.setter
+    def goal(self, value: np.ndarray) -> None:
+        self._points[:, 1] = value
+
+    @property
+    def via(self) -> np.ndarray:
+        """Via point g2 (N, 3) [m]."""
+        return self._points[:, 0]
+
+    @via.setter
+    def via(self, value: np.ndarray) -> None:
+        self._points[:, 0] = value
 
     @property
     def observation_dim(self) -> int:
@@ -185,11 +228,7 @@ class ViaPointTask(Task):
         self.via_reached[rows] = False
 
     def evaluate(self, ee_pos, step_distance):
-        scored_on = self.target
-        reward, self.via_reached, success, d = via_point_reward(
-            ee_pos, self.goal, self.via, self.via_reached
-        )
-        e = error(ee_pos, scored_on)
+        reward, self.via_reached, success, d, e = _via_point_step(ee_pos, self._points, self.via_reached)
         return reward, success, success, {
             "distance": d,
             "error": e,
@@ -235,10 +274,11 @@ class VelocityTask(Task):
         return 10
 
     def evaluate(self, ee_pos, step_distance):
-        d, e = distance(ee_pos, self.goal), error(ee_pos, self.goal)
-        arrived = e < GOAL_TOLERANCE
-        fast = step_distance > FAST_STEP_DISTANCE
-        info = {"distance": d, "error": e, "velocity": step_distance, "fast": fast}
+        d, e = distance_error(ee_pos, self.goal)
+        arrived = e < _GOAL_TOL
+        fast = step_distance > _FAST
+        # A copy: the caller keeps step_distance (the observation's v) and resets it in place.
+        info = {"distance": d, "error": e, "velocity": step_distance.copy(), "fast": fast}
         return velocity_reward(e, d, step_distance), arrived, arrived & fast, info
 
     def reset_info(self):
