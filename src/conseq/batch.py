@@ -7,6 +7,7 @@ the same code and N vector environments reproduce N single ones exactly.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -20,16 +21,24 @@ def check_action(action: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
     """Validate an action array and clip it to [-1, 1].
 
     Raises ValueError for a wrong shape or any NaN or infinite entry, naming the entries.
+    Returns a new float64 array (never the caller's).
     """
-    action = np.asarray(action, dtype=np.float64)
+    action = np.array(action, dtype=np.float64)  # a copy: it is clipped in place below
     if action.shape != shape:
         raise ValueError(f"action must have shape {shape}, got {action.shape}")
-    bad = ~np.isfinite(action)
-    if bad.any():
-        where = np.argwhere(bad)
-        entries = ", ".join(f"{tuple(int(i) for i in idx)}={action[tuple(idx)]}" for idx in where)
-        raise ValueError(f"action has non-finite entries: {entries}")
-    return np.clip(action, -1.0, 1.0)
+    # A finite sum means finite entries; only otherwise (or on overflow) look entry by entry.
+    if not math.isfinite(np.add.reduce(action, axis=None)):
+        bad = ~np.isfinite(action)
+        if bad.any():
+            where = np.argwhere(bad)
+            entries = ", ".join(f"{tuple(int(i) for i in idx)}={action[tuple(idx)]}" for idx in where)
+            raise ValueError(f"action has non-finite entries: {entries}")
+    np.maximum(action, _MINUS_ONE, out=action)
+    return np.minimum(action, _ONE, out=action)
+
+
+_ONE, _MINUS_ONE = np.array(1.0), np.array(-1.0)
+_ACTION_SCALE = np.array(robot.ACTION_SCALE)
 
 
 class TaskBatch:
@@ -74,18 +83,23 @@ class TaskBatch:
         Returns ``(reward, terminated, is_success, info)``, arrays of length N; ``info`` holds
         ``distance``, ``error``, ``step_distance``, ``ee_pos`` and the task's own keys.
         """
-        previous = self.backend.ee_pos
-        self.backend.move_to(robot.clip_joints(self.backend.q + robot.ACTION_SCALE * action))
-        self.step_distance = distance(self.backend.ee_pos, previous)
-        reward, terminated, success, info = self.task.evaluate(self.backend.ee_pos, self.step_distance)
+        backend = self.backend
+        previous = backend.ee_pos.copy()  # a backend may update ee_pos in place
+        target = backend.q + _ACTION_SCALE * action
+        np.maximum(target, robot.JOINT_LOW, out=target)  # robot.clip_joints, in place
+        np.minimum(target, robot.JOINT_HIGH, out=target)
+        backend.move_to(target)
+        ee_pos = backend.ee_pos
+        self.step_distance = distance(ee_pos, previous)
+        reward, terminated, success, info = self.task.evaluate(ee_pos, self.step_distance)
         info["step_distance"] = self.step_distance.copy()
-        info["ee_pos"] = self.backend.ee_pos.copy()
+        info["ee_pos"] = ee_pos.copy()
         return reward, terminated, success, info
 
     def observation(self) -> np.ndarray:
         """Observations (N, dim) float32: theta 1-3, flange xyz, then the task's part."""
         parts = [self.backend.q, self.backend.ee_pos, *self.task.observation_parts(self.step_distance)]
-        return np.concatenate(parts, axis=1).astype(np.float32)
+        return np.concatenate(parts, axis=1, dtype=np.float32)
 
     def observation_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Low and high bounds of one observation."""

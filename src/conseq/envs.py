@@ -95,18 +95,18 @@ class UR5eTaskEnv(gym.Env):
         self._batch.reset(_ROW0, [self.np_random])
         self._started = True
         self._path = [self._batch.ee_pos[0].copy()]
-        return self._batch.observation()[0], {k: _scalar(v) for k, v in _reset_info(self._batch).items()}
+        return self._batch.observation()[0], _row0(_reset_info(self._batch))
 
     def step(self, action):
         if not self._started:
             raise RuntimeError("call reset() before step()")
         clipped = check_action(action, (3,))
         reward, terminated, success, info = self._batch.step(clipped[None])
-        info = {k: _scalar(v) for k, v in info.items()}
-        info["is_success"] = bool(success[0])
+        info["is_success"] = success
+        info = _row0(info)
         if self.render_mode is not None:
-            self._path.append(info["ee_pos"])
-        return self._batch.observation()[0], float(reward[0]), bool(terminated[0]), False, info
+            self._path.append(info["ee_pos"].copy())
+        return self._batch.observation()[0], reward.item(), terminated.item(), False, info
 
     def render(self):
         if self.render_mode != "rgb_array":
@@ -122,12 +122,10 @@ class UR5eTaskEnv(gym.Env):
         return draw_scene(self._batch.q[0], path, markers)
 
 
-def _scalar(value: np.ndarray):
-    """Row 0 of a batch info entry as a Python scalar, or a copied array for vectors."""
-    row = value[0]
-    if isinstance(row, np.ndarray):
-        return row.copy()
-    return row.item()
+def _row0(info: dict[str, np.ndarray]) -> dict:
+    """Row 0 of a one-row batch info: Python scalars, and views of the (fresh) per-step arrays
+    for vector entries such as ``ee_pos`` (the batch never keeps those arrays)."""
+    return {k: v.item() if v.ndim == 1 else v[0] for k, v in info.items()}
 
 
 class UR5eTaskVectorEnv(VectorEnv):
@@ -206,9 +204,11 @@ class UR5eTaskVectorEnv(VectorEnv):
         if self.metadata["autoreset_mode"] is AutoresetMode.NEXT_STEP and restarting.any():
             clipped[restarting] = 0.0
         reward, terminated, success, info = self._batch.step(clipped)
-        info["is_success"] = success
+        info["is_success"] = success.copy() if success is terminated else success
         self._elapsed += 1
-        truncated = (self._elapsed >= self.max_episode_steps) & ~terminated
+        # As gymnasium's TimeLimit (and so the single env through gymnasium.make): the last step
+        # is truncated even when it also terminates.
+        truncated = self._elapsed >= self.max_episode_steps
         ended = terminated | truncated
         if self.metadata["autoreset_mode"] is AutoresetMode.NEXT_STEP:
             if restarting.any():
@@ -221,10 +221,16 @@ class UR5eTaskVectorEnv(VectorEnv):
             self._needs_reset = ended
             return self._batch.observation(), reward, terminated, truncated, info
         if ended.any():
-            info["final_info"] = {k: v.copy() for k, v in info.items()}
-            info["_final_info"] = ended.copy()
-            info["final_obs"] = self._batch.observation()
-            info["_final_obs"] = ended.copy()
+            # As gymnasium's SyncVectorEnv: ended rows report the new episode's reset info, the
+            # ended episode's last observation and info go to final_obs and final_info.
+            final_info = {k: v.copy() for k, v in info.items()}
+            final_obs = self._batch.observation()
             rows = np.flatnonzero(ended)
             self._restart(rows)
+            for key, value in _reset_info(self._batch).items():
+                info[key][rows] = value[rows]
+            info["final_info"] = final_info
+            info["_final_info"] = ended.copy()
+            info["final_obs"] = final_obs
+            info["_final_obs"] = ended.copy()
         return self._batch.observation(), reward, terminated, truncated, info
