@@ -51,12 +51,13 @@ def draw_scene(
         style = _MARKER_STYLE.get(name, {"color": "k", "marker": "x", "s": 80})
         ax.scatter(*point, label=name, depthshade=False, **style)
     ax.set(xlim=(-0.4, 0.9), ylim=(-0.4, 0.9), zlim=(0.0, 1.1), xlabel="x [m]", ylabel="y [m]", zlabel="z [m]")
-    ax.set_box_aspect((1.3, 1.3, 1.1))
+    ax.set_box_aspect((1.3, 1.3, 1.1), zoom=0.88)
     ax.view_init(elev=22, azim=-50)
     ax.legend(loc="upper left", fontsize=8)
     if title:
         ax.set_title(title, fontsize=10)
-    fig.tight_layout()
+    # tight_layout does not see the 3D axis labels; leave a fixed margin so the z label fits.
+    fig.subplots_adjust(left=0.0, right=0.94, bottom=0.02, top=0.92 if title else 0.98)
     fig.canvas.draw()
     image = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
     plt.close(fig)
