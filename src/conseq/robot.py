@@ -43,11 +43,9 @@ _LATERAL = DH_D[3] + DH_D[5]  # 0.2329 m, sideways offset of the flange
 _BASE_HEIGHT = DH_D[0]  # 0.1625 m
 
 
-# Per-column factors of the closed form: (L*cos q1, U*cos q2, F*cos q23) and the same with sin.
-_LEVERS = np.array([_LATERAL, _UPPER_ARM, _FOREARM])
 # 0-d arrays: ufuncs take them as fast as arrays, faster than Python or NumPy scalars.
-_WRIST_DROP_0D = np.array(_WRIST_DROP)
-_BASE_HEIGHT_0D = np.array(_BASE_HEIGHT)
+_UPPER_ARM_0D, _FOREARM_0D = np.array(_UPPER_ARM), np.array(_FOREARM)
+_WRIST_DROP_0D, _LATERAL_0D, _BASE_HEIGHT_0D = np.array(_WRIST_DROP), np.array(_LATERAL), np.array(_BASE_HEIGHT)
 
 
 def flange_position(q: np.ndarray) -> np.ndarray:
@@ -59,17 +57,21 @@ def flange_position(q: np.ndarray) -> np.ndarray:
     plane): x = r cos q1 - 0.2329 sin q1, y = r sin q1 + 0.2329 cos q1,
     z = 0.1625 - 0.425 sin q2 - 0.3922 sin q23 - 0.0997 cos q23.
     """
-    # Few, whole-array operations: this runs in every environment step.
-    angle = np.array(q, dtype=np.float64)  # (q1, q2, q23)
-    np.add(angle[..., 1], angle[..., 2], out=angle[..., 2])
-    s, c = np.sin(angle), np.cos(angle)
-    ls, lc = s * _LEVERS, c * _LEVERS  # (L s1, U s2, F s23), (L c1, U c2, F c23)
-    s1, c1 = s[..., 0], c[..., 0]
-    radial = lc[..., 1] + lc[..., 2] - _WRIST_DROP_0D * s[..., 2]
-    out = np.empty(angle.shape)
-    np.subtract(c1 * radial, ls[..., 0], out=out[..., 0])
-    np.add(s1 * radial, lc[..., 0], out=out[..., 1])
-    np.subtract(_BASE_HEIGHT_0D - ls[..., 1] - ls[..., 2], _WRIST_DROP_0D * c[..., 2], out=out[..., 2])
+    # This runs in every environment step: few whole-array operations, on a joint-major copy
+    # (3, ...) whose rows are contiguous, which is fast for one arm and for large batches alike.
+    q = np.asarray(q, dtype=np.float64)
+    if q.ndim == 1:
+        return flange_position(q[None])[0]
+    angle = np.array(q.T, order="C")  # rows q1, q2, then q23
+    np.add(angle[1], angle[2], out=angle[2])
+    s1, s2, s23 = np.sin(angle)
+    c1, c2, c23 = np.cos(angle)
+    radial = _UPPER_ARM_0D * c2 + _FOREARM_0D * c23 - _WRIST_DROP_0D * s23
+    out = np.empty(angle.shape[::-1])
+    x, y, z = out.T
+    np.subtract(c1 * radial, _LATERAL_0D * s1, out=x)
+    np.add(s1 * radial, _LATERAL_0D * c1, out=y)
+    np.subtract(_BASE_HEIGHT_0D - _UPPER_ARM_0D * s2 - _FOREARM_0D * s23, _WRIST_DROP_0D * c23, out=z)
     return out
 
 
@@ -106,7 +108,7 @@ def clip_joints(q: np.ndarray) -> np.ndarray:
 
 def in_workspace(p: np.ndarray) -> np.ndarray:
     """Whether flange positions ``p`` (..., 3) lie inside the workspace box (bounds included)."""
-    return np.all((p >= WORKSPACE_LOW) & (p <= WORKSPACE_HIGH), axis=-1)
+    return np.logical_and.reduce((p >= WORKSPACE_LOW) & (p <= WORKSPACE_HIGH), axis=-1)
 
 
 #: Accept rule for :func:`sample_joints`: (rows, q (m, B, 3), p (m, B, 3)) -> bool (m, B).
@@ -115,6 +117,7 @@ AcceptRule = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 #: Candidates drawn per generator call in :func:`sample_joints`.
 SAMPLE_BLOCK = 32
 _JOINT_RANGE = JOINT_HIGH - JOINT_LOW
+_CHECK_CHUNK = 8
 
 
 def sample_joints(
@@ -123,6 +126,9 @@ def sample_joints(
     block: int = SAMPLE_BLOCK,
 ) -> np.ndarray:
     """Draw one valid joint vector per generator; returns (len(rngs), 3) [rad].
+
+    ``accept(rows, q, p)`` gets candidates q and their flange positions p of shape (m, k, 3) for
+    the generators ``rows`` and returns which of them are acceptable, (m, k) bool.
 
     Each generator draws blocks of ``block`` uniform candidates within the joint limits; the first
     candidate whose flange lies in the workspace box (and passes ``accept``, if given) is taken, and
@@ -138,13 +144,20 @@ def sample_joints(
         u = np.empty((pending.size, block, 3))
         for row, i in enumerate(pending):
             rngs[i].random(out=u[row])
-        q = JOINT_LOW + _JOINT_RANGE * u
-        p = flange_position(q)
-        ok = in_workspace(p)
-        if accept is not None:
-            ok &= accept(pending, q, p)
-        found = ok.any(axis=1)
-        first = ok.argmax(axis=1)
-        out[pending[found]] = q[found, first[found]]
-        pending = pending[~found]
+        # Check the candidates a few at a time, in order: the first valid one is usually among the
+        # first few, and the result is the same as checking the whole block at once.
+        open_rows = np.arange(pending.size)
+        for start in range(0, block, _CHECK_CHUNK):
+            q = JOINT_LOW + _JOINT_RANGE * u[open_rows, start : start + _CHECK_CHUNK]
+            p = flange_position(q)
+            ok = in_workspace(p)
+            if accept is not None:
+                ok &= accept(pending[open_rows], q, p)
+            found = ok.any(axis=1)
+            first = ok.argmax(axis=1)
+            out[pending[open_rows[found]]] = q[found, first[found]]
+            open_rows = open_rows[~found]
+            if not open_rows.size:
+                break
+        pending = pending[open_rows]
     return out
