@@ -30,21 +30,32 @@ _VIA_TOL = np.array(VIA_TOLERANCE)
 _FAST = np.array(FAST_STEP_DISTANCE)
 
 
+# Column by column rather than with reductions over the last axis: NumPy reduces a length-3 axis
+# row by row, which is slow for large batches.
+def _norm(diff: np.ndarray) -> np.ndarray:
+    x, y, z = diff[..., 0], diff[..., 1], diff[..., 2]
+    return np.sqrt(x * x + y * y + z * z)
+
+
+def _max_norm(diff: np.ndarray) -> np.ndarray:
+    diff = np.abs(diff)
+    return np.maximum(np.maximum(diff[..., 0], diff[..., 1]), diff[..., 2])
+
+
 def distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Euclidean distance d [m] over the last axis (eq 3.4)."""
-    diff = a - b
-    return np.sqrt(np.add.reduce(diff * diff, axis=-1))
+    return _norm(a - b)
 
 
 def error(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Max-norm (Chebyshev) error e [m] over the last axis (eq 3.5)."""
-    return np.maximum.reduce(np.abs(a - b), axis=-1)
+    return _max_norm(a - b)
 
 
 def distance_error(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """:func:`distance` and :func:`error` together (one subtraction); the same values."""
     diff = a - b
-    return np.sqrt(np.add.reduce(diff * diff, axis=-1)), np.maximum.reduce(np.abs(diff), axis=-1)
+    return _norm(diff), _max_norm(diff)
 
 
 def reach_reward(error_to_goal: np.ndarray, distance_to_goal: np.ndarray) -> np.ndarray:
