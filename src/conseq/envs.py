@@ -29,7 +29,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from conseq.batch import TaskBatch, check_action
-from conseq.tasks import distance, error
+from conseq.tasks import distance_error
 
 MAX_EPISODE_STEPS = 50
 _ROW0 = np.array([0])
@@ -42,17 +42,23 @@ def _spaces(batch: TaskBatch) -> tuple[gym.spaces.Box, gym.spaces.Box]:
     return observation, action
 
 
-def _reset_info(batch: TaskBatch) -> dict[str, np.ndarray]:
-    """The step-info keys for episodes that just began: nothing reached yet, no travel."""
-    target = batch.task.target
+def _reset_info(batch: TaskBatch, rows: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """The step-info keys for episodes that just began (all, or those in ``rows``): nothing
+    reached yet, no travel."""
+    target, ee_pos = batch.task.target, batch.ee_pos
+    task_info = batch.task.reset_info()
+    if rows is not None:
+        target, ee_pos = target[rows], ee_pos[rows]
+        task_info = {k: v[rows] for k, v in task_info.items()}
+    d, e = distance_error(ee_pos, target)
     info = {
-        "is_success": np.zeros(batch.num_envs, dtype=bool),
-        "distance": distance(batch.ee_pos, target),
-        "error": error(batch.ee_pos, target),
-        "step_distance": np.zeros(batch.num_envs),
-        "ee_pos": batch.ee_pos.copy(),
+        "is_success": np.zeros(len(ee_pos), dtype=bool),
+        "distance": d,
+        "error": e,
+        "step_distance": np.zeros(len(ee_pos)),
+        "ee_pos": ee_pos.copy(),
     }
-    info.update(batch.task.reset_info())
+    info.update(task_info)
     return info
 
 
@@ -214,8 +220,8 @@ class UR5eTaskVectorEnv(VectorEnv):
             if restarting.any():
                 rows = np.flatnonzero(restarting)
                 self._restart(rows)
-                for key, value in _reset_info(self._batch).items():
-                    info[key][rows] = value[rows]
+                for key, value in _reset_info(self._batch, rows).items():
+                    info[key][rows] = value
                 reward[rows] = 0.0
                 terminated[rows] = truncated[rows] = ended[rows] = False
             self._needs_reset = ended
@@ -227,8 +233,8 @@ class UR5eTaskVectorEnv(VectorEnv):
             final_obs = self._batch.observation()
             rows = np.flatnonzero(ended)
             self._restart(rows)
-            for key, value in _reset_info(self._batch).items():
-                info[key][rows] = value[rows]
+            for key, value in _reset_info(self._batch, rows).items():
+                info[key][rows] = value
             info["final_info"] = final_info
             info["_final_info"] = ended.copy()
             info["final_obs"] = final_obs
