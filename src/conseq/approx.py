@@ -291,6 +291,7 @@ class TorchApproximator(Approximator):
 
     def __init__(self) -> None:
         self.module: nn.Module = self._build()
+        self.module.eval()
         self.fitted = False
 
     # Subclasses -------------------------------------------------------------------------------
@@ -355,6 +356,7 @@ class TorchApproximator(Approximator):
                 f"expected {want}, file has {got}"
             )
         self.module.load_state_dict(theirs)
+        self.module.eval()
         extra = blob.get("extra", {})
         own_extra = self.extra_state()
         for k, v in own_extra.items():
