@@ -1,0 +1,29 @@
+"""``conseq report DIR``: the study's figures and tables (report.md, index.html, summary.csv)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    @app.command(name="report")
+    def report_command(
+        study_dir: Path = typer.Argument(..., help="Study directory (holds study.json and runs/)."),
+        out: Path = typer.Option(None, help="Report folder (default: DIR/report)."),
+        reps: int = typer.Option(2000, help="Bootstrap resamples of every interval."),
+        seed: int = typer.Option(12345, help="Seed of the bootstrap's random generator."),
+    ) -> None:
+        """Build the study report: Tables 4.1/4.2, IQM and P(improvement), Figures 4.1-4.7, D.1/D.2."""
+        from conseq.analysis.report import StudyError, build_report
+
+        if reps < 1:
+            typer.echo("error: --reps must be at least 1", err=True)
+            raise typer.Exit(2)
+        try:
+            path = build_report(study_dir, out_dir=out, reps=reps, seed=seed)
+        except StudyError as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(2) from None
+        typer.echo(str(path))
