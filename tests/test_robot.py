@@ -127,3 +127,11 @@ def test_sample_joints_reproducible():
     a = robot.sample_joints([np.random.default_rng(3), np.random.default_rng(4)])
     b = robot.sample_joints([np.random.default_rng(3), np.random.default_rng(4)])
     assert np.array_equal(a, b)
+
+
+def test_sample_valid_positions_are_fk_of_joints():
+    rngs = [np.random.default_rng(s) for s in range(200)]
+    q, p = robot.sample_valid(rngs)
+    assert np.array_equal(p, robot.flange_position(q))  # bitwise
+    again = robot.sample_joints([np.random.default_rng(s) for s in range(200)])
+    assert np.array_equal(q, again)

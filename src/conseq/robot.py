@@ -127,6 +127,19 @@ def sample_joints(
 ) -> np.ndarray:
     """Draw one valid joint vector per generator; returns (len(rngs), 3) [rad].
 
+    The joint part of :func:`sample_valid`; see there.
+    """
+    return sample_valid(rngs, accept, block)[0]
+
+
+def sample_valid(
+    rngs: Sequence[np.random.Generator],
+    accept: AcceptRule | None = None,
+    block: int = SAMPLE_BLOCK,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Draw one valid joint vector per generator: joints (len(rngs), 3) [rad] and their flange
+    positions (len(rngs), 3) [m] (the same bits as ``flange_position`` of the joints).
+
     ``accept(rows, q, p)`` gets candidates q and their flange positions p of shape (m, k, 3) for
     the generators ``rows`` and returns which of them are acceptable, (m, k) bool.
 
@@ -137,6 +150,7 @@ def sample_joints(
     ``accept`` receives the row indices into ``rngs`` so it can look up per-row data (a goal).
     """
     out = np.empty((len(rngs), 3))
+    out_p = np.empty((len(rngs), 3))
     pending = np.arange(len(rngs))
     while pending.size:
         # rng.random + scaling gives the same bits as rng.uniform(JOINT_LOW, JOINT_HIGH), which
@@ -148,16 +162,20 @@ def sample_joints(
         # first few, and the result is the same as checking the whole block at once.
         open_rows = np.arange(pending.size)
         for start in range(0, block, _CHECK_CHUNK):
-            q = JOINT_LOW + _JOINT_RANGE * u[open_rows, start : start + _CHECK_CHUNK]
+            cols = slice(start, start + _CHECK_CHUNK)
+            draws = u[:, cols] if open_rows.size == pending.size else u[open_rows, cols]
+            q = JOINT_LOW + _JOINT_RANGE * draws
             p = flange_position(q)
             ok = in_workspace(p)
             if accept is not None:
                 ok &= accept(pending[open_rows], q, p)
             found = ok.any(axis=1)
             first = ok.argmax(axis=1)
-            out[pending[open_rows[found]]] = q[found, first[found]]
+            done = pending[open_rows[found]]
+            out[done] = q[found, first[found]]
+            out_p[done] = p[found, first[found]]
             open_rows = open_rows[~found]
             if not open_rows.size:
                 break
         pending = pending[open_rows]
-    return out
+    return out, out_p

@@ -124,7 +124,7 @@ class Task(ABC):
 
     def reset(self, rows: np.ndarray, rngs: Sequence[np.random.Generator]) -> None:
         """Draw new targets for the environments ``rows``, one generator each."""
-        self.goal[rows] = robot.flange_position(robot.sample_joints(rngs))
+        self.goal[rows] = robot.sample_valid(rngs)[1]
 
     def accept_start(self, rows: np.ndarray, q: np.ndarray, p: np.ndarray) -> np.ndarray:
         """Whether candidate start positions p (m, B, 3) do not already meet the goal (e >= 0.1)."""
@@ -235,7 +235,7 @@ class ViaPointTask(Task):
             d = distance(p, self.goal[rows[rows_], None, :])
             return (d >= low) & (d <= high)
 
-        self.via[rows] = robot.flange_position(robot.sample_joints(rngs, near_goal))
+        self.via[rows] = robot.sample_valid(rngs, near_goal)[1]
         self.via_reached[rows] = False
 
     def evaluate(self, ee_pos, step_distance):
