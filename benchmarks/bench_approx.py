@@ -88,8 +88,8 @@ def main() -> None:
         return f"{np.median(v):.4f} (median of {len(v)}; min {v.min():.4f}, max {v.max():.4f})"
 
     print()
-    print(f"| model | mean [m] | median [m] | p95 [m] | def1 agreement with fk | fit [s] |")
-    print(f"|---|---|---|---|---|---|")
+    print("| model | mean [m] | median [m] | p95 [m] | def1 agreement with fk | fit [s] |")
+    print("|---|---|---|---|---|---|")
     for r in rows:
         print(
             f"| {r['model']} | {r['mean']:.4f} | {r['median']:.4f} | {r['p95']:.4f} | "

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -189,6 +191,8 @@ def test_cli_fit_eval_and_bad_model(tmp_path):
     assert res.exit_code == 0, res.output
     assert "mean" in res.output and "agreement" in res.output
     assert (out / "error_density.png").is_file() and (out / "errors.parquet").is_file()
+    summary = json.loads((out / "eval.json").read_text())
+    assert summary["model"] == "mlp" and summary["n"] == 500 and summary["mean_error"] == summary["mean"]
     (tmp_path / "bad.pt").write_text("x")
     res = runner.invoke(app, ["approx", "eval", "--model-path", str(tmp_path / "bad.pt"), "--out", str(out)])
     assert res.exit_code == 2 and "bad.pt" in res.output

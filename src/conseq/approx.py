@@ -25,7 +25,9 @@ Models (see :data:`APPROXIMATORS` and :func:`make_approximator`):
 
 Data come from :func:`collect_transitions` (random policy on the vector environment), fitting
 returns the per-batch training loss (Figure 4.3) and :func:`evaluate` the per-sample Euclidean error
-(Figure 4.4) and the agreement of the model's definition-1 decisions with ``fk``'s.
+(Figure 4.4) and the agreement of the model's definition-1 decisions with ``fk``'s;
+:func:`fit_to_dir`, :func:`evaluate_to_dir` and :func:`fit_and_evaluate` write models, loss
+curves, per-sample errors and the two figures into a folder (``conseq approx`` and the study).
 
 Randomness only through explicit ``numpy.random.Generator`` / ``torch.Generator`` objects built
 from the seeds passed in.
@@ -692,3 +694,167 @@ def evaluate(model: Approximator, data: Transitions, threshold: float = DEF1_THR
         threshold,
         seconds,
     )
+
+
+# --------------------------------------------------------------------------------------------
+# The study pipeline: fit / evaluate into a folder (used by ``conseq approx`` and the study)
+# --------------------------------------------------------------------------------------------
+
+
+def fit_to_dir(
+    model: str, task: str, out: str | Path, samples: int = 100_000, seed: int = 0, **options: Any
+) -> tuple[TorchApproximator, dict[str, Any]]:
+    """Collect ``samples`` training transitions (train stream of ``seed``), fit approximator
+    ``model`` ('mlp' or 'learned', constructor ``options``) and write ``out/model.pt``,
+    ``out/loss.csv`` (batch, loss), ``out/loss.png`` (Figure 4.3) and ``out/fit.json``."""
+    import json
+
+    import pandas as pd
+
+    approximator = make_approximator(model, **options)
+    if not approximator.trainable:
+        raise ValueError(f"approximator {model!r} has nothing to fit")
+    out = Path(out)
+    start = time.perf_counter()
+    data = collect_transitions(task, samples, seed, split="train")
+    collect_s = time.perf_counter() - start
+    start = time.perf_counter()
+    losses = approximator.fit(data, seed=seed)
+    fit_s = time.perf_counter() - start
+    approximator.meta = {"task": task, "samples": samples, "seed": seed, "fit_seconds": fit_s}
+    out.mkdir(parents=True, exist_ok=True)
+    approximator.save(out / "model.pt")
+    pd.DataFrame({"batch": np.arange(1, len(losses) + 1), "loss": losses}).to_csv(out / "loss.csv", index=False)
+    ylabel = "MSE of next xyz [m²]" if model == "mlp" else "MSE of normalised displacement"
+    save_loss_figure(losses, out / "loss.png", f"{model} on {task}: training loss ({len(losses)} batches)", ylabel)
+    record = {
+        "model": model,
+        "config": approximator.config(),
+        "task": task,
+        "samples": samples,
+        "seed": seed,
+        "batches": len(losses),
+        "final_loss": float(losses[-1]),
+        "collect_seconds": collect_s,
+        "fit_seconds": fit_s,
+    }
+    (out / "fit.json").write_text(json.dumps(record, indent=2))
+    return approximator, record
+
+
+def evaluate_to_dir(
+    approximator: Approximator,
+    out: str | Path,
+    task: str | None = None,
+    test_samples: int = 10_000,
+    seed: int | None = None,
+) -> dict[str, Any]:
+    """Evaluate on ``test_samples`` held-out transitions (test stream of ``seed``; task and seed
+    default to the model's training ones) and write ``out/eval.json``, ``out/errors.parquet`` and
+    ``out/error_density.png`` (Figure 4.4). Returns the summary (:class:`Evaluation`'s, plus
+    ``mean_error`` = ``mean``, ``model``, ``task``, ``seed``)."""
+    import json
+
+    import pandas as pd
+
+    meta = getattr(approximator, "meta", {}) or {}
+    task = task or meta.get("task", "reach")
+    seed = meta.get("seed", 0) if seed is None else seed
+    data = collect_transitions(task, test_samples, seed, split="test")
+    result = evaluate(approximator, data)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    pd.DataFrame(
+        {
+            "error_m": result.errors,
+            "predicted_displacement_m": result.predicted_displacement,
+            "fk_displacement_m": result.fk_displacement,
+        }
+    ).to_parquet(out / "errors.parquet", index=False)
+    summary = {"model": approximator.name, "task": task, "seed": seed, "split": "test", **result.summary}
+    summary["mean_error"] = summary["mean"]
+    (out / "eval.json").write_text(json.dumps(summary, indent=2))
+    save_error_figure(
+        result.errors, out / "error_density.png",
+        f"{approximator.name}: prediction error on {len(data)} {task} test transitions",
+    )
+    return summary
+
+
+def fit_and_evaluate(
+    model: str, task: str, out: str | Path, samples: int = 100_000, test_samples: int = 10_000,
+    seed: int = 0, **options: Any,
+) -> dict[str, Any]:
+    """:func:`fit_to_dir` then :func:`evaluate_to_dir` into one folder; returns the evaluation
+    summary with the fit record under ``fit``."""
+    approximator, record = fit_to_dir(model, task, out, samples=samples, seed=seed, **options)
+    summary = evaluate_to_dir(approximator, out, task=task, test_samples=test_samples, seed=seed)
+    return {**summary, "fit": record}
+
+
+def save_loss_figure(losses: np.ndarray, path: Path, title: str, ylabel: str) -> Path:
+    """Per-batch training loss, log scale, with a rolling mean (Figure 4.3)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4), dpi=120)
+    batches = np.arange(1, len(losses) + 1)
+    ax.plot(batches, losses, color="tab:blue", lw=0.8, alpha=0.45, label="per batch")
+    window = max(1, len(losses) // 50)
+    if window > 1:
+        smooth = np.convolve(losses, np.ones(window) / window, mode="valid")
+        ax.plot(batches[window - 1 :], smooth, color="tab:blue", lw=2, label=f"rolling mean ({window})")
+    ax.set_yscale("log")
+    ax.set_xlabel("training batch")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def density(values: np.ndarray, grid: np.ndarray, max_points: int = 20_000) -> np.ndarray:
+    """Gaussian kernel density of ``values`` on ``grid`` (Scott's bandwidth)."""
+    values = np.asarray(values, dtype=np.float64)
+    if len(values) > max_points:
+        values = values[np.linspace(0, len(values) - 1, max_points).astype(int)]
+    bandwidth = max(1.06 * values.std() * len(values) ** -0.2, 1e-12)
+    z = (grid[:, None] - values[None, :]) / bandwidth
+    return np.exp(-0.5 * z * z).sum(axis=1) / (len(values) * bandwidth * np.sqrt(2 * np.pi))
+
+
+def save_error_figure(errors_m: np.ndarray, path: Path, title: str) -> Path:
+    """Density of the Euclidean prediction error [mm] with a red dotted mean line (Figure 4.4)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    mm = np.asarray(errors_m) * 1000.0
+    top = float(np.percentile(mm, 99.5)) * 1.1 or 1.0
+    grid = np.linspace(0.0, top, 400)
+    fig, ax = plt.subplots(figsize=(7, 4), dpi=120)
+    ax.fill_between(grid, density(mm, grid), color="tab:blue", alpha=0.3)
+    ax.plot(grid, density(mm, grid), color="tab:blue", lw=1.5)
+    mean, median, p95 = mm.mean(), np.median(mm), np.percentile(mm, 95)
+    ax.axvline(mean, color="red", ls=":", lw=2, label=f"mean {mean:.3g} mm")
+    ax.axvline(median, color="gray", ls="--", lw=1, label=f"median {median:.3g} mm")
+    ax.axvline(p95, color="gray", ls="-.", lw=1, label=f"95th pct {p95:.3g} mm")
+    ax.set_xlim(0, top)
+    ax.set_ylim(bottom=0)
+    ax.set_xlabel("Euclidean error of the predicted next flange position [mm]")
+    ax.set_ylabel("density [1/mm]")
+    ax.set_title(title)
+    ax.legend()
+    ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
