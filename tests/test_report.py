@@ -1,0 +1,205 @@
+"""The study report: statistics on hand-made data, and a report built from a tiny real study."""
+
+from __future__ import annotations
+
+import json
+import re
+
+import numpy as np
+import pandas as pd
+import pytest
+from PIL import Image
+from typer.testing import CliRunner
+
+from conseq.analysis import stats as S
+from conseq.analysis.report import StudyError, build_report, report_contents
+from conseq.cli import app
+from conseq.config import load_config
+from conseq.train import train
+
+# ----- statistics on hand-made data ---------------------------------------------------------
+
+
+def test_bootstrap_ci_covers_the_true_mean():
+    """95% intervals of the mean of 10 normal samples cover the true mean about 95% of the time
+    (percentile bootstrap is a little narrow for n = 10, so allow 85%)."""
+    rng = np.random.default_rng(0)
+    covered = 0
+    trials = 200
+    for _ in range(trials):
+        e = S.bootstrap_ci(rng.normal(3.0, 2.0, size=10), reps=500, rng=rng)
+        assert e.low <= e.value <= e.high and e.n == 10
+        covered += e.low <= 3.0 <= e.high
+    assert covered / trials > 0.85
+
+
+def test_bootstrap_ci_edge_cases_and_reproducibility():
+    assert S.bootstrap_ci([]).n == 0 and not S.bootstrap_ci([]).defined
+    assert S.bootstrap_ci([np.nan, 4.0]) == S.Estimate(4.0, 4.0, 4.0, 1)
+    x = np.arange(10.0)
+    assert S.bootstrap_ci(x, rng=7) == S.bootstrap_ci(x, rng=7)
+    assert S.bootstrap_ci(x, rng=np.random.default_rng(7)) == S.bootstrap_ci(x, rng=7)
+    e = S.bootstrap_ci(x, statistic=np.median, reps=300)
+    assert e.value == 4.5 and e.low <= 4.5 <= e.high
+    assert S.Estimate(0.5, 0.25, 0.75, 3).format(100, 1, " %") == "50.0 [25.0, 75.0] %"
+
+
+def test_bootstrap_curve_band():
+    rng = np.random.default_rng(1)
+    curves = rng.normal(0.0, 1.0, size=(8, 50)) + np.linspace(0, 1, 50)
+    band = S.bootstrap_curve(curves, reps=500, rng=rng)
+    assert band.mean.shape == band.low.shape == band.high.shape == (50,)
+    np.testing.assert_allclose(band.mean, curves.mean(axis=0))
+    assert np.all(band.low <= band.mean + 1e-12) and np.all(band.mean <= band.high + 1e-12)
+    assert np.all(band.high - band.low > 0)
+    single = S.bootstrap_curve(curves[:1])
+    np.testing.assert_array_equal(single.low, single.high)
+    diff = S.bootstrap_difference_curve(curves + 5.0, curves, reps=300, rng=rng)
+    np.testing.assert_allclose(diff.mean, 5.0)
+    assert np.all(diff.low < 5.0) and np.all(diff.high > 5.0)
+
+
+def test_iqm_of_known_arrays():
+    assert S.iqm(np.arange(8)) == pytest.approx(3.5)  # mean of 2, 3, 4, 5
+    assert S.iqm(np.array([0.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 100.0])) == pytest.approx(1.0)  # outliers trimmed
+    assert S.iqm(np.arange(12).reshape(4, 3)) == pytest.approx(5.5)  # over all runs and tasks
+    e = S.iqm_ci(np.arange(20.0), reps=300)
+    assert e.value == pytest.approx(9.5) and e.low < 9.5 < e.high
+
+
+def test_probability_of_improvement():
+    rng = np.random.default_rng(2)
+    better, worse = rng.normal(1.0, 0.1, size=10), rng.normal(0.0, 0.1, size=10)
+    assert S.probability_of_improvement(better, worse) > 0.99
+    assert S.probability_of_improvement(worse, better) < 0.01
+    assert S.probability_of_improvement(better, better) == 0.5
+    # Ties count one half: [1, 0] vs [0, 0] -> (1 + 0.5 + 0.5 + 0.5) / 4... per pair
+    assert S.probability_of_improvement(np.array([1.0, 0.0]), np.array([0.0, 0.0])) == pytest.approx(0.75)
+    e = S.probability_of_improvement_ci(better, worse, reps=300)
+    assert e.value > 0.99 and e.low > 0.9
+    # The vectorised form used in the bootstrap equals rliable's.
+    x, y = rng.random((6, 3)), rng.random((5, 3))
+    assert S._pairwise_improvement(x, y) == pytest.approx(S.probability_of_improvement(x, y))
+
+
+def test_rolling_mean():
+    np.testing.assert_allclose(S.rolling_mean(np.array([1.0, 2.0, 3.0, 4.0]), 2), [1.0, 1.5, 2.5, 3.5])
+
+
+# ----- a tiny real study -----------------------------------------------------------------------
+
+VARIANTS = {"sac": [], "def1_fk": ["selection.name=def1", "selection.approx=fk"],
+            "def2_fk": ["selection.name=def2", "selection.approx=fk"],
+            "sac_terminal": ["sac.bootstrap_at_goal=false"],
+            "sac_auto_alpha": ["sac.bootstrap_at_goal=false", "sac.auto_alpha=true"]}
+GRID = [("reach", v) for v in VARIANTS] + [("via_point", "sac"), ("velocity", "sac")]
+
+FIGURES = ["fig_4_1_step_distance.png", "fig_4_2_step_distance_density.png", "fig_4_3_approx_loss.png",
+           "fig_4_4_approx_error.png", "fig_4_5_sac_success.png", "fig_4_6_def1_vs_sac.png",
+           "fig_4_7_def1_minus_sac.png", "fig_D_1_def2_vs_sac.png", "fig_D_2_def2_minus_sac.png",
+           "fig_target_semantics.png", "fig_brownian_fraction.png", "fig_eval_success.png",
+           "fig_selection_draws.png"]
+TABLES = ["This study next to the thesis", "Table 4.1", "Table 4.2",
+          "Interquartile mean and probability of improvement", "Target semantics",
+          "Brownian fraction early vs late", "Selection statistics", "Runs"]
+
+
+@pytest.fixture(scope="session")
+def study(tmp_path_factory):
+    root = tmp_path_factory.mktemp("study")
+    runs = []
+    for task, variant in GRID:
+        name = f"{task}__{variant}"
+        cfg = load_config(assignments=[f"task={task}", "episodes=8", "seeds=0-1", "sac.hidden=[16]",
+                                       "sac.warmup_steps=100", "sac.batch_size=32", "eval_every=4",
+                                       "eval_episodes=2", *VARIANTS[variant]])
+        train(cfg, root / "runs" / name)
+        runs.append({"name": name, "task": task, "variant": variant})
+    (root / "study.json").write_text(json.dumps({"runs": runs}))
+    # Approximator outputs as `conseq approx fit/eval` write them (hand-made numbers).
+    rng = np.random.default_rng(0)
+    mlp = root / "approx" / "mlp"
+    mlp.mkdir(parents=True)
+    pd.DataFrame({"batch": np.arange(1, 401), "loss": 0.1 * np.exp(-np.arange(400) / 100) + 0.01}).to_csv(
+        mlp / "loss.csv", index=False)
+    pd.DataFrame({"error_m": rng.gamma(4.0, 0.014, size=2000)}).to_parquet(mlp / "errors.parquet")
+    return root
+
+
+@pytest.fixture(scope="session")
+def report(study):
+    return build_report(study, reps=200)
+
+
+def test_report_has_every_figure_and_table(report):
+    out = report.parent
+    assert report.name == "report.md" and (out / "index.html").exists() and (out / "summary.csv").exists()
+    contents = report_contents(report)
+    assert sorted(contents["figures"]) == sorted(FIGURES)
+    for title in TABLES:
+        assert title in contents["tables"], title
+    text = report.read_text()
+    skipped = [line for line in text.splitlines() if line.startswith("- not produced")]
+    assert len(skipped) == 1 and "Success per block" in skipped[0], skipped  # runs shorter than a block
+    page = (out / "index.html").read_text()
+    for name in FIGURES:
+        assert f'src="figures/{name}"' in page
+    for key in ("table-4-1", "table-4-2", "table-iqm", "table-thesis", "table-target", "table-brownian",
+                "table-selection"):
+        assert f'id="{key}"' in page
+    # Thesis numbers appear beside the study's.
+    assert "1000" in text and "1250" in text and "0.0564 m" in text and "97%" in text
+
+
+def test_figures_are_readable_pngs(report):
+    for name in FIGURES:
+        path = report.parent / "figures" / name
+        assert path.stat().st_size > 10_000, name
+        with Image.open(path) as image:
+            image.verify()
+        with Image.open(path) as image:
+            assert image.format == "PNG" and image.width >= 600 and image.height >= 250, (name, image.size)
+
+
+def test_summary_holds_the_table_numbers(report):
+    summary = pd.read_csv(report.parent / "summary.csv")
+    assert set(summary.columns) == {"table", "task", "variant", "metric", "value", "low", "high", "n"}
+    sac = summary[(summary.table == "4.1") & (summary.metric == "success_rate")]
+    assert sorted(sac.task) == ["reach", "velocity", "via_point"]
+    assert (sac.n == 2).all() and sac.value.between(0, 1).all()
+    assert ((sac.low <= sac.value + 1e-12) & (sac.value <= sac.high + 1e-12)).all()
+    # The table text shows the summary's numbers.
+    row = re.search(r"\| Success rate \| ([0-9.]+)", report.read_text())
+    assert float(row.group(1)) == pytest.approx(100 * sac.set_index("task").loc["reach", "value"], abs=0.06)
+    assert {"4.2", "iqm", "brownian", "selection", "target", "thesis"} <= set(summary.table)
+    poi = summary[(summary.table == "iqm") & summary.metric.str.startswith("p_improvement")]
+    assert poi.value.between(0, 1).all() and len(poi) > 0
+
+
+def test_report_without_approximator_outputs_skips_4_3_and_4_4(study, tmp_path):
+    (tmp_path / "runs").mkdir()
+    for name in ("reach__sac", "reach__def1_fk"):
+        (tmp_path / "runs" / name).symlink_to(study / "runs" / name)
+    (tmp_path / "study.json").write_text(json.dumps({"runs": [
+        {"name": "reach__sac", "task": "reach", "variant": "sac"},
+        {"name": "reach__def1_fk", "task": "reach", "variant": "def1_fk"},
+        {"name": "reach__def2_fk", "task": "reach", "variant": "def2_fk"}]}))  # listed but not started
+    path = build_report(tmp_path, reps=50)
+    figures = report_contents(path)["figures"]
+    assert "fig_4_3_approx_loss.png" not in figures and "fig_4_4_approx_error.png" not in figures
+    assert "fig_4_6_def1_vs_sac.png" in figures and "fig_D_1_def2_vs_sac.png" not in figures
+    text = path.read_text()
+    assert "Figure 4.3" in text and "not started" in text  # the notes say what is missing and why
+
+
+def test_cli_report(study, tmp_path):
+    runner = CliRunner()
+    result = runner.invoke(app, ["report", str(study), "--out", str(tmp_path / "r"), "--reps", "50"])
+    assert result.exit_code == 0, result.output
+    assert result.output.strip().endswith("report.md") and (tmp_path / "r" / "report.md").exists()
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    result = runner.invoke(app, ["report", str(empty)])
+    assert result.exit_code == 2 and "no study" in result.output
+    with pytest.raises(StudyError):
+        build_report(empty)
