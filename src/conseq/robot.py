@@ -45,7 +45,8 @@ _BASE_HEIGHT = DH_D[0]  # 0.1625 m
 
 # 0-d arrays: ufuncs take them as fast as arrays, faster than Python or NumPy scalars.
 _UPPER_ARM_0D, _FOREARM_0D = np.array(_UPPER_ARM), np.array(_FOREARM)
-_WRIST_DROP_0D, _LATERAL_0D, _BASE_HEIGHT_0D = np.array(_WRIST_DROP), np.array(_LATERAL), np.array(_BASE_HEIGHT)
+_WRIST_DROP_0D, _LATERAL_0D = np.array(_WRIST_DROP), np.array(_LATERAL)
+_BASE_HEIGHT_0D = np.array(_BASE_HEIGHT)
 
 
 def flange_position(q: np.ndarray) -> np.ndarray:
