@@ -255,6 +255,13 @@ def convergence(run: RunData) -> np.ndarray:
     return np.array([np.nan if c is None else float(c) for c in out])
 
 
+def converged_count(run: RunData, conv: np.ndarray) -> str:
+    """'k / n': seeds whose convergence episode lies before the last 10% of their run (a later one
+    means the run ended while the success rate was still rising)."""
+    cutoff = run.num_episodes - max(1, int(round(0.1 * run.num_episodes)))
+    return f"{int((np.isfinite(conv) & (conv < cutoff)).sum())} / {len(conv)}"
+
+
 def final_eval_success(run: RunData) -> np.ndarray:
     """Success of each seed's deterministic policy at its last evaluation."""
     if run.evals is None:
@@ -426,14 +433,16 @@ class _Builder:
             rows["Success rate"].append(_pct(self.record("4.1", task, "sac", "success_rate", self.ci(final_success(run)))))
             rows["Episodes before convergence"].append(
                 _eps(self.record("4.1", task, "sac", "convergence_episode", self.ci(conv))))
-            rows["Seeds converged"].append(f"{int(np.isfinite(conv).sum())} / {len(conv)}")
+            rows["Seeds converged"].append(converged_count(run, conv))
             rows["Evaluation success (deterministic policy)"].append(
                 _pct(self.record("4.1", task, "sac", "eval_success", self.ci(final_eval_success(run)))))
             rows["Episodes run"].append(str(run.num_episodes))
         self.tables.append(Table(
             "table-4-1", "Table 4.1",
             "Success rate (final: mean over the last 10% of episodes) and episodes before convergence of SAC on "
-            "each task; mean over seeds with 95% bootstrap interval.",
+            "each task; mean over seeds with 95% bootstrap interval. 'Seeds converged' counts the seeds whose "
+            "convergence episode lies before the last 10% of the run (a later one means the run ended while the "
+            "success rate was still rising).",
             ["", *[TASK_LABELS.get(t, t) for t in tasks]], list(rows.values())))
 
     def table_4_2(self) -> None:
@@ -449,7 +458,7 @@ class _Builder:
                 row = [TASK_LABELS.get(task, task), VARIANT_LABELS[variant],
                        _pct(self.record("4.2", task, variant, "success_rate", self.ci(succ))),
                        _eps(self.record("4.2", task, variant, "convergence_episode", self.ci(conv))),
-                       f"{int(np.isfinite(conv).sum())} / {len(conv)}",
+                       converged_count(run, conv),
                        _pct(self.record("4.2", task, variant, f"early_success_first_{n}", self.ci(early_success(run, n)))),
                        _pct(self.record("4.2", task, variant, "eval_success", self.ci(final_eval_success(run))))]
                 if variant == "sac":
@@ -471,7 +480,8 @@ class _Builder:
             "Consequential action selection (definitions 1 and 2 with the exact fk approximator, definition 1 with "
             "the learned one) against SAC: final success rate, episodes before convergence, success over the first "
             "episodes (the first 500, or a third of a shorter run), the deterministic policy's success at the last "
-            "evaluation, and the differences to SAC (pp: percentage points). Mean over seeds [95% bootstrap interval].",
+            "evaluation, and the differences to SAC (pp: percentage points). Mean over seeds [95% bootstrap interval]; "
+            "seeds converged as in Table 4.1.",
             ["task", "variant", "success rate", "convergence (episodes)", "seeds converged", "early success",
              "evaluation success", "Δ success vs SAC", "Δ convergence vs SAC", "Δ early success vs SAC"], rows))
 
