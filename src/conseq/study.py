@@ -1,0 +1,211 @@
+"""Studies: a grid of population runs (tasks x variants, one population of seeds each), run on
+an executor, resumable, ending in a report.
+
+A study directory holds ``study.json`` (the preset it runs), ``approx/<model>/`` (fitted state
+approximators with their loss curves and test errors) and ``runs/<task>__<variant>/`` (one run
+directory each, see :mod:`conseq.rundir`).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import time
+import tomllib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from conseq.config import ConfigError, TrainConfig, config_from_dict, parse_seeds
+from conseq.rundir import RunDir, write_json
+from conseq.tasks import TASKS
+
+#: TrainConfig overrides that make each variant (SPEC sections 4-5).
+VARIANTS: dict[str, dict[str, Any]] = {
+    "sac": {},
+    "def1_fk": {"selection": {"name": "def1", "approx": "fk"}},
+    "def2_fk": {"selection": {"name": "def2", "approx": "fk"}},
+    "def1_learned": {"selection": {"name": "def1", "approx": "learned"}},
+    "sac_terminal": {"sac": {"bootstrap_at_goal": False}},
+    "sac_auto_alpha": {"sac": {"bootstrap_at_goal": False, "auto_alpha": True}},
+}
+#: Approximators a study fits: ``learned`` for the def1_learned runs, ``mlp`` for Figs 4.3/4.4.
+APPROX_MODELS = ("mlp", "learned")
+_PRESET_KEYS = {"name", "seeds", "tasks", "variants", "reach_variants", "episodes", "train", "approx"}
+_APPROX_KEYS = {"samples", "test_samples", "seed"}
+
+
+@dataclass(frozen=True)
+class Job:
+    """One population run of the grid."""
+
+    name: str
+    task: str
+    variant: str
+    config: TrainConfig
+
+
+@dataclass
+class Preset:
+    """A validated study preset (see ``presets/*.toml``)."""
+
+    name: str
+    raw: dict[str, Any]
+    seeds: tuple[int, ...]
+    tasks: list[str]
+    variants: list[str]
+    reach_variants: list[str]
+    episodes: dict[str, int]
+    train: dict[str, Any] = field(default_factory=dict)
+    approx: dict[str, Any] = field(default_factory=dict)
+
+    def needs_learned(self) -> bool:
+        return any("learned" in v for v in self.variants + self.reach_variants)
+
+
+def load_preset(name_or_path: str | Path) -> Preset:
+    """A built-in preset by name ('quick', 'paper') or a user's TOML file."""
+    path = Path(name_or_path)
+    if path.suffix == ".toml":
+        try:
+            text = path.read_text()
+        except FileNotFoundError:
+            raise ConfigError(f"preset file {str(path)!r} does not exist") from None
+    else:
+        builtin = resources.files("conseq") / "presets" / f"{name_or_path}.toml"
+        if not builtin.is_file():
+            names = sorted(p.name.removesuffix(".toml") for p in (resources.files("conseq") / "presets").iterdir()
+                           if p.name.endswith(".toml"))
+            raise ConfigError(f"unknown preset {str(name_or_path)!r}; built-in presets: {', '.join(names)}, "
+                              "or a path to a .toml file")
+        text = builtin.read_text()
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"preset {str(name_or_path)!r} does not parse: {exc}") from None
+    return parse_preset(raw)
+
+
+def parse_preset(raw: dict[str, Any]) -> Preset:
+    """Validate a preset's contents; ConfigError names the first bad key or value."""
+    unknown = set(raw) - _PRESET_KEYS
+    if unknown:
+        raise ConfigError(f"unknown preset key {sorted(unknown)[0]!r}; valid keys: {', '.join(sorted(_PRESET_KEYS))}")
+    seeds = raw.get("seeds", "0")
+    seeds = parse_seeds(seeds) if isinstance(seeds, str) else tuple(int(s) for s in seeds)
+    tasks = list(raw.get("tasks", list(TASKS)))
+    for task in tasks:
+        if task not in TASKS:
+            raise ConfigError(f"unknown task {task!r} in preset; valid tasks: {', '.join(TASKS)}")
+    variants, reach_variants = list(raw.get("variants", ["sac"])), list(raw.get("reach_variants", []))
+    for variant in variants + reach_variants:
+        if variant not in VARIANTS:
+            raise ConfigError(f"unknown variant {variant!r} in preset; valid variants: {', '.join(VARIANTS)}")
+    episodes = dict(raw.get("episodes", {}))
+    for task in episodes:
+        if task not in TASKS:
+            raise ConfigError(f"unknown task {task!r} in [episodes]; valid tasks: {', '.join(TASKS)}")
+    missing = [t for t in tasks if t not in episodes]
+    if missing:
+        raise ConfigError(f"[episodes] needs a count for task {missing[0]!r}")
+    approx = dict(raw.get("approx", {}))
+    bad = set(approx) - _APPROX_KEYS
+    if bad:
+        raise ConfigError(f"unknown [approx] key {sorted(bad)[0]!r}; valid keys: {', '.join(sorted(_APPROX_KEYS))}")
+    preset = Preset(raw.get("name", "custom"), raw, seeds, tasks, variants, reach_variants, episodes,
+                    dict(raw.get("train", {})), approx)
+    expand_grid(preset, Path("."))  # builds every TrainConfig once: bad [train] keys fail here
+    return preset
+
+
+def _merge(base: dict, extra: dict) -> dict:
+    out = copy.deepcopy(base)
+    for key, value in extra.items():
+        out[key] = _merge(out.get(key, {}), value) if isinstance(value, dict) else value
+    return out
+
+
+def approx_model_path(study_dir: Path, model: str) -> Path:
+    return Path(study_dir) / "approx" / model / "model.pt"
+
+
+def expand_grid(preset: Preset, study_dir: Path) -> list[Job]:
+    """The study's runs: every task with every variant, plus the reach-only variants on reach."""
+    jobs = []
+    for task in preset.tasks:
+        variants = preset.variants + (preset.reach_variants if task == "reach" else [])
+        for variant in variants:
+            values = _merge(preset.train, VARIANTS[variant])
+            values.update(task=task, episodes=int(preset.episodes[task]), seeds=list(preset.seeds))
+            if "learned" in variant:
+                values = _merge(values, {"selection": {"approx_path": str(approx_model_path(study_dir, "learned"))}})
+            jobs.append(Job(f"{task}__{variant}", task, variant, config_from_dict(values)))
+    return jobs
+
+
+# ----- running ------------------------------------------------------------------------------
+def run_job(config_dict: dict, run_dir: str) -> str:
+    """Train (or resume, or skip when finished) one population; executed by a worker."""
+    import torch
+
+    from conseq.train import resume, train
+
+    torch.set_flush_denormal(True)
+    run = RunDir(Path(run_dir))
+    state = run.status()
+    if state == "finished":
+        return "skipped"
+    if state == "running":
+        resume(run.root)
+        return "resumed"
+    train(config_from_dict(config_dict), run.root)
+    return "trained"
+
+
+def fit_approximators(preset: Preset, study_dir: Path, models=APPROX_MODELS, log: Callable[[str], None] = print) -> None:
+    """Fit the state approximators the study needs (skipping any already saved)."""
+    from conseq.approx import fit_and_evaluate
+
+    opts = {"samples": 20000, "test_samples": 10000, "seed": 0, **preset.approx}
+    for model in models:
+        out = approx_model_path(study_dir, model).parent
+        if (out / "model.pt").exists() and (out / "errors.parquet").exists():
+            continue
+        started = time.perf_counter()
+        summary = fit_and_evaluate(model, "reach", out, samples=opts["samples"],
+                                   test_samples=opts["test_samples"], seed=opts["seed"])
+        log(f"approx {model}: mean error {summary['mean_error']:.4f} m ({time.perf_counter() - started:.0f} s)")
+
+
+def run_study(preset: Preset, study_dir: Path, executor: str = "local", address: str | None = None,
+              workers: int | None = None, log: Callable[[str], None] = print, report: bool = True) -> Path | None:
+    """Run (or continue) the study of ``preset`` in ``study_dir``; returns the report's path
+    (None with ``report=False``)."""
+    from conseq.executors import make_executor
+
+    study_dir = Path(study_dir)
+    marker = study_dir / "study.json"
+    if marker.exists():
+        existing = json.loads(marker.read_text())
+        if existing.get("preset") != preset.raw:
+            raise ConfigError(f"{str(study_dir)!r} holds another study (preset {existing.get('preset', {}).get('name')!r}); "
+                              "choose another --out")
+    elif study_dir.exists() and any(study_dir.iterdir()):
+        raise ConfigError(f"{str(study_dir)!r} is not empty and holds no study; choose another --out")
+    jobs = expand_grid(preset, study_dir)
+    pool = make_executor(executor, address=address, workers=workers)  # fails early on a bad address
+    write_json(marker, {"preset": preset.raw,
+                        "runs": [{"name": j.name, "task": j.task, "variant": j.variant} for j in jobs]})
+    if preset.needs_learned():
+        fit_approximators(preset, study_dir, log=log)
+    started = time.perf_counter()
+    for job, outcome in pool.map(run_job, [(j.config.to_dict(), str(study_dir / "runs" / j.name)) for j in jobs],
+                                 labels=[j.name for j in jobs]):
+        log(f"{outcome:>8} {job}  ({time.perf_counter() - started:.0f} s)")
+    if not report:
+        return None
+    from conseq.analysis.report import build_report
+
+    return build_report(study_dir)

@@ -1,0 +1,107 @@
+"""Studies: presets, the grid, resuming, executors (local processes and a local Ray instance)."""
+
+import json
+
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from conseq.cli import app
+from conseq.config import ConfigError
+from conseq.study import VARIANTS, expand_grid, load_preset, parse_preset, run_study
+
+TINY = {
+    "name": "tiny", "seeds": "0-1", "tasks": ["reach", "velocity"], "variants": ["sac", "def1_fk"],
+    "reach_variants": ["sac_terminal"], "episodes": {"reach": 3, "velocity": 2},
+    "train": {"eval_episodes": 1, "eval_every": 2, "log_steps": False, "sac": {"hidden": [8], "warmup_steps": 60, "batch_size": 16}},
+}
+
+
+def test_builtin_presets_expand_to_the_thesis_grid(tmp_path):
+    for name in ("quick", "paper"):
+        preset = load_preset(name)
+        jobs = expand_grid(preset, tmp_path)
+        names = {j.name for j in jobs}
+        assert len(jobs) == 3 * 4 + 2
+        assert {"reach__sac_terminal", "reach__sac_auto_alpha", "velocity__def2_fk"} <= names
+        assert "velocity__sac_terminal" not in names
+    paper = {j.name: j.config for j in expand_grid(load_preset("paper"), tmp_path)}
+    assert paper["reach__sac"].sac.hidden == (512, 256, 64) and paper["reach__sac"].seeds == (0, 1, 2, 3, 4)
+    assert paper["velocity__sac"].episodes == 5000
+    assert paper["reach__sac_terminal"].sac.bootstrap_at_goal is False
+    assert paper["reach__sac_auto_alpha"].sac.auto_alpha is True
+    assert paper["via_point__def2_fk"].selection.name == "def2"
+    assert paper["reach__def1_learned"].selection.approx_path == str(tmp_path / "approx" / "learned" / "model.pt")
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"colour": "red"}, "unknown preset key 'colour'"),
+    ({"tasks": ["reach", "swim"]}, "unknown task 'swim'"),
+    ({"variants": ["sac", "def7"]}, "unknown variant 'def7'"),
+    ({"episodes": {"reach": 3}}, "needs a count for task 'velocity'"),
+    ({"train": {"sac": {"lr_typo": 1}}}, "unknown config key 'sac.lr_typo'"),
+])
+def test_bad_presets_name_the_bad_value(change, message):
+    with pytest.raises(ConfigError, match=message):
+        parse_preset({**TINY, **change})
+
+
+def test_unknown_preset_name_lists_the_builtins():
+    with pytest.raises(ConfigError, match="built-in presets: paper, quick"):
+        load_preset("slow")
+
+
+def test_study_runs_resumes_and_skips_finished(tmp_path):
+    preset = parse_preset(TINY)
+    logs = []
+    run_study(preset, tmp_path / "s", workers=2, log=logs.append, report=False)
+    assert sorted(line.split()[0] for line in logs) == ["trained"] * 5
+    study = json.loads((tmp_path / "s" / "study.json").read_text())
+    assert {r["name"] for r in study["runs"]} == {j.name for j in expand_grid(preset, tmp_path / "s")}
+    episodes = pd.read_parquet(tmp_path / "s" / "runs" / "velocity__def1_fk" / "episodes.parquet")
+    assert len(episodes) == 2 * 2 and "mean_draws" in episodes
+    # a second call finds everything finished
+    logs.clear()
+    run_study(preset, tmp_path / "s", workers=2, log=logs.append, report=False)
+    assert [line.split()[0] for line in logs] == ["skipped"] * 5
+    # an interrupted run (status 'running', no checkpoint yet) is resumed, and ends the same
+    run = tmp_path / "s" / "runs" / "reach__sac"
+    before = pd.read_parquet(run / "episodes.parquet")
+    (run / "status.json").write_text(json.dumps({"state": "running"}))
+    logs.clear()
+    run_study(preset, tmp_path / "s", workers=1, log=logs.append, report=False)
+    assert sorted(line.split()[0] for line in logs) == ["resumed"] + ["skipped"] * 4
+    pd.testing.assert_frame_equal(before, pd.read_parquet(run / "episodes.parquet"))
+
+
+def test_output_directory_holding_another_study_is_refused(tmp_path):
+    run_study(parse_preset({**TINY, "tasks": ["reach"], "variants": ["sac"], "reach_variants": []}),
+              tmp_path / "s", workers=1, log=lambda _: None, report=False)
+    before = (tmp_path / "s" / "study.json").read_text()
+    result = CliRunner().invoke(app, ["study", "--preset", "quick", "--out", str(tmp_path / "s")])
+    assert result.exit_code == 2 and "holds another study" in result.output
+    assert (tmp_path / "s" / "study.json").read_text() == before
+
+
+def test_ray_executor_on_a_local_instance(tmp_path):
+    ray = pytest.importorskip("ray")
+    preset = parse_preset({**TINY, "tasks": ["reach"], "variants": ["sac", "def1_fk"], "reach_variants": []})
+    logs = []
+    try:
+        run_study(preset, tmp_path / "s", executor="ray", log=logs.append, report=False)
+    finally:
+        ray.shutdown()
+    assert sorted(line.split()[0] for line in logs) == ["trained"] * 2
+    assert json.loads((tmp_path / "s" / "runs" / "reach__def1_fk" / "status.json").read_text())["state"] == "finished"
+
+
+def test_unreachable_ray_address_is_a_clear_error(tmp_path):
+    pytest.importorskip("ray")
+    result = CliRunner().invoke(app, ["study", "--preset", "quick", "--executor", "ray", "--address",
+                                      "127.0.0.1:1", "--out", str(tmp_path / "s")])
+    assert result.exit_code == 2 and "cannot reach Ray at '127.0.0.1:1'" in result.output
+    assert not (tmp_path / "s" / "study.json").exists()
+
+
+def test_variants_table_names_what_the_thesis_compares():
+    assert set(VARIANTS) == {"sac", "def1_fk", "def2_fk", "def1_learned", "sac_terminal", "sac_auto_alpha"}
