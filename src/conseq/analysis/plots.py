@@ -16,6 +16,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from conseq.analysis.stats import Band  # noqa: E402
 from conseq.rundir import atomic_write  # noqa: E402
@@ -31,6 +32,9 @@ VARIANT_COLORS = {
 }
 #: Line styles of the variants (so overlapping curves stay distinguishable).
 VARIANT_STYLES = {"def1_learned": "--", "sac_terminal": "--", "sac_auto_alpha": "-."}
+#: Point markers of the variants (curves with few points, such as evaluations).
+VARIANT_MARKERS = {"sac": "o", "def1_fk": "s", "def2_fk": "^", "def1_learned": "D", "sac_terminal": "v",
+                   "sac_auto_alpha": "P"}
 #: Colours of the tasks (the thesis's Figure 4.5: task 1 green, task 2 blue, task 3 red).
 TASK_COLORS = {"reach": "#2ca02c", "via_point": "#1f77b4", "velocity": "#d62728"}
 #: Figure width [inches] per panel and height; saved at :data:`DPI`.
@@ -50,6 +54,7 @@ class Curve:
     color: str | None = None
     linestyle: str = "-"
     show_n: bool = True
+    marker: str | None = None
 
 
 @dataclass
@@ -80,6 +85,7 @@ class Panel:
     note: str | None = None
     hlines: list[tuple[float, str]] = field(default_factory=list)
     ylabel: str | None = None
+    integer_x: bool = True  # integer ticks where the x axis counts something (episodes, steps, batches)
 
 
 def curve_figure(
@@ -123,7 +129,7 @@ def _draw_panel(ax, panel: Panel) -> None:
         px, py, plabel = panel.points
         ax.plot(px, py, ".", ms=1.2, color="#9e9e9e", alpha=0.35, rasterized=True, label=plabel, zorder=1)
     for c in panel.curves:
-        line, = ax.plot(c.x, c.band.mean, c.linestyle, color=c.color, lw=1.8, zorder=3,
+        line, = ax.plot(c.x, c.band.mean, c.linestyle, color=c.color, lw=1.8, zorder=3, marker=c.marker, ms=5,
                         label=f"{c.label} (n={c.band.n})" if c.show_n else c.label)
         if c.band.n > 1:
             ax.fill_between(c.x, c.band.low, c.band.high, color=line.get_color(), alpha=0.22, lw=0, zorder=2)
@@ -139,6 +145,9 @@ def _draw_panel(ax, panel: Panel) -> None:
         ax.set_ylabel(panel.ylabel)
     ax.set_xscale(panel.xscale)
     ax.set_yscale(panel.yscale)
+    span = max((float(np.ptp(c.x)) for c in panel.curves if len(c.x)), default=0.0)
+    if panel.integer_x and panel.xscale == "linear" and span >= 2:  # counts (episodes, steps), not metres
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True, steps=[1, 2, 5, 10]))
     if panel.ylim is not None:
         ax.set_ylim(*panel.ylim)
     if panel.xlim is not None:

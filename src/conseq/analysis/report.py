@@ -27,7 +27,7 @@ import pandas as pd
 
 from conseq.analysis import metrics
 from conseq.analysis import stats as S
-from conseq.analysis.plots import TASK_COLORS, VARIANT_COLORS, VARIANT_STYLES, Curve, Marker, Panel, curve_figure
+from conseq.analysis.plots import TASK_COLORS, VARIANT_COLORS, VARIANT_MARKERS, VARIANT_STYLES, Curve, Marker, Panel, curve_figure
 from conseq.rundir import RunDir, atomic_write
 from conseq.tasks import TASKS
 
@@ -896,7 +896,8 @@ class _Builder:
                 train_curves.append(Curve(VARIANT_LABELS[v], x, self.band(c), VARIANT_COLORS[v], VARIANT_STYLES.get(v, "-")))
                 ev = eval_curves(run)
                 if ev is not None:
-                    eval_c.append(Curve(VARIANT_LABELS[v], ev[0], self.band(ev[1]), VARIANT_COLORS[v], VARIANT_STYLES.get(v, "-")))
+                    eval_c.append(Curve(VARIANT_LABELS[v], ev[0], self.band(ev[1]), VARIANT_COLORS[v],
+                                        VARIANT_STYLES.get(v, "-"), marker=_marker(v, ev[0])))
             panels.append(Panel(f"{TASK_LABELS.get(task, task)}: training episodes (rolling {metrics.SUCCESS_WINDOW})",
                                 train_curves, ylim=(-0.02, 1.02)))
             if eval_c:
@@ -939,7 +940,8 @@ class _Builder:
                 run = self.study.get(task, v)
                 ev = eval_curves(run) if run else None
                 if ev is not None:
-                    curves.append(Curve(VARIANT_LABELS[v], ev[0], self.band(ev[1]), VARIANT_COLORS[v], VARIANT_STYLES.get(v, "-")))
+                    curves.append(Curve(VARIANT_LABELS[v], ev[0], self.band(ev[1]), VARIANT_COLORS[v],
+                                        VARIANT_STYLES.get(v, "-"), marker=_marker(v, ev[0])))
             if curves:
                 panels.append(Panel(TASK_LABELS.get(task, task), curves, ylim=(-0.02, 1.02)))
         if not panels:
@@ -973,6 +975,11 @@ class _Builder:
 
 def step_weighted_length(run: RunData, n: int) -> np.ndarray:
     return np.array([length[-n:].mean() for length in run.per_seed("length")])
+
+
+def _marker(variant: str, x: np.ndarray) -> str | None:
+    """Point markers on curves with few points (evaluations), so overlapping ones stay visible."""
+    return VARIANT_MARKERS.get(variant) if len(x) <= 60 else None
 
 
 def _stack_tasks(columns: list[np.ndarray]) -> np.ndarray:
