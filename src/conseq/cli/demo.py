@@ -1,7 +1,8 @@
-"""``conseq demo`` and ``conseq render``: random rollouts on each task, a summary and pictures."""
+"""``conseq demo`` and ``conseq render``: rollouts (random or of a trained policy) as pictures."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import gymnasium as gym
@@ -12,15 +13,17 @@ import conseq
 from conseq.render import save_frames
 
 
-def rollout_frames(env_id: str, seed: int, backend: str = "kinematic") -> tuple[list[np.ndarray], dict]:
-    """Frames and a summary of one random-policy episode of ``env_id``."""
+def rollout_frames(env_id: str, seed: int, backend: str = "kinematic",
+                   policy: Callable[[np.ndarray], np.ndarray] | None = None) -> tuple[list[np.ndarray], dict]:
+    """Frames and a summary of one episode of ``env_id`` with ``policy`` (random when None)."""
     env = gym.make(env_id, backend=backend, render_mode="rgb_array")
-    env.reset(seed=seed)
+    obs, _ = env.reset(seed=seed)
     env.action_space.seed(seed)
+    act = policy or (lambda _: env.action_space.sample())
     frames, total, steps, info = [env.render()], 0.0, 0, {}
     done = False
     while not done:
-        _, reward, terminated, truncated, info = env.step(env.action_space.sample())
+        obs, reward, terminated, truncated, info = env.step(act(obs))
         frames.append(env.render())
         total, steps, done = total + reward, steps + 1, terminated or truncated
     env.close()
@@ -47,11 +50,21 @@ def register(app: typer.Typer) -> None:
     def render(
         task: str = typer.Option("reach", help="reach, via_point or velocity."),
         out: Path = typer.Option(Path("out/rollout.gif"), help="Output .gif (animation) or .png (strip)."),
-        seed: int = typer.Option(0),
-        backend: str = typer.Option("kinematic"),
+        seed: int = typer.Option(0, help="Seed of the episode."),
+        backend: str = typer.Option("kinematic", help="Simulator: kinematic or mujoco."),
+        policy: Path = typer.Option(None, help="A finished run directory (or its policy.pt): render its policy."),
+        agent_seed: int = typer.Option(None, help="Which agent of the run (its seed; default the first)."),
     ) -> None:
-        """Save a random-policy rollout of one task as a GIF or a PNG strip."""
+        """Save a rollout of one task (random, or a trained policy) as a GIF or a PNG strip."""
         if task not in conseq.ENV_IDS:
             raise typer.BadParameter(f"unknown task {task!r}; valid: {', '.join(conseq.ENV_IDS)}")
-        frames, _ = rollout_frames(conseq.ENV_IDS[task], seed, backend)
-        typer.echo(save_frames(frames, out))
+        act = None
+        if policy is not None:
+            from conseq.policy import TrainedPolicy
+
+            try:
+                act = TrainedPolicy(policy, agent_seed)
+            except ValueError as exc:
+                raise typer.BadParameter(str(exc)) from None
+        frames, summary = rollout_frames(conseq.ENV_IDS[task], seed, backend, act)
+        typer.echo(f"{summary['steps']} steps, success {summary['success']} -> {save_frames(frames, out)}")
