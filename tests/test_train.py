@@ -147,3 +147,22 @@ def test_config_file_that_does_not_parse(tmp_path):
     good.write_text('task = "velocity"\nepisodes = 7\n[sac]\nlr = 0.001\n')
     cfg = load_config(good)
     assert (cfg.task, cfg.episodes, cfg.sac.lr) == ("velocity", 7, 0.001)
+
+
+def test_trained_policy_loads_and_renders(tmp_path):
+    from conseq.policy import TrainedPolicy
+
+    trainer = train(load_config(assignments=TINY[:2] + ["episodes=3", "sac.hidden=[16]", "sac.warmup_steps=50",
+                                                        "eval_episodes=0"]), tmp_path / "run")
+    obs = trainer.env.observation()
+    trainer.sac.actor.load_state_dict(trainer.final_actor)  # each agent as it was when it finished
+    for agent, seed in enumerate((0, 1)):
+        policy = TrainedPolicy(tmp_path / "run", seed)
+        mean, _ = trainer.sac.policy(torch.from_numpy(obs)[:, None, :])
+        np.testing.assert_allclose(policy(obs[agent]), torch.tanh(mean[agent, 0]).detach().numpy(), atol=1e-6)
+    with pytest.raises(ValueError, match="seed 9 is not in"):
+        TrainedPolicy(tmp_path / "run", 9)
+    result = CliRunner().invoke(app, ["render", "--task", "reach", "--policy", str(tmp_path / "run"),
+                                      "--out", str(tmp_path / "roll.png")])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "roll.png").stat().st_size > 10_000
