@@ -6,7 +6,8 @@ Both sides: thesis networks (512-256-64), alpha 0.2, gamma 0.99, tau 0.01, batch
 bootstraps through it as conseq does). Prints the rolling success rate (window 100) at the
 checkpoints with 95% bootstrap intervals over seeds, and whether the intervals overlap.
 
-    .venv/bin/python benchmarks/bench_learning_equivalence.py --seeds 5 --episodes 1500 --out out/equivalence
+    .venv/bin/python benchmarks/bench_learning_equivalence.py --seeds 5 --episodes 1500 --out out/equivalence \
+        [--precisions float32 bfloat16]
 
 Runs are kept in --out: a second call reuses finished runs (conseq runs also resume).
 """
@@ -65,7 +66,7 @@ def run_sb3(seed: int, episodes: int, out: str) -> str:
     return f"sb3 seed {seed}: done"
 
 
-def run_conseq(seeds: int, episodes: int, out: str) -> str:
+def run_conseq(seeds: int, episodes: int, out: str, precision: str = "float32") -> str:
     import torch
 
     from conseq.config import load_config
@@ -74,36 +75,39 @@ def run_conseq(seeds: int, episodes: int, out: str) -> str:
 
     torch.set_num_threads(1)
     torch.set_flush_denormal(True)
-    run_dir = Path(out) / "conseq"
+    run_dir = Path(out) / f"conseq_{precision}"
     state = RunDir(run_dir).status()
     if state == "finished":
-        return "conseq: cached"
+        return f"conseq {precision}: cached"
     if state == "running":
         resume(run_dir)
     else:
         cfg = load_config(assignments=[f"episodes={episodes}", f'seeds="0-{seeds - 1}"', "log_steps=false",
-                                       "eval_every=250"])
+                                       "eval_every=250", f"precision={precision}"])
         train(cfg, run_dir)
-    return "conseq: done"
+    return f"conseq {precision}: done"
 
 
-def summarise(out: Path, seeds: int, episodes: int) -> None:
+def summarise(out: Path, seeds: int, episodes: int, precisions: list[str]) -> None:
     from conseq.analysis.metrics import rolling_success_rate
     from conseq.analysis.stats import bootstrap_ci
 
-    conseq_eps = pd.read_parquet(out / "conseq" / "episodes.parquet")
-    sides = {
-        "SB3": [pd.read_parquet(out / f"sb3_seed{s}.parquet").is_success.to_numpy() for s in range(seeds)],
-        "conseq": [g.sort_values("episode").is_success.to_numpy() for _, g in conseq_eps.groupby("seed")],
-    }
-    print(f"rolling success rate (window 100), mean over {seeds} seeds [95% bootstrap interval]")
-    print(f"{'episode':>8} {'SB3':>24} {'conseq':>24} {'overlap':>8}")
-    for checkpoint in (c for c in CHECKPOINTS if c <= episodes):
+    sides = {"SB3": [pd.read_parquet(out / f"sb3_seed{s}.parquet").is_success.to_numpy() for s in range(seeds)]}
+    for precision in precisions:
+        frame = pd.read_parquet(out / f"conseq_{precision}" / "episodes.parquet")
+        sides[f"conseq {precision}"] = [g.sort_values("episode").is_success.to_numpy() for _, g in frame.groupby("seed")]
+    print(f"rolling success rate (window 100), mean over {seeds} seeds [95% bootstrap interval]; "
+          "'overlap': the interval overlaps SB3's")
+    print(f"{'episode':>8}" + "".join(f"{name:>26}" for name in sides) + "".join(
+        f"{'overlap ' + name.split()[-1]:>18}" for name in list(sides)[1:]))
+    checkpoints = [c for c in CHECKPOINTS if c < episodes] + [episodes]
+    for checkpoint in sorted(set(checkpoints)):
         estimates = {name: bootstrap_ci([rolling_success_rate(x)[checkpoint - 1] for x in runs])
                      for name, runs in sides.items()}
-        a, b = estimates["SB3"], estimates["conseq"]
-        overlap = a.low <= b.high and b.low <= a.high
-        print(f"{checkpoint:>8} {a.format(100, 1, ' %'):>24} {b.format(100, 1, ' %'):>24} {str(overlap):>8}")
+        ref = estimates["SB3"]
+        overlaps = [ref.low <= e.high and e.low <= ref.high for name, e in estimates.items() if name != "SB3"]
+        print(f"{checkpoint:>8}" + "".join(f"{e.format(100, 1, ' %'):>26}" for e in estimates.values())
+              + "".join(f"{str(o):>18}" for o in overlaps))
 
 
 def main() -> None:
@@ -112,14 +116,16 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=1500)
     parser.add_argument("--out", type=Path, default=Path("out/equivalence"))
     parser.add_argument("--workers", type=int, default=os.cpu_count())
+    parser.add_argument("--precisions", nargs="+", default=["float32"], choices=["float32", "bfloat16"],
+                        help="conseq sides to run (bfloat16: the faster update, checked here)")
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn")) as pool:
-        jobs = [pool.submit(run_conseq, args.seeds, args.episodes, str(args.out))]
+        jobs = [pool.submit(run_conseq, args.seeds, args.episodes, str(args.out), p) for p in args.precisions]
         jobs += [pool.submit(run_sb3, s, args.episodes, str(args.out)) for s in range(args.seeds)]
         for job in jobs:
             print(job.result(), flush=True)
-    summarise(args.out, args.seeds, args.episodes)
+    summarise(args.out, args.seeds, args.episodes, args.precisions)
 
 
 if __name__ == "__main__":

@@ -60,9 +60,10 @@ def bench_sb3(steps: int, warmup: int) -> float:
     return steps / (time.perf_counter() - start)
 
 
-def bench_conseq(population: int, steps: int, warmup: int, precision: str) -> float:
+def bench_conseq(population: int, steps: int, warmup: int, precision: str, selection: str = "none") -> float:
     cfg = load_config(assignments=["episodes=100000", f'seeds="0-{population - 1}"', f"sac.warmup_steps={warmup}",
-                                   f"precision={precision}", "eval_episodes=0", "log_steps=false"])
+                                   f"precision={precision}", "eval_episodes=0", "log_steps=false",
+                                   f"selection.name={selection}", "selection.approx=fk", "selection.num_draws=10"])
     with tempfile.TemporaryDirectory() as tmp:
         trainer = Trainer(cfg, tmp)
         trainer.start()
@@ -84,14 +85,18 @@ def main() -> None:
     torch.set_flush_denormal(True)  # both sides; without it SB3 and conseq slow down alike
     peak = matmul_peak()
     rows = [("SB3 SAC (1 agent)", bench_sb3(args.steps, args.warmup), update_flops(9, critic_weight_grads_for_actor=True))]
-    for p, precision in ((1, "float32"), (8, "float32"), (8, "bfloat16")):
-        rows.append((f"conseq P={p} {precision}", bench_conseq(p, args.steps, args.warmup, precision), update_flops(9)))
+    for p, precision, selection in ((1, "float32", "none"), (8, "float32", "none"), (8, "float32", "def1"),
+                                    (8, "bfloat16", "none")):
+        label = f"conseq P={p} {precision}" + (" def1/fk K=10" if selection != "none" else "")
+        rows.append((label, bench_conseq(p, args.steps, args.warmup, precision, selection), update_flops(9)))
     base = rows[0][1]
     print(f"threads {args.threads}, float32 matmul peak {peak:.0f} GFLOP/s (2048x2048)")
-    print(f"{'implementation':<26}{'env steps/s':>12}{'vs SB3':>8}{'GFLOP/s':>9}{'of peak':>9}")
+    print(f"{'implementation':<36}{'env steps/s':>12}{'vs SB3':>8}{'GFLOP/s':>9}{'of peak':>9}")
     for name, rate, flops in rows:
         gflops = rate * flops / 1e9
-        print(f"{name:<26}{rate:>12.1f}{rate / base:>7.2f}x{gflops:>9.1f}{gflops / peak:>8.0%}")
+        print(f"{name:<36}{rate:>12.1f}{rate / base:>7.2f}x{gflops:>9.1f}{gflops / peak:>8.0%}")
+    plain, selected = rows[2][1], rows[3][1]
+    print(f"selection overhead (def1/fk, K=10): {selected / plain:.1%} of plain SAC's throughput at P=8")
 
 
 if __name__ == "__main__":

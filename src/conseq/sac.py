@@ -80,7 +80,7 @@ class StackedMLP(torch.nn.Module):
                 w, b = w.detach(), b.detach()
             x = torch.baddbmm(b, x, w)
             if i < last:
-                x = torch.relu(x)
+                x = x.relu_()  # in place: baddbmm does not need its output for backward
         return x
 
 
