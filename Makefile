@@ -3,11 +3,10 @@ PYTHON ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test install install-test bench clean
+.PHONY: study demo test install install-test clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --quiet --upgrade pip
 
 install: $(BIN)/python
 	$(BIN)/pip install --quiet -e .
@@ -15,7 +14,13 @@ install: $(BIN)/python
 install-test: $(BIN)/python
 	$(BIN)/pip install --quiet -e ".[test]"
 
-# The main job: a short run on the default (kinematic) simulator that ends in a report with figures.
+# The main job: the quick study (14 populations of 3 seeds: 3 tasks x 4 variants + 2 target variants;
+# about 8-10 minutes on 2 cores) on
+# the default kinematic simulator, ending in out/study-quick/report/ (report.md, index.html, figures).
+study: install
+	$(BIN)/conseq study --preset quick --out out/study-quick
+
+# Random-policy rollouts of the three tasks as pictures (seconds).
 demo: install
 	$(BIN)/conseq demo --out out/demo
 
