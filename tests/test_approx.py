@@ -10,7 +10,7 @@ import torch
 from torch import nn
 from typer.testing import CliRunner
 
-from conseq import approx, robot
+from conseq import approx
 from conseq.batch import TaskBatch
 from conseq.envs import UR5eTaskVectorEnv
 
@@ -50,14 +50,6 @@ def test_fk_is_bitwise_exact_from_float64_joints():
     expected = approx.fk_next_position(batch.q.copy(), action)
     batch.step(action)
     assert np.array_equal(expected, batch.ee_pos)
-
-
-def test_fk_torch_matches_numpy():
-    rng = np.random.default_rng(2)
-    theta = rng.uniform(robot.JOINT_LOW, robot.JOINT_HIGH, size=(50, 3))
-    action = rng.uniform(-1.5, 1.5, size=(50, 3))
-    got = approx.fk_next_position_torch(torch.as_tensor(theta), torch.as_tensor(action)).numpy()
-    np.testing.assert_allclose(got, approx.fk_next_position(theta, action), atol=1e-12)
 
 
 def test_collected_transitions_are_consistent(small_data):

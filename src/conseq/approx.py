@@ -190,23 +190,6 @@ def fk_next_position(theta: np.ndarray, action: np.ndarray) -> np.ndarray:
     return robot.flange_position(robot.clip_joints(theta + robot.ACTION_SCALE * action))
 
 
-def fk_next_position_torch(theta: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-    """Torch version of :func:`fk_next_position` (same formula as :func:`robot.flange_position`)."""
-    low = torch.as_tensor(robot.JOINT_LOW, dtype=theta.dtype, device=theta.device)
-    high = torch.as_tensor(robot.JOINT_HIGH, dtype=theta.dtype, device=theta.device)
-    q = torch.clamp(theta + robot.ACTION_SCALE * torch.clamp(action.to(theta.dtype), -1.0, 1.0), low, high)
-    q1, q2, q3 = q[..., 0], q[..., 1], q[..., 2]
-    upper, fore, drop = -robot.DH_A[1], -robot.DH_A[2], robot.DH_D[4]
-    lateral, height = robot.DH_D[3] + robot.DH_D[5], robot.DH_D[0]
-    s23, c23 = torch.sin(q2 + q3), torch.cos(q2 + q3)
-    radial = upper * torch.cos(q2) + fore * c23 - drop * s23
-    s1, c1 = torch.sin(q1), torch.cos(q1)
-    x = c1 * radial - lateral * s1
-    y = s1 * radial + lateral * c1
-    z = height - upper * torch.sin(q2) - fore * s23 - drop * c23
-    return torch.stack([x, y, z], dim=-1)
-
-
 class FKApproximator(Approximator):
     """Exact forward kinematics of the clipped joint update (100% accurate on the kinematic backend).
 
@@ -219,9 +202,6 @@ class FKApproximator(Approximator):
     def predict(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
         obs, action = _check_inputs(obs, action)
         return fk_next_position(obs[..., 0:3], action)
-
-    def predict_torch(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        return fk_next_position_torch(obs[..., 0:3], action)
 
 
 # --------------------------------------------------------------------------------------------
