@@ -85,14 +85,15 @@ def test_output_directory_holding_another_study_is_refused(tmp_path):
 
 def test_ray_executor_on_a_local_instance(tmp_path):
     ray = pytest.importorskip("ray")
-    preset = parse_preset({**TINY, "tasks": ["reach"], "variants": ["sac", "def1_fk"], "reach_variants": []})
+    preset = parse_preset({**TINY, "tasks": ["reach"], "variants": ["def1_fk"], "reach_variants": []})
     logs = []
     try:
         run_study(preset, tmp_path / "s", executor="ray", log=logs.append, report=False)
     finally:
         ray.shutdown()
-    assert sorted(line.split()[0] for line in logs) == ["trained"] * 2
+    assert [line.split()[0] for line in logs] == ["trained"]
     assert json.loads((tmp_path / "s" / "runs" / "reach__def1_fk" / "status.json").read_text())["state"] == "finished"
+    assert len(pd.read_parquet(tmp_path / "s" / "runs" / "reach__def1_fk" / "episodes.parquet")) == 2 * 3
 
 
 def test_unreachable_ray_address_is_a_clear_error(tmp_path):
