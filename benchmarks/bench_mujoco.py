@@ -8,7 +8,9 @@ Agreement
       (the default) and on;
   (3) dynamic mode: how well FK of the commanded joints (the ``fk`` approximator) predicts where
       the flange ends up after one control period; for reference also a one-line lag model,
-      FK(q + (1 - exp(-T / tau)) * 0.125 a) with tau = kd/kp = 0.2 s.
+      FK(q + (1 - exp(-T / tau)) * 0.125 a) with tau = kd/kp = 0.2 s;
+  (4) dynamic mode: the ``learned`` approximator fitted on dynamic-mode transitions, against
+      ``fk``, on held-out dynamic-mode transitions: where a learned model earns its place.
 Speed
   env steps per second of one environment through ``gymnasium.make`` (default wrappers), random
   pre-generated actions, reset when an episode ends; best of ``--repeats`` (target for the dynamic
@@ -102,12 +104,28 @@ def _mm(x: np.ndarray) -> str:
     )
 
 
+def learned_vs_fk(samples: int, test_samples: int = 10000) -> None:
+    """(4): fit ``learned`` on dynamic-mode MuJoCo transitions; compare with ``fk`` on held-out ones."""
+    from conseq.approx import FKApproximator, collect_transitions, evaluate, make_approximator
+
+    start = time.perf_counter()
+    train = collect_transitions("reach", samples, seed=0, split="train", backend="mujoco")
+    test = collect_transitions("reach", test_samples, seed=0, split="test", backend="mujoco")
+    learned = make_approximator("learned")
+    learned.fit(train, seed=0)
+    print(f"(4) dynamic, period {CONTROL_PERIOD} s: {samples} training / {test_samples} test transitions "
+          f"({time.perf_counter() - start:.0f} s to collect and fit)")
+    for name, model in (("fk", FKApproximator()), ("learned", learned)):
+        print(f"      {name:7s} approximator error: {_mm(evaluate(model, test).errors)}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--configs", type=int, default=1000, help="random configurations for (1)")
     parser.add_argument("--steps", type=int, default=2000, help="steps per agreement rollout (2), (3)")
     parser.add_argument("--speed-steps", type=int, default=3000)
     parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--approx-samples", type=int, default=30000, help="training transitions for (4)")
     args = parser.parse_args()
 
     print("Agreement with analytic FK")
@@ -127,6 +145,8 @@ def main() -> None:
         print(f"      lag model error:        {_mm(s['lag'])}")
         print(f"      step distance: mean {s['travel'].mean():.3f} m, max {s['travel'].max():.3f} m, "
               f"> 0.07 m on {100 * np.mean(s['travel'] > 0.07):.1f}% of steps")
+
+    learned_vs_fk(args.approx_samples)
 
     print("\nSpeed, one environment through gymnasium.make (conseq/UR5eReach-v0), best of "
           f"{args.repeats}")
