@@ -166,3 +166,11 @@ def test_trained_policy_loads_and_renders(tmp_path):
                                       "--out", str(tmp_path / "roll.png")])
     assert result.exit_code == 0, result.output
     assert (tmp_path / "roll.png").stat().st_size > 10_000
+
+
+def test_cuda_without_a_gpu_is_a_clear_error(tmp_path):
+    if torch.cuda.is_available():
+        pytest.skip("this machine has a GPU")
+    result = CliRunner().invoke(app, ["train", "--out", str(tmp_path / "run"), "--device", "cuda"])
+    assert result.exit_code == 2 and "no CUDA device" in result.output
+    assert not (tmp_path / "run").exists()

@@ -86,6 +86,11 @@ class TrainConfig:
         for ok, message in checks:
             if not ok:
                 raise ConfigError(message)
+        if self.device == "cuda":
+            import torch
+
+            if not torch.cuda.is_available():
+                raise ConfigError("device 'cuda' was asked for, but torch sees no CUDA device here; use --device cpu")
         return self
 
     def to_dict(self) -> dict[str, Any]:

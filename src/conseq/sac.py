@@ -91,22 +91,29 @@ class PopulationSAC(torch.nn.Module):
     an agent's numbers do not depend on which other agents share the population.
     """
 
-    def __init__(self, obs_dim: int, act_dim: int, seeds: list[int], config: SACConfig = SACConfig()) -> None:
+    def __init__(self, obs_dim: int, act_dim: int, seeds: list[int], config: SACConfig = SACConfig(),
+                 device: str | torch.device = "cpu") -> None:
         super().__init__()
         self.config = config
         self.num_agents = len(seeds)
         self.obs_dim, self.act_dim = obs_dim, act_dim
-        self.generators = [torch.Generator().manual_seed(int(s)) for s in seeds]
+        device = torch.device(device)
+        # Weights are initialised on the CPU (the same numbers on any device); the random stream
+        # of the training steps continues there on the CPU, and restarts from the seed on a GPU.
+        init_generators = [torch.Generator().manual_seed(int(s)) for s in seeds]
+        self.generators = init_generators if device.type == "cpu" else \
+            [torch.Generator(device=device).manual_seed(int(s)) for s in seeds]
         p, h = self.num_agents, config.hidden
         # Actor trunk ends in one layer producing mean and log-std (the two heads on hidden 3).
-        self.actor = StackedMLP(p, (obs_dim, *h, 2 * act_dim), self.generators)
+        self.actor = StackedMLP(p, (obs_dim, *h, 2 * act_dim), init_generators)
         # Critic k of agent a is group 2a + k: twin critics interleaved per agent.
-        twin_gens = [g for g in self.generators for _ in range(2)]
+        twin_gens = [g for g in init_generators for _ in range(2)]
         self.critic = StackedMLP(2 * p, (obs_dim + act_dim, *h, 1), twin_gens)
         self.critic_target = StackedMLP(2 * p, (obs_dim + act_dim, *h, 1), twin_gens)
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.requires_grad_(False)
         self.log_alpha = torch.nn.Parameter(torch.full((p, 1, 1), math.log(config.alpha)))
+        self.to(device)
         self.actor_optim = torch.optim.Adam(self.actor.parameters(), lr=config.lr)
         self.critic_optim = torch.optim.Adam(self.critic.parameters(), lr=config.lr)
         self.alpha_optim = torch.optim.Adam([self.log_alpha], lr=config.lr)
@@ -120,7 +127,7 @@ class PopulationSAC(torch.nn.Module):
 
     def noise(self, shape_per_agent: tuple[int, ...]) -> Tensor:
         """Standard normal noise (P, *shape) drawn from each agent's own generator."""
-        return torch.stack([torch.randn(shape_per_agent, generator=g) for g in self.generators])
+        return torch.stack([torch.randn(shape_per_agent, generator=g, device=g.device) for g in self.generators])
 
     def sample_actions(self, obs: Tensor, noise: Tensor) -> tuple[Tensor, Tensor]:
         """Reparameterised tanh-Gaussian actions and their log-probabilities (P, B, 1)."""

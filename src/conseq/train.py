@@ -55,9 +55,9 @@ class Trainer:
         self.env = TaskBatch(config.task, p, config.backend, config.task_options, config.backend_options)
         self.obs_dim = self.env.task.observation_dim
         self.env_rngs = [seeding.np_random(int(s))[0] for s in config.seeds]
-        self.sac = PopulationSAC(self.obs_dim, 3, list(config.seeds), config.sac).to(self.device)
+        self.sac = PopulationSAC(self.obs_dim, 3, list(config.seeds), config.sac, self.device)
         capacity = min(config.sac.replay_size, config.episodes * MAX_EPISODE_STEPS + MAX_EPISODE_STEPS)
-        self.replay = PopulationReplay(p, capacity, self.obs_dim, 3)
+        self.replay = PopulationReplay(p, capacity, self.obs_dim, 3, self.device)
         sel = config.selection
         options = {"num_draws": sel.num_draws}
         if sel.name == "def1":
@@ -197,7 +197,8 @@ class Trainer:
         obs = self.env.observation()
         k = self.selector.num_draws
         if self.step_count < cfg.sac.warmup_steps:
-            candidates = torch.stack([torch.rand((k, 3), generator=g) for g in self.sac.generators]) * 2 - 1
+            candidates = torch.stack([torch.rand((k, 3), generator=g, device=g.device)
+                                      for g in self.sac.generators]) * 2 - 1
         else:
             candidates = self.sac.act(torch.from_numpy(obs).to(self.device), num_draws=k)
         context = SelectionContext(obs, self.env.ee_pos.copy(), self.env.task.target.copy(), self.episode.copy())
