@@ -85,12 +85,11 @@ _PHASE_BONUS = np.array([1.0, 10.0])
 def _via_point_step(ee_pos, points, via_reached):
     """:func:`via_point_reward` with the targets stacked, ``points[..., 0, :]`` the via point and
     ``points[..., 1, :]`` the goal; also returns the error to the target the step was scored on."""
-    d2, e2 = distance_error(ee_pos[..., None, :], points)
-    # The phase's target: the via point before it is reached, the goal afterwards.
-    d = np.where(via_reached, d2[..., 1], d2[..., 0])
-    e = np.where(via_reached, e2[..., 1], e2[..., 0])
-    hit = e < _PHASE_TOL.take(via_reached)  # via phase: e < 0.2 to g2; goal phase: e < 0.1 to g1
-    reward = np.where(hit, _PHASE_BONUS.take(via_reached), -d)
+    target = np.where(via_reached[..., None], points[..., 1, :], points[..., 0, :])
+    d, e = distance_error(ee_pos, target)
+    phase = via_reached.view(np.int8)  # 0: via phase, 1: goal phase
+    hit = e < _PHASE_TOL.take(phase)  # via phase: e < 0.2 to g2; goal phase: e < 0.1 to g1
+    reward = np.where(hit, _PHASE_BONUS.take(phase), -d)
     return reward, via_reached | hit, via_reached & hit, d, e
 
 
