@@ -1,0 +1,110 @@
+"""What the report's tables and figures are made of: the report's names for tasks and variants, the
+:class:`Table` and :class:`Figure` entries, and :class:`ReportParts`, which collects them with the
+summary rows and holds the one random generator all bootstrap intervals of a report draw from."""
+
+from __future__ import annotations
+
+import html
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from conseq.analysis import stats as S
+from conseq.analysis.plots import Panel, curve_figure
+from conseq.analysis.studydata import StudyData
+
+#: Variant names as the report writes them.
+VARIANT_LABELS = {
+    "sac": "SAC",
+    "def1_fk": "def. 1 (fk)",
+    "def2_fk": "def. 2 (fk)",
+    "def1_learned": "def. 1 (learned)",
+    "sac_terminal": "SAC, goal terminal",
+    "sac_auto_alpha": "SAC, automatic α",
+}
+TASK_LABELS = {"reach": "task 1: reach", "via_point": "task 2: via point", "velocity": "task 3: velocity"}
+#: Variants that compare consequential action selection with SAC (Table 4.2, Figures 4.6/4.7, D.1/D.2).
+SELECTION_VARIANTS = ("def1_fk", "def2_fk", "def1_learned")
+MAIN_VARIANTS = ("sac", *SELECTION_VARIANTS)
+TARGET_VARIANTS = ("sac", "sac_terminal", "sac_auto_alpha")
+
+
+@dataclass
+class Table:
+    """One table of the report, written as Markdown or HTML."""
+
+    key: str
+    title: str
+    caption: str
+    header: list[str]
+    rows: list[list[str]]
+
+    def markdown(self) -> str:
+        def cell(x: str) -> str:
+            return str(x).replace("|", "\\|")
+
+        lines = [f"**{self.title}.** {self.caption}", "",
+                 "| " + " | ".join(cell(h) for h in self.header) + " |",
+                 "|" + "|".join("---" for _ in self.header) + "|"]
+        lines += ["| " + " | ".join(cell(c) for c in row) + " |" for row in self.rows]
+        return "\n".join(lines)
+
+    def html(self) -> str:
+        head = "".join(f"<th>{html.escape(str(h))}</th>" for h in self.header)
+        body = "".join("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in row) + "</tr>" for row in self.rows)
+        return (f'<table id="{self.key}"><caption><b>{html.escape(self.title)}.</b> {html.escape(self.caption)}'
+                f"</caption><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
+
+
+@dataclass
+class Figure:
+    """One figure of the report: its PNG under ``figures/`` and its caption."""
+
+    key: str
+    file: str
+    title: str
+    caption: str
+
+
+class ReportParts:
+    """Collects the tables, figures and summary rows of one report (figures are drawn into
+    ``out/figures``); every interval is bootstrapped with the one generator seeded by ``seed``."""
+
+    def __init__(self, study: StudyData, out: Path, reps: int, seed: int) -> None:
+        self.study = study
+        self.fig_dir = out / "figures"
+        self.reps = reps
+        self.rng = np.random.default_rng(seed)
+        self.tables: list[Table] = []
+        self.figures: list[Figure] = []
+        self.skipped: list[str] = []
+        self.summary: list[dict] = []
+
+    # ----- statistics helpers --------------------------------------------------------------
+    def ci(self, values: np.ndarray) -> S.Estimate:
+        return S.bootstrap_ci(values, reps=self.reps, rng=self.rng)
+
+    def diff_ci(self, x: np.ndarray, y: np.ndarray) -> S.Estimate:
+        x = np.asarray(x, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        x, y = x[np.isfinite(x)], y[np.isfinite(y)]
+        if not len(x) or not len(y):
+            return S.NAN_ESTIMATE
+        return S.stratified_bootstrap_ci(lambda a, b: float(a.mean() - b.mean()), x, y, reps=self.reps, rng=self.rng)
+
+    def band(self, curves: np.ndarray) -> S.Band:
+        return S.bootstrap_curve(curves, reps=self.reps, rng=self.rng)
+
+    def record(self, table: str, task: str, variant: str, metric: str, e: S.Estimate) -> S.Estimate:
+        self.summary.append({"table": table, "task": task, "variant": variant, "metric": metric,
+                             "value": e.value, "low": e.low, "high": e.high, "n": e.n})
+        return e
+
+    def figure(self, key: str, file: str, title: str, caption: str, panels: list[Panel], xlabel: str,
+               ylabel: str, sharey: bool = True) -> None:
+        curve_figure(self.fig_dir / file, title, panels, xlabel, ylabel, sharey=sharey)
+        self.figures.append(Figure(key, file, title, caption))
+
+    def skip(self, what: str, why: str) -> None:
+        self.skipped.append(f"{what}: {why}")

@@ -1,0 +1,171 @@
+"""A study directory read into data classes: :func:`load_study` and what it returns.
+
+A study directory holds ``study.json`` (listing the runs), ``runs/<name>/`` run directories written by
+:mod:`conseq.train` (episode, evaluation and step logs of every seed) and optional ``approx/<model>/``
+approximator outputs (training loss and test errors).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from conseq.rundir import RunDir
+from conseq.tasks import TASKS
+
+
+class StudyError(ValueError):
+    """The directory holds no study (or nothing the report can use)."""
+
+
+@dataclass
+class RunData:
+    """One population run of the study: its config and logs, per seed."""
+
+    name: str
+    task: str
+    variant: str
+    root: Path
+    config: dict
+    status: str | None
+    episodes: pd.DataFrame
+    evals: pd.DataFrame | None
+
+    @property
+    def seeds(self) -> list[int]:
+        return sorted(int(s) for s in self.episodes["seed"].unique())
+
+    def per_seed(self, column: str) -> list[np.ndarray]:
+        """``column`` of every seed's episodes in episode order."""
+        out = []
+        for seed in self.seeds:
+            rows = self.episodes[self.episodes["seed"] == seed].sort_values("episode")
+            out.append(rows[column].to_numpy(dtype=np.float64))
+        return out
+
+    def matrix(self, column: str, length: int | None = None) -> np.ndarray:
+        """(seeds, T) of ``column``, T the episodes every seed completed (or ``length`` if less)."""
+        series = self.per_seed(column)
+        t = min(len(s) for s in series)
+        if length is not None:
+            t = min(t, length)
+        return np.stack([s[:t] for s in series])
+
+    @property
+    def num_episodes(self) -> int:
+        """Episodes completed by every seed."""
+        return int(self.episodes.groupby("seed")["episode"].count().min())
+
+    def steps(self) -> pd.DataFrame | None:
+        path = RunDir(self.root).steps
+        return pd.read_parquet(path) if path.exists() else None
+
+
+@dataclass
+class ApproxData:
+    """An approximator's outputs: per-batch training loss and per-sample test errors [m]."""
+
+    model: str
+    loss: pd.DataFrame | None
+    errors: np.ndarray | None
+    info: dict
+
+
+@dataclass
+class StudyData:
+    root: Path
+    meta: dict
+    runs: dict[tuple[str, str], RunData]
+    approx: dict[str, ApproxData]
+    problems: list[str] = field(default_factory=list)
+
+    def get(self, task: str, variant: str) -> RunData | None:
+        return self.runs.get((task, variant))
+
+    @property
+    def tasks(self) -> list[str]:
+        present = {t for t, _ in self.runs}
+        return [t for t in TASKS if t in present] + sorted(present - set(TASKS))
+
+    def has(self, variant: str) -> bool:
+        return any(v == variant for _, v in self.runs)
+
+
+def _read_table(path: Path) -> pd.DataFrame | None:
+    if path.suffix == ".csv":
+        return pd.read_csv(path) if path.exists() else None
+    return pd.read_parquet(path) if path.exists() else None
+
+
+def load_approx(study_dir: Path) -> dict[str, ApproxData]:
+    """``approx/<model>/``: ``loss.parquet`` or ``loss.csv`` (batch, loss[, seed]) and
+    ``errors.parquet`` (column ``error_m`` or ``error`` [m]), with ``fit.json`` / ``eval.json``."""
+    out: dict[str, ApproxData] = {}
+    root = Path(study_dir) / "approx"
+    if not root.is_dir():
+        return out
+    for folder in sorted((p for p in root.iterdir() if p.is_dir()), key=lambda p: (p.name != "mlp", p.name)):
+        loss = _read_table(folder / "loss.parquet")
+        if loss is None:
+            loss = _read_table(folder / "loss.csv")
+        errors = None
+        frame = _read_table(folder / "errors.parquet")
+        if frame is not None:
+            column = "error_m" if "error_m" in frame.columns else "error" if "error" in frame.columns else None
+            if column is not None:
+                errors = frame[column].to_numpy(dtype=np.float64)
+        info = {}
+        for name in ("fit.json", "eval.json"):
+            if (folder / name).exists():
+                try:
+                    info.update(json.loads((folder / name).read_text()))
+                except json.JSONDecodeError:
+                    pass
+        if loss is not None and not {"loss"} <= set(loss.columns):
+            loss = None
+        if loss is not None or errors is not None:
+            out[folder.name] = ApproxData(folder.name, loss, errors, info)
+    return out
+
+
+def load_study(study_dir: Path) -> StudyData:
+    """Read a study directory; raise :class:`StudyError` when it holds no study."""
+    root = Path(study_dir)
+    marker = root / "study.json"
+    if not marker.is_file():
+        raise StudyError(f"{str(root)!r} holds no study (no study.json)")
+    try:
+        meta = json.loads(marker.read_text())
+    except json.JSONDecodeError as exc:
+        raise StudyError(f"{str(marker)!r} does not parse: {exc}") from None
+    entries = meta.get("runs")
+    if not isinstance(entries, list):
+        raise StudyError(f"{str(marker)!r} lists no runs")
+    runs: dict[tuple[str, str], RunData] = {}
+    problems: list[str] = []
+    for entry in entries:
+        name, task, variant = entry.get("name"), entry.get("task"), entry.get("variant")
+        run = RunDir(root / "runs" / str(name))
+        if not run.episodes.exists():
+            problems.append(f"run {name!r} has no episodes yet (not started)")
+            continue
+        episodes = pd.read_parquet(run.episodes)
+        if episodes.empty:
+            problems.append(f"run {name!r} has no completed episodes yet")
+            continue
+        config = run.read_config() if run.config.exists() else {}
+        status = run.status()
+        if status != "finished":
+            problems.append(f"run {name!r} is {status or 'not started'}: its unfinished curves are cut "
+                            "to the episodes every seed completed")
+        evals = pd.read_parquet(run.evals) if run.evals.exists() else None
+        if evals is not None and evals.empty:
+            evals = None
+        runs[(task, variant)] = RunData(str(name), task, variant, run.root, config, status, episodes, evals)
+    if not runs:
+        raise StudyError(f"{str(root)!r} holds a study but no run has completed an episode yet")
+    return StudyData(root, meta, runs, load_approx(root), problems)
