@@ -1,0 +1,79 @@
+"""The approximator interface f(s, a) -> next flange position, and the exact ``fk`` model.
+
+:class:`Approximator` fixes the contract every model keeps (batched over any leading dimensions;
+only the first :data:`STATE_DIM` observation entries are read); :class:`FKApproximator` is the
+environment's own joint update followed by forward kinematics, with nothing to fit.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import Any
+
+import numpy as np
+
+from conseq import robot
+from conseq.approx.data import Transitions
+
+#: Number of leading observation entries the approximators read: theta 1-3 and flange xyz.
+STATE_DIM = 6
+
+
+def check_inputs(obs: np.ndarray, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``obs`` and ``action`` as arrays; ValueError unless they are (..., >= STATE_DIM) and (..., 3)."""
+    obs = np.asarray(obs)
+    action = np.asarray(action)
+    if obs.ndim < 1 or obs.shape[-1] < STATE_DIM:
+        raise ValueError(f"obs must have shape (..., >= {STATE_DIM}), got {obs.shape}")
+    if action.shape[-1:] != (3,):
+        raise ValueError(f"action must have shape (..., 3), got {action.shape}")
+    if obs.shape[:-1] != action.shape[:-1]:
+        raise ValueError(f"obs {obs.shape} and action {action.shape} differ in their leading dimensions")
+    return obs, action
+
+
+class Approximator(ABC):
+    """f(s, a) -> next flange position. Subclasses implement :meth:`predict`."""
+
+    #: Registry name.
+    name: str = ""
+    #: Whether :meth:`fit` does anything.
+    trainable: bool = False
+
+    @abstractmethod
+    def predict(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
+        """Next flange position (..., 3) [m] float64 for obs (..., obs_dim) and actions (..., 3)."""
+
+    def predict_displacement(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
+        """Predicted flange travel d(p, f(s, a)) (...,) [m], the quantity of eq 3.13."""
+        obs, action = check_inputs(obs, action)
+        current = obs[..., 3:6].astype(np.float64)
+        return np.linalg.norm(self.predict(obs, action) - current, axis=-1)
+
+    def fit(self, data: Transitions, seed: int = 0, **options: Any) -> np.ndarray:
+        """Train on ``data``; returns the per-batch training loss. No-op for exact models."""
+        return np.zeros(0)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}()"
+
+
+def fk_next_position(theta: np.ndarray, action: np.ndarray) -> np.ndarray:
+    """The environment's joint update followed by forward kinematics, (..., 3) [m]."""
+    theta = np.asarray(theta, dtype=np.float64)
+    action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+    return robot.flange_position(robot.clip_joints(theta + robot.ACTION_SCALE * action))
+
+
+class FKApproximator(Approximator):
+    """Exact forward kinematics of the clipped joint update (100% accurate on the kinematic backend).
+
+    The joint angles come from the float32 observation, so predictions match the environment to
+    float32 rounding of theta (about 1e-7 m), not to the bit.
+    """
+
+    name = "fk"
+
+    def predict(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
+        obs, action = check_inputs(obs, action)
+        return fk_next_position(obs[..., 0:3], action)

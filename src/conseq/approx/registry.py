@@ -1,0 +1,68 @@
+"""The approximator registry: names to classes, building a model by name, loading a saved one.
+
+:data:`APPROXIMATORS` maps 'fk', 'mlp' and 'learned' to their classes; :func:`make_approximator`
+builds one (or loads a fitted one from a file); :func:`load_approximator` reads any file written by
+:meth:`conseq.approx.torch_model.TorchApproximator.save`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from conseq.approx.base import Approximator, FKApproximator
+from conseq.approx.learned import LearnedApproximator
+from conseq.approx.mlp import MLPApproximator
+from conseq.approx.torch_model import FILE_KIND, TorchApproximator
+
+#: Registry: name -> class.
+APPROXIMATORS: dict[str, type[Approximator]] = {
+    "fk": FKApproximator,
+    "mlp": MLPApproximator,
+    "learned": LearnedApproximator,
+}
+
+
+def make_approximator(name: str, path: str | Path | None = None, **options: Any) -> Approximator:
+    """Build approximator ``name`` ('fk', 'mlp', 'learned') with constructor ``options``, or load a
+    fitted one from ``path`` (the file must hold a model of that name)."""
+    if name not in APPROXIMATORS:
+        raise ValueError(f"unknown approximator {name!r}; valid: {', '.join(APPROXIMATORS)}")
+    if path is not None:
+        if not APPROXIMATORS[name].trainable:
+            raise ValueError(f"approximator {name!r} has nothing to load (got path {path})")
+        model = load_approximator(path)
+        if model.name != name:
+            raise ValueError(f"{path}: holds a {model.name!r} model, not {name!r}")
+        return model
+    return APPROXIMATORS[name](**options)
+
+
+def load_approximator(path: str | Path) -> TorchApproximator:
+    """Load a model written by :meth:`TorchApproximator.save` (``torch.load(weights_only=True)``).
+
+    Raises ValueError naming the file if it is missing, not a conseq approximator file, or its
+    weights do not fit the model it says it holds.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: no such model file")
+    try:
+        blob = torch.load(path, weights_only=True, map_location="cpu")
+    except Exception as exc:  # unpickling errors come in several types
+        raise ValueError(f"{path}: not a loadable torch file ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(blob, dict) or blob.get("kind") != FILE_KIND:
+        raise ValueError(f"{path}: not a conseq approximator file (no kind={FILE_KIND!r} entry)")
+    name = blob.get("name")
+    cls = APPROXIMATORS.get(name)
+    if cls is None or not cls.trainable:
+        raise ValueError(f"{path}: unknown model {name!r}; loadable: "
+                         f"{', '.join(k for k, c in APPROXIMATORS.items() if c.trainable)}")
+    try:
+        model = cls(**blob.get("config", {}))
+    except TypeError as exc:
+        raise ValueError(f"{path}: bad config for a {name!r} model: {exc}") from exc
+    model._load_state(blob, path)
+    return model
