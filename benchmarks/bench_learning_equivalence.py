@@ -24,7 +24,7 @@ import gymnasium as gym
 import numpy as np
 import pandas as pd
 
-CHECKPOINTS = (250, 500, 1000, 1500)
+CHECKPOINTS = (50, 100, 150, 250, 500, 1000, 1500)
 
 
 class GoalAsTruncation(gym.Wrapper):
