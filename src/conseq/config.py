@@ -100,19 +100,16 @@ class TrainConfig:
 def parse_seeds(text: str) -> tuple[int, ...]:
     """'0-4' -> (0, 1, 2, 3, 4); '1,3,7' -> (1, 3, 7); '2' -> (2,). Ranges and lists combine."""
     seeds: list[int] = []
-    try:
-        for part in text.split(","):
-            part = part.strip()
-            if "-" in part[1:]:
-                low, high = part.split("-", 1) if not part.startswith("-") else (None, None)
-                low, high = int(low), int(high)
-                if high < low:
-                    raise ValueError
-                seeds.extend(range(low, high + 1))
-            else:
-                seeds.append(int(part))
-    except (TypeError, ValueError):
-        raise ConfigError(f"malformed seeds {text!r}; use a range like 0-4 or a list like 0,2,5") from None
+    for part in text.split(","):
+        low, dash, high = part.strip().partition("-")
+        try:
+            first = int(low)
+            last = int(high) if dash else first
+        except ValueError:
+            first, last = 0, -1
+        if first < 0 or last < first:
+            raise ConfigError(f"malformed seeds {text!r}; use a range like 0-4 or a list like 0,2,5")
+        seeds.extend(range(first, last + 1))
     return tuple(seeds)
 
 

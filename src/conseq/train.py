@@ -34,15 +34,21 @@ from conseq.selection import Selection, SelectionContext, make_selector
 class TrainingDiverged(RuntimeError):
     """A loss became NaN or infinite; the last good checkpoint is kept."""
 
-def _make_approximator(config: TrainConfig):
-    if config.selection.name == "none":
-        return None
+def _make_selector(config: TrainConfig):
+    """The config's action selector, with its state approximator loaded (ConfigError if bad)."""
+    sel = config.selection
+    if sel.name == "none":
+        return make_selector("none")
     from conseq.approx import make_approximator
 
     try:
-        return make_approximator(config.selection.approx, path=config.selection.approx_path)
+        approximator = make_approximator(sel.approx, path=sel.approx_path)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
+    options = {"threshold": sel.threshold} if sel.name == "def1" else \
+        {"omega_start": sel.omega_start, "omega_decay_episodes": sel.omega_decay_episodes}
+    return make_selector(sel.name, approximator, num_draws=sel.num_draws, **options)
+
 
 class Trainer:
     """One population run of ``config`` writing into ``run_dir``."""
@@ -58,14 +64,7 @@ class Trainer:
         self.sac = PopulationSAC(self.obs_dim, 3, list(config.seeds), config.sac, self.device)
         capacity = min(config.sac.replay_size, config.episodes * MAX_EPISODE_STEPS + MAX_EPISODE_STEPS)
         self.replay = PopulationReplay(p, capacity, self.obs_dim, 3, self.device)
-        sel = config.selection
-        options = {"num_draws": sel.num_draws}
-        if sel.name == "def1":
-            options["threshold"] = sel.threshold
-        elif sel.name == "def2":
-            options.update(omega_start=sel.omega_start, omega_decay_episodes=sel.omega_decay_episodes)
-        self.selector = make_selector(sel.name, _make_approximator(config), **options) if sel.name != "none" \
-            else make_selector("none")
+        self.selector = _make_selector(config)
         # Counters and per-episode accumulators, one entry per agent.
         self.step_count = 0
         self.episode = np.zeros(p, dtype=np.int64)
