@@ -113,7 +113,7 @@ class Trainer:
             "final_actor": self.final_actor,
             "episode_rows": _columns(self.episode_rows),
             "eval_rows": _columns(self.eval_rows),
-            "step_log": torch.from_numpy(np.concatenate(self.step_log)) if self.step_log else torch.zeros(0, 5),
+            "step_log": torch.from_numpy(self._step_array()),
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -139,6 +139,12 @@ class Trainer:
         self.eval_rows = _rows(state["eval_rows"])
         self.step_log = [state["step_log"].numpy()] if len(state["step_log"]) else []
 
+    def _step_array(self) -> np.ndarray:
+        """The per-step log as one (steps, 5) array; joins the pieces once so saves don't repeat it."""
+        if len(self.step_log) > 1:
+            self.step_log = [np.concatenate(self.step_log)]
+        return self.step_log[0] if self.step_log else np.zeros((0, 5))
+
     def save(self, finished: bool = False) -> None:
         """Write the logs, then the checkpoint (each atomically)."""
         self.write_logs()
@@ -154,7 +160,7 @@ class Trainer:
         write_parquet(self.run.episodes, pd.DataFrame(self.episode_rows))
         write_parquet(self.run.evals, pd.DataFrame(self.eval_rows))
         if self.config.log_steps:
-            log = np.concatenate(self.step_log) if self.step_log else np.zeros((0, 5))
+            log = self._step_array()
             steps = pd.DataFrame({
                 "agent": log[:, 0].astype(np.int16), "seed": np.asarray(self.config.seeds)[log[:, 0].astype(int)],
                 "episode": log[:, 1].astype(np.int32), "step": log[:, 2].astype(np.int16),
