@@ -1,6 +1,7 @@
 """Studies: presets, the grid, resuming, executors (local processes and a local Ray instance)."""
 
 import json
+import time
 
 import pandas as pd
 import pytest
@@ -8,7 +9,7 @@ from typer.testing import CliRunner
 
 from conseq.cli import app
 from conseq.config import ConfigError
-from conseq.study import VARIANTS, expand_grid, load_preset, parse_preset, run_study
+from conseq.study import VARIANTS, every, expand_grid, load_preset, parse_preset, progress_line, run_study
 
 TINY = {
     "name": "tiny", "seeds": "0-1", "tasks": ["reach", "velocity"], "variants": ["sac", "def1_fk"],
@@ -54,7 +55,7 @@ def test_unknown_preset_name_lists_the_builtins():
 def test_study_runs_resumes_and_skips_finished(tmp_path):
     preset = parse_preset(TINY)
     logs = []
-    run_study(preset, tmp_path / "s", workers=2, log=logs.append, report=False)
+    run_study(preset, tmp_path / "s", workers=2, log=logs.append, report=False, progress_every_s=0)
     assert sorted(line.split()[0] for line in logs) == ["trained"] * 5
     study = json.loads((tmp_path / "s" / "study.json").read_text())
     assert {r["name"] for r in study["runs"]} == {j.name for j in expand_grid(preset, tmp_path / "s")}
@@ -62,16 +63,30 @@ def test_study_runs_resumes_and_skips_finished(tmp_path):
     assert len(episodes) == 2 * 2 and "mean_draws" in episodes
     # a second call finds everything finished
     logs.clear()
-    run_study(preset, tmp_path / "s", workers=2, log=logs.append, report=False)
+    run_study(preset, tmp_path / "s", workers=2, log=logs.append, report=False, progress_every_s=0)
     assert [line.split()[0] for line in logs] == ["skipped"] * 5
     # an interrupted run (status 'running', no checkpoint yet) is resumed, and ends the same
     run = tmp_path / "s" / "runs" / "reach__sac"
     before = pd.read_parquet(run / "episodes.parquet")
     (run / "status.json").write_text(json.dumps({"state": "running"}))
+    jobs = expand_grid(preset, tmp_path / "s")
+    assert progress_line(tmp_path / "s", jobs) == "4/5 runs finished; reach__sac 3/3"
     logs.clear()
-    run_study(preset, tmp_path / "s", workers=1, log=logs.append, report=False)
+    run_study(preset, tmp_path / "s", workers=1, log=logs.append, report=False, progress_every_s=0)
     assert sorted(line.split()[0] for line in logs) == ["resumed"] + ["skipped"] * 4
     pd.testing.assert_frame_equal(before, pd.read_parquet(run / "episodes.parquet"))
+
+
+def test_every_calls_periodically_until_the_block_ends():
+    calls = []
+    deadline = time.monotonic() + 10
+    with every(0.01, lambda: calls.append(1)):
+        while len(calls) < 3 and time.monotonic() < deadline:
+            time.sleep(0.005)
+    after = len(calls)
+    with every(0, lambda: calls.append(1)):
+        pass
+    assert after >= 3 and len(calls) == after
 
 
 def test_output_directory_holding_another_study_is_refused(tmp_path):
@@ -88,7 +103,8 @@ def test_ray_executor_on_a_local_instance(tmp_path):
     preset = parse_preset({**TINY, "tasks": ["reach"], "variants": ["def1_fk"], "reach_variants": []})
     logs = []
     try:
-        run_study(preset, tmp_path / "s", executor="ray", log=logs.append, report=False)
+        run_study(preset, tmp_path / "s", executor="ray", log=logs.append, report=False,
+                  progress_every_s=0)
     finally:
         ray.shutdown()
     assert [line.split()[0] for line in logs] == ["trained"]

@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import copy
 import json
+import threading
 import time
 import tomllib
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -179,9 +181,53 @@ def fit_approximators(preset: Preset, study_dir: Path, models=APPROX_MODELS, log
         log(f"approx {model}: mean error {summary['mean_error']:.4f} m ({time.perf_counter() - started:.0f} s)")
 
 
+def progress_line(study_dir: Path, jobs: list[Job]) -> str:
+    """How far the study is, from what its runs last saved: finished runs, and the episodes every
+    seed of each started, unfinished run has completed, e.g.
+    ``'2/14 runs finished; reach__def2_fk 812/1500, reach__sac_terminal 40/1500'``."""
+    import pandas as pd
+
+    finished, started = 0, []
+    for job in jobs:
+        run = RunDir(Path(study_dir) / "runs" / job.name)
+        state = run.status()
+        if state == "finished":
+            finished += 1
+        elif state == "running":
+            done = 0
+            if run.episodes.exists():
+                counts = pd.read_parquet(run.episodes, columns=["seed"])["seed"].value_counts()
+                done = int(counts.min()) if len(counts) == len(job.config.seeds) else 0
+            started.append(f"{job.name} {done}/{job.config.episodes}")
+    return f"{finished}/{len(jobs)} runs finished" + ("; " + ", ".join(started) if started else "")
+
+
+@contextmanager
+def every(seconds: float, fn: Callable[[], None]) -> Iterator[None]:
+    """Call ``fn`` every ``seconds`` from a background thread while the ``with`` block runs
+    (never, for ``seconds`` <= 0)."""
+    stop = threading.Event()
+
+    def loop() -> None:
+        while not stop.wait(seconds):
+            fn()
+
+    thread = threading.Thread(target=loop, daemon=True) if seconds > 0 else None
+    if thread is not None:
+        thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        if thread is not None:
+            thread.join()
+
+
 def run_study(preset: Preset, study_dir: Path, executor: str = "local", address: str | None = None,
-              workers: int | None = None, log: Callable[[str], None] = print, report: bool = True) -> Path | None:
-    """Run (or continue) the study of ``preset`` in ``study_dir``; returns the report's path
+              workers: int | None = None, log: Callable[[str], None] = print, report: bool = True,
+              progress_every_s: float = 120.0) -> Path | None:
+    """Run (or continue) the study of ``preset`` in ``study_dir``, logging a :func:`progress_line`
+    every ``progress_every_s`` seconds [s] (0: never) when it changed; returns the report's path
     (None with ``report=False``)."""
     from conseq.executors import make_executor
 
@@ -201,9 +247,21 @@ def run_study(preset: Preset, study_dir: Path, executor: str = "local", address:
     if preset.needs_learned():
         fit_approximators(preset, study_dir, log=log)
     started = time.perf_counter()
-    for job, outcome in pool.map(run_job, [(j.config.to_dict(), str(study_dir / "runs" / j.name)) for j in jobs],
-                                 labels=[j.name for j in jobs]):
-        log(f"{outcome:>8} {job}  ({time.perf_counter() - started:.0f} s)")
+    last_progress = [""]
+
+    def report_progress() -> None:
+        try:
+            line = progress_line(study_dir, jobs)
+        except (OSError, ValueError):  # a log being replaced as we read it: next time
+            return
+        if line != last_progress[0]:
+            last_progress[0] = line
+            log(f"progress {line}  ({time.perf_counter() - started:.0f} s)")
+
+    with every(progress_every_s, report_progress):
+        for job, outcome in pool.map(run_job, [(j.config.to_dict(), str(study_dir / "runs" / j.name)) for j in jobs],
+                                     labels=[j.name for j in jobs]):
+            log(f"{outcome:>8} {job}  ({time.perf_counter() - started:.0f} s)")
     if not report:
         return None
     from conseq.analysis.report import build_report

@@ -17,6 +17,7 @@ def register(app: typer.Typer) -> None:
         executor: str = typer.Option("local", help="local (processes on this machine) or ray."),
         address: str = typer.Option(None, help="Ray cluster address (ray executor only)."),
         workers: int = typer.Option(0, help="Local worker processes (0: one per core)."),
+        progress_every: float = typer.Option(120.0, help="Seconds between progress lines (0: none)."),
     ) -> None:
         """Run tasks x variants x seeds (resuming what an earlier call left), then the report."""
         from conseq.study import load_preset, run_study
@@ -25,7 +26,7 @@ def register(app: typer.Typer) -> None:
             spec = load_preset(preset)
             target = out or Path("out") / f"study-{spec.name}"
             report = run_study(spec, target, executor=executor, address=address, workers=workers or None,
-                               log=typer.echo)
+                               log=typer.echo, progress_every_s=progress_every)
         except ConfigError as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from None
