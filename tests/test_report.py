@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
 
 import numpy as np
 import pandas as pd
@@ -190,6 +191,26 @@ def test_report_without_approximator_outputs_skips_4_3_and_4_4(study, tmp_path):
     assert "fig_4_6_def1_vs_sac.png" in figures and "fig_D_1_def2_vs_sac.png" not in figures
     text = path.read_text()
     assert "Figure 4.3" in text and "not started" in text  # the notes say what is missing and why
+
+
+def test_unfinished_runs_are_not_compared_at_another_length(study, tmp_path):
+    for name in ("reach__sac", "reach__def1_fk"):
+        shutil.copytree(study / "runs" / name, tmp_path / "runs" / name)
+    unfinished = tmp_path / "runs" / "reach__def1_fk"
+    episodes = pd.read_parquet(unfinished / "episodes.parquet")
+    episodes[episodes.episode < 5].to_parquet(unfinished / "episodes.parquet")
+    (unfinished / "status.json").write_text(json.dumps({"state": "running"}))
+    (tmp_path / "study.json").write_text(json.dumps({"runs": [
+        {"name": "reach__sac", "task": "reach", "variant": "sac"},
+        {"name": "reach__def1_fk", "task": "reach", "variant": "def1_fk"}]}))
+    path = build_report(tmp_path, reps=50)
+    summary = pd.read_csv(path.parent / "summary.csv")
+    def1 = set(summary[(summary.table == "4.2") & (summary.variant == "def1_fk")].metric)
+    assert "success_rate_minus_sac" not in def1 and "convergence_minus_sac" not in def1
+    assert any(m.startswith("early_success_minus_sac") for m in def1)  # the first episodes both ran
+    assert not ((summary.table == "iqm") & (summary.variant == "def1_fk")).any()
+    text = path.read_text()
+    assert "unfinished: 5 vs 8 episodes" in text and "reach__def1_fk: unfinished" in text
 
 
 def test_cli_report(study, tmp_path):

@@ -96,6 +96,12 @@ def table_4_1(parts: ReportParts) -> None:
         ["", *[TASK_LABELS.get(t, t) for t in tasks]], list(rows.values())))
 
 
+def _finished(run) -> bool:
+    """Whether ``run`` has run all its episodes: only then do its final results (final success,
+    convergence, IQM) stand against SAC's; an unfinished run would be compared at another length."""
+    return run.status == "finished"
+
+
 def table_4_2(parts: ReportParts) -> None:
     rows = []
     for task in parts.study.tasks:
@@ -117,11 +123,17 @@ def table_4_2(parts: ReportParts) -> None:
             else:
                 ns = early_late_episodes(sac.num_episodes)
                 m = min(n, ns)
-                d_succ = parts.record("4.2", task, variant, "success_rate_minus_sac", parts.diff_ci(succ, final_success(sac)))
-                d_conv = parts.record("4.2", task, variant, "convergence_minus_sac", parts.diff_ci(conv, convergence(sac)))
+                if _finished(run) and _finished(sac):
+                    d_succ = parts.record("4.2", task, variant, "success_rate_minus_sac",
+                                          parts.diff_ci(succ, final_success(sac)))
+                    d_conv = parts.record("4.2", task, variant, "convergence_minus_sac",
+                                          parts.diff_ci(conv, convergence(sac)))
+                    row += [d_succ.format(100.0, 1, " pp"), _eps(d_conv)]
+                else:
+                    row += [f"– (unfinished: {run.num_episodes} vs {sac.num_episodes} episodes)", "–"]
                 d_early = parts.record("4.2", task, variant, f"early_success_minus_sac_first_{m}",
                                       parts.diff_ci(early_success(run, m), early_success(sac, m)))
-                row += [d_succ.format(100.0, 1, " pp"), _eps(d_conv), d_early.format(100.0, 1, " pp")]
+                row.append(d_early.format(100.0, 1, " pp"))
             rows.append(row)
     if not any(r[1] != "SAC" for r in rows):
         parts.skip("Table 4.2", "no def1/def2 runs beside SAC")
@@ -131,8 +143,9 @@ def table_4_2(parts: ReportParts) -> None:
         "Consequential action selection (definitions 1 and 2 with the exact fk approximator, definition 1 with "
         "the learned one) against SAC: final success rate, episodes before convergence, success over the first "
         "episodes (the first 500, or a third of a shorter run), the deterministic policy's success at the last "
-        "evaluation, and the differences to SAC (pp: percentage points). Mean over seeds [95% bootstrap interval]; "
-        "seeds converged as in Table 4.1.",
+        "evaluation, and the differences to SAC (pp: percentage points; the final-result differences only "
+        "between finished runs, the early-success one over the first episodes both have run). Mean over seeds "
+        "[95% bootstrap interval]; seeds converged as in Table 4.1.",
         ["task", "variant", "success rate", "convergence (episodes)", "seeds converged", "early success",
          "evaluation success", "Δ success vs SAC", "Δ convergence vs SAC", "Δ early success vs SAC"], rows))
 
@@ -142,9 +155,17 @@ def table_iqm(parts: ReportParts) -> None:
     if not variants:
         parts.skip("IQM / probability of improvement", "no variant beside SAC")
         return
-    rows = []
+    rows, left_out = [], []
     for variant in ["sac", *variants]:
-        tasks = [t for t in parts.study.tasks if parts.study.get(t, variant) and parts.study.get(t, "sac")]
+        tasks = []
+        for t in parts.study.tasks:
+            run, sac = parts.study.get(t, variant), parts.study.get(t, "sac")
+            if run is None or sac is None:
+                continue
+            if _finished(run) and _finished(sac):
+                tasks.append(t)
+            else:
+                left_out.append(run.name)
         groups = [(TASK_LABELS.get(t, t), [t]) for t in tasks]
         if len(tasks) > 1:
             groups.append(("all tasks", tasks))
@@ -164,6 +185,12 @@ def table_iqm(parts: ReportParts) -> None:
                                       S.probability_of_improvement_ci(x, y, reps=parts.reps, rng=parts.rng))
                     row.append(poi.format(1.0, 2))
             rows.append(row)
+    if not rows:
+        parts.skip("IQM / probability of improvement", "no finished runs")
+        return
+    if left_out:
+        parts.skip("IQM / probability of improvement for " + ", ".join(sorted(set(left_out))),
+                   "unfinished (final results are compared between finished runs only)")
     parts.tables.append(Table(
         "table-iqm", "Interquartile mean and probability of improvement",
         "IQM over seeds (and over tasks in 'all tasks') of the final success rate and of the mean success over "
