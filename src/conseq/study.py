@@ -206,21 +206,22 @@ def progress_line(study_dir: Path, jobs: list[Job]) -> str:
 def every(seconds: float, fn: Callable[[], None]) -> Iterator[None]:
     """Call ``fn`` every ``seconds`` from a background thread while the ``with`` block runs
     (never, for ``seconds`` <= 0)."""
+    if seconds <= 0:
+        yield
+        return
     stop = threading.Event()
 
     def loop() -> None:
         while not stop.wait(seconds):
             fn()
 
-    thread = threading.Thread(target=loop, daemon=True) if seconds > 0 else None
-    if thread is not None:
-        thread.start()
+    thread = threading.Thread(target=loop, daemon=True)
+    thread.start()
     try:
         yield
     finally:
         stop.set()
-        if thread is not None:
-            thread.join()
+        thread.join()
 
 
 def run_study(preset: Preset, study_dir: Path, executor: str = "local", address: str | None = None,

@@ -56,6 +56,12 @@ class RunData:
         return np.stack([s[:t] for s in series])
 
     @property
+    def finished(self) -> bool:
+        """Whether the run has run all its episodes (only then do its final results stand against
+        another run's; an unfinished one would be compared at another length)."""
+        return self.status == "finished"
+
+    @property
     def num_episodes(self) -> int:
         """Episodes completed by every seed."""
         return int(self.episodes.groupby("seed")["episode"].count().min())

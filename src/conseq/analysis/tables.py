@@ -96,12 +96,6 @@ def table_4_1(parts: ReportParts) -> None:
         ["", *[TASK_LABELS.get(t, t) for t in tasks]], list(rows.values())))
 
 
-def _finished(run) -> bool:
-    """Whether ``run`` has run all its episodes: only then do its final results (final success,
-    convergence, IQM) stand against SAC's; an unfinished run would be compared at another length."""
-    return run.status == "finished"
-
-
 def table_4_2(parts: ReportParts) -> None:
     rows = []
     for task in parts.study.tasks:
@@ -123,7 +117,7 @@ def table_4_2(parts: ReportParts) -> None:
             else:
                 ns = early_late_episodes(sac.num_episodes)
                 m = min(n, ns)
-                if _finished(run) and _finished(sac):
+                if run.finished and sac.finished:
                     d_succ = parts.record("4.2", task, variant, "success_rate_minus_sac",
                                           parts.diff_ci(succ, final_success(sac)))
                     d_conv = parts.record("4.2", task, variant, "convergence_minus_sac",
@@ -162,7 +156,7 @@ def table_iqm(parts: ReportParts) -> None:
             run, sac = parts.study.get(t, variant), parts.study.get(t, "sac")
             if run is None or sac is None:
                 continue
-            if _finished(run) and _finished(sac):
+            if run.finished and sac.finished:
                 tasks.append(t)
             else:
                 left_out.append(run.name)
