@@ -14,6 +14,8 @@ from typer.testing import CliRunner
 
 from conseq.analysis import stats as S
 from conseq.analysis.report import StudyError, build_report, report_contents
+from conseq.analysis.reportparts import ReportParts
+from conseq.analysis.studydata import StudyData
 from conseq.cli import app
 from conseq.config import load_config
 from conseq.train import train
@@ -81,6 +83,16 @@ def test_probability_of_improvement():
     # The vectorised form used in the bootstrap equals rliable's.
     x, y = rng.random((6, 3)), rng.random((5, 3))
     assert S._pairwise_improvement(x, y) == pytest.approx(S.probability_of_improvement(x, y))
+
+
+def test_report_intervals_depend_only_on_their_data(tmp_path):
+    """The same numbers get the same interval wherever they appear in a report."""
+    parts = ReportParts(StudyData(tmp_path, {}, {}, {}), tmp_path, reps=500, seed=7)
+    values = np.random.default_rng(1).normal(size=12)
+    first, again = parts.ci(values), parts.ci(values)
+    assert (first.low, first.high) == (again.low, again.high)
+    assert parts.diff_ci(values, values[:6]) == parts.diff_ci(values, values[:6])
+    assert ReportParts(StudyData(tmp_path, {}, {}, {}), tmp_path, reps=500, seed=8).ci(values) != first
 
 
 def test_rolling_mean():

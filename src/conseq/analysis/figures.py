@@ -105,7 +105,7 @@ def fig_4_2(parts: ReportParts) -> None:
             for seed in sorted(groups):
                 x = groups[seed][part]
                 if len(x) > 20_000:
-                    x = parts.rng.choice(x, 20_000, replace=False)
+                    x = parts.rng_for(x).choice(x, 20_000, replace=False)
                 if len(x) < 2 or np.std(x) == 0:
                     continue
                 dens.append(gaussian_kde(x)(grid))
@@ -171,7 +171,7 @@ def fig_4_4(parts: ReportParts) -> None:
         grid = np.linspace(0.0, top, 400)
         curves = []
         if np.std(e) > 0:
-            sample = e if len(e) <= 20_000 else parts.rng.choice(e, 20_000, replace=False)
+            sample = e if len(e) <= 20_000 else parts.rng_for(e).choice(e, 20_000, replace=False)
             curves.append(Curve("density", grid, S.Band(*(gaussian_kde(sample)(grid),) * 3, 1), "#1f77b4", show_n=False))
         mean = float(e.mean())
         markers = [Marker(mean, f"mean {mean:.4f} m", "red", ":")]
@@ -203,7 +203,7 @@ def _success_panels(parts: ReportParts, variants: tuple[str, ...], difference: b
                 t = min(run.num_episodes, sac.num_episodes)
                 x, a = success_curve(run, t)
                 _, b = success_curve(sac, t)
-                band = S.bootstrap_difference_curve(a, b, reps=parts.reps, rng=parts.rng)
+                band = S.bootstrap_difference_curve(a, b, reps=parts.reps, rng=parts.rng_for(a, b))
                 curves.append(Curve(f"{VARIANT_LABELS[v]} − SAC", x, band, VARIANT_COLORS[v], VARIANT_STYLES.get(v, "-")))
             panels.append(Panel(TASK_LABELS.get(task, task), curves, zero_line=True))
         else:

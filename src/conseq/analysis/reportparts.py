@@ -1,10 +1,11 @@
 """What the report's tables and figures are made of: the report's names for tasks and variants, the
 :class:`Table` and :class:`Figure` entries, and :class:`ReportParts`, which collects them with the
-summary rows and holds the one random generator all bootstrap intervals of a report draw from."""
+summary rows and gives each bootstrap interval a generator keyed by its data."""
 
 from __future__ import annotations
 
 import html
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -69,21 +70,33 @@ class Figure:
 
 class ReportParts:
     """Collects the tables, figures and summary rows of one report (figures are drawn into
-    ``out/figures``); every interval is bootstrapped with the one generator seeded by ``seed``."""
+    ``out/figures``).
+
+    Every interval is bootstrapped with a generator seeded by ``seed`` and by the data it
+    resamples (:meth:`rng_for`), so a quantity that appears in two tables gets the same interval
+    in both, and adding or reordering tables changes no other interval."""
 
     def __init__(self, study: StudyData, out: Path, reps: int, seed: int) -> None:
         self.study = study
         self.fig_dir = out / "figures"
         self.reps = reps
-        self.rng = np.random.default_rng(seed)
+        self.seed = seed
         self.tables: list[Table] = []
         self.figures: list[Figure] = []
         self.skipped: list[str] = []
         self.summary: list[dict] = []
 
     # ----- statistics helpers --------------------------------------------------------------
+    def rng_for(self, *data: np.ndarray) -> np.random.Generator:
+        """A generator that depends only on the report's seed and on ``data`` (its values and shapes)."""
+        key = 0
+        for a in data:
+            a = np.ascontiguousarray(a, dtype=np.float64)
+            key = zlib.crc32(a.tobytes(), zlib.crc32(str(a.shape).encode(), key))
+        return np.random.default_rng([self.seed, key])
+
     def ci(self, values: np.ndarray) -> S.Estimate:
-        return S.bootstrap_ci(values, reps=self.reps, rng=self.rng)
+        return S.bootstrap_ci(values, reps=self.reps, rng=self.rng_for(values))
 
     def diff_ci(self, x: np.ndarray, y: np.ndarray) -> S.Estimate:
         x = np.asarray(x, dtype=np.float64)
@@ -91,10 +104,11 @@ class ReportParts:
         x, y = x[np.isfinite(x)], y[np.isfinite(y)]
         if not len(x) or not len(y):
             return S.NAN_ESTIMATE
-        return S.stratified_bootstrap_ci(lambda a, b: float(a.mean() - b.mean()), x, y, reps=self.reps, rng=self.rng)
+        return S.stratified_bootstrap_ci(lambda a, b: float(a.mean() - b.mean()), x, y, reps=self.reps,
+                                         rng=self.rng_for(x, y))
 
     def band(self, curves: np.ndarray) -> S.Band:
-        return S.bootstrap_curve(curves, reps=self.reps, rng=self.rng)
+        return S.bootstrap_curve(curves, reps=self.reps, rng=self.rng_for(curves))
 
     def record(self, table: str, task: str, variant: str, metric: str, e: S.Estimate) -> S.Estimate:
         self.summary.append({"table": table, "task": task, "variant": variant, "metric": metric,

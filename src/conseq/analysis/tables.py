@@ -170,13 +170,14 @@ def table_iqm(parts: ReportParts) -> None:
                 y = _stack_tasks([fn(parts.study.get(t, "sac")) for t in group])
                 task_key = label if len(group) > 1 else group[0]
                 iqm = parts.record("iqm", task_key, variant, f"iqm_{metric}",
-                                  S.iqm_ci(x, reps=parts.reps, rng=parts.rng))
+                                  S.iqm_ci(x, reps=parts.reps, rng=parts.rng_for(x)))
                 row.append(_pct(iqm))
                 if variant == "sac":
                     row.append("–")
                 else:
                     poi = parts.record("iqm", task_key, variant, f"p_improvement_{metric}",
-                                      S.probability_of_improvement_ci(x, y, reps=parts.reps, rng=parts.rng))
+                                      S.probability_of_improvement_ci(x, y, reps=parts.reps,
+                                                                        rng=parts.rng_for(x, y)))
                     row.append(poi.format(1.0, 2))
             rows.append(row)
     if not rows:
