@@ -98,17 +98,16 @@ class TaskBatch:
 
     def observation(self) -> np.ndarray:
         """Observations (N, dim) float32: theta 1-3, flange xyz, then the task's part."""
-        parts = [self.backend.q, self.backend.ee_pos, *self.task.observation_parts(self.step_distance)]
+        ee_pos = self.backend.ee_pos
+        parts = [self.backend.q, ee_pos, *self.task.observation_parts(self.step_distance),
+                 *self.task.relative_parts(ee_pos)]
         return np.concatenate(parts, axis=1, dtype=np.float32)
 
     def observation_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Low and high bounds of one observation."""
         task_low, task_high = self.task.observation_bounds()
+        rel_low, rel_high = self.task.relative_bounds()
         return (
-            np.concatenate([robot.JOINT_LOW, -EE_BOUND, task_low]).astype(np.float32),
-            np.concatenate([robot.JOINT_HIGH, EE_BOUND, task_high]).astype(np.float32),
+            np.concatenate([robot.JOINT_LOW, -robot.EE_BOUND, task_low, rel_low]).astype(np.float32),
+            np.concatenate([robot.JOINT_HIGH, robot.EE_BOUND, task_high, rel_high]).astype(np.float32),
         )
-
-
-#: Bound [m] on every flange coordinate: the arm's reach from the base plus margin.
-EE_BOUND = np.full(3, 1.5)

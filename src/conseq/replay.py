@@ -5,14 +5,18 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-_FIELDS = ("obs", "action", "reward", "next_obs", "done")
+_FIELDS = ("obs", "action", "reward", "next_obs", "done", "ended", "phase")
 
 
 class PopulationReplay:
     """P ring buffers of ``capacity`` transitions each (float32 tensors of shape (P, capacity, ...)).
 
-    All agents add one transition per environment step, so the buffers fill in lockstep. Each agent
-    samples its own batch indices with its own generator.
+    A transition holds ``obs``, ``action``, ``reward``, ``next_obs``, ``done`` (1 where the TD
+    target must not bootstrap), ``ended`` (1 where the episode ended after it: terminated or
+    truncated) and ``phase`` (the task phase before the step), so that a sampler can follow an
+    episode forward (n-step returns, hindsight goals). All agents add one transition per
+    environment step, so the buffers fill in lockstep. Each agent samples its own batch indices
+    with its own generator.
     """
 
     def __init__(self, num_agents: int, capacity: int, obs_dim: int, act_dim: int,
@@ -20,24 +24,41 @@ class PopulationReplay:
         self.capacity = capacity
         self.num_agents = num_agents
         self.device = torch.device(device)
-        shapes = {"obs": (obs_dim,), "action": (act_dim,), "reward": (), "next_obs": (obs_dim,), "done": ()}
+        shapes = {"obs": (obs_dim,), "action": (act_dim,), "reward": (), "next_obs": (obs_dim,), "done": (),
+                  "ended": (), "phase": ()}
         self.data = {k: torch.zeros(num_agents, capacity, *shape, device=self.device) for k, shape in shapes.items()}
         self.position = 0
         self.size = 0
 
-    def add(self, obs: Tensor, action: Tensor, reward: Tensor, next_obs: Tensor, done: Tensor) -> None:
-        """Store one transition per agent: obs (P, o), action (P, a), reward (P,), next_obs, done."""
-        for name, value in zip(_FIELDS, (obs, action, reward, next_obs, done)):
-            self.data[name][:, self.position] = value.to(self.device)
+    def add(self, obs: Tensor, action: Tensor, reward: Tensor, next_obs: Tensor, done: Tensor,
+            ended: Tensor | None = None, phase: Tensor | None = None) -> None:
+        """Store one transition per agent: obs (P, o), action (P, a), reward (P,), next_obs, done,
+        and optionally ended (P,) and phase (P,) (0 when not given)."""
+        for name, value in zip(_FIELDS, (obs, action, reward, next_obs, done, ended, phase)):
+            if value is None:
+                self.data[name][:, self.position] = 0.0
+            else:
+                self.data[name][:, self.position] = value.to(self.device)
         self.position = (self.position + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
-    def sample(self, batch_size: int, generators: list[torch.Generator]) -> dict[str, Tensor]:
-        """A batch (P, batch_size, ...) per agent, indices uniform over what is stored."""
-        index = torch.stack([torch.randint(self.size, (batch_size,), generator=g, device=g.device)
-                             for g in generators]).to(self.device)
+    def sample_index(self, batch_size: int, generators: list[torch.Generator]) -> Tensor:
+        """Slot indices (P, batch_size), each agent's uniform over what is stored."""
+        return torch.stack([torch.randint(self.size, (batch_size,), generator=g, device=g.device)
+                            for g in generators]).to(self.device)
+
+    def newer(self, index: Tensor) -> Tensor:
+        """How many transitions were stored after slot ``index`` (same shape)."""
+        return (self.position - 1 - index) % self.capacity
+
+    def gather(self, index: Tensor, names: tuple[str, ...] = _FIELDS) -> dict[str, Tensor]:
+        """The transitions at slots ``index`` (P, B): a dict of (P, B, ...) tensors."""
         rows = torch.arange(self.num_agents, device=self.device)[:, None]
-        return {name: value[rows, index] for name, value in self.data.items()}
+        return {name: self.data[name][rows, index % self.capacity] for name in names}
+
+    def sample(self, batch_size: int, generators: list[torch.Generator]) -> dict[str, Tensor]:
+        """A batch (P, batch_size, ...) per agent of one-step transitions, uniform over what is stored."""
+        return self.gather(self.sample_index(batch_size, generators), _FIELDS[:5])
 
     def state_dict(self) -> dict:
         return {"data": {k: v[:, : self.size].clone() for k, v in self.data.items()},

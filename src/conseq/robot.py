@@ -31,6 +31,8 @@ JOINT_HIGH = np.array([1.3, -0.2, 2.5])
 #: Workspace box [m] in base_link that sampled flange positions must lie in (thesis Table A.1).
 WORKSPACE_LOW = np.array([0.01, -0.3, 0.242])
 WORKSPACE_HIGH = np.array([0.8, 0.8, 0.842])
+#: Bound [m] on every flange coordinate: the arm's reach from the base plus margin.
+EE_BOUND = np.full(3, 1.5)
 
 #: Joint change [rad] per unit of action.
 ACTION_SCALE = 0.125

@@ -36,11 +36,23 @@ class SACConfig:
     replay_size: int = 1_000_000
     warmup_steps: int = 1000
     bootstrap_at_goal: bool = True
+    #: Gradient steps per environment step (the update-to-data ratio).
+    updates_per_step: int = 1
+    #: Layer normalisation (without learned scale) before each hidden ReLU of the critics.
+    critic_layer_norm: bool = False
+    #: Rewards summed per TD target (1: the one-step target of eq 2.4).
+    n_step: int = 1
+    #: Fraction of each batch given a hindsight goal (0: none; see conseq.sampler).
+    her_ratio: float = 0.0
+    #: Exploration noise exponent: 0 white (independent per step), 1 pink (see conseq.noise).
+    noise_beta: float = 0.0
 
 
 def td_target(reward: Tensor, done: Tensor, next_q: Tensor, next_log_prob: Tensor, alpha: Tensor,
-              gamma: float) -> Tensor:
-    """Eqs 2.4-2.5: r + gamma (1 - done) (min Q_target(s', a') - alpha log pi(a'|s')), shape (P, B)."""
+              gamma: float | Tensor) -> Tensor:
+    """Eqs 2.4-2.5: r + gamma (1 - done) (min Q_target(s', a') - alpha log pi(a'|s')), shape (P, B).
+
+    ``gamma`` is a number, or a (P, B) tensor of per-transition discounts (n-step returns)."""
     return reward + gamma * (1.0 - done) * (next_q - alpha * next_log_prob)
 
 
@@ -58,8 +70,10 @@ def policy_loss(alpha: Tensor, log_prob: Tensor, q_pi: Tensor) -> Tensor:
 class StackedMLP(torch.nn.Module):
     """G independent ReLU MLPs stored as stacked weights; input (G, B, in) -> (G, B, out)."""
 
-    def __init__(self, groups: int, sizes: tuple[int, ...], generators: list[torch.Generator]) -> None:
+    def __init__(self, groups: int, sizes: tuple[int, ...], generators: list[torch.Generator],
+                 layer_norm: bool = False) -> None:
         super().__init__()
+        self.layer_norm = layer_norm
         self.weights = torch.nn.ParameterList()
         self.biases = torch.nn.ParameterList()
         for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
@@ -80,7 +94,9 @@ class StackedMLP(torch.nn.Module):
                 w, b = w.detach(), b.detach()
             x = torch.baddbmm(b, x, w)
             if i < last:
-                x = x.relu_()  # in place: baddbmm does not need its output for backward
+                if self.layer_norm:
+                    x = torch.nn.functional.layer_norm(x, x.shape[-1:])
+                x = x.relu_()  # in place: neither baddbmm nor layer_norm needs its output for backward
         return x
 
 
@@ -108,8 +124,9 @@ class PopulationSAC(torch.nn.Module):
         self.actor = StackedMLP(p, (obs_dim, *h, 2 * act_dim), init_generators)
         # Critic k of agent a is group 2a + k: twin critics interleaved per agent.
         twin_gens = [g for g in init_generators for _ in range(2)]
-        self.critic = StackedMLP(2 * p, (obs_dim + act_dim, *h, 1), twin_gens)
-        self.critic_target = StackedMLP(2 * p, (obs_dim + act_dim, *h, 1), twin_gens)
+        norm = config.critic_layer_norm
+        self.critic = StackedMLP(2 * p, (obs_dim + act_dim, *h, 1), twin_gens, layer_norm=norm)
+        self.critic_target = StackedMLP(2 * p, (obs_dim + act_dim, *h, 1), twin_gens, layer_norm=norm)
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.requires_grad_(False)
         self.log_alpha = torch.nn.Parameter(torch.full((p, 1, 1), math.log(config.alpha)))
@@ -140,13 +157,18 @@ class PopulationSAC(torch.nn.Module):
         return action, log_prob
 
     @torch.no_grad()
-    def act(self, obs: Tensor, num_draws: int = 1, deterministic: bool = False) -> Tensor:
+    def act(self, obs: Tensor, num_draws: int = 1, deterministic: bool = False,
+            first_noise: Tensor | None = None) -> Tensor:
         """Actions (P, K, act_dim) for one observation per agent (P, obs_dim): K policy draws
-        (or the tanh of the mean, repeated, when ``deterministic``)."""
+        (or the tanh of the mean, repeated, when ``deterministic``). ``first_noise`` (P, act_dim),
+        if given, replaces the standard normal noise of the first draw (colored exploration)."""
         mean, log_std = self.policy(obs[:, None, :])
         if deterministic:
             return torch.tanh(mean).expand(-1, num_draws, -1)
-        u = mean + log_std.exp() * self.noise((num_draws, self.act_dim))
+        noise = self.noise((num_draws, self.act_dim))
+        if first_noise is not None:
+            noise[:, 0] = first_noise.to(noise.device)
+        u = mean + log_std.exp() * noise
         return torch.tanh(u)
 
     # ----- critics ------------------------------------------------------------------------
@@ -164,8 +186,9 @@ class PopulationSAC(torch.nn.Module):
     def update(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
         """One gradient step for every agent on its own batch; returns per-agent losses (P,).
 
-        ``batch`` holds obs (P, B, o), action (P, B, a), reward (P, B), next_obs (P, B, o) and
-        done (P, B): 1 where the TD target must not bootstrap.
+        ``batch`` holds obs (P, B, o), action (P, B, a), reward (P, B), next_obs (P, B, o),
+        done (P, B): 1 where the TD target must not bootstrap, and optionally discount (P, B):
+        the factor on the bootstrapped value (n-step returns; default gamma).
         """
         cfg = self.config
         obs, action = batch["obs"], batch["action"]
@@ -184,7 +207,8 @@ class PopulationSAC(torch.nn.Module):
         with torch.no_grad():
             next_action, next_log_prob = self.sample_actions(batch["next_obs"], self.noise((b, self.act_dim)))
             next_q = self._twin_q(self.critic_target, batch["next_obs"], next_action).min(dim=1).values
-            target = td_target(batch["reward"], batch["done"], next_q, next_log_prob[..., 0], alpha[:, :, 0], cfg.gamma)
+            discount = batch.get("discount", cfg.gamma)
+            target = td_target(batch["reward"], batch["done"], next_q, next_log_prob[..., 0], alpha[:, :, 0], discount)
 
         critic_loss = twin_critic_loss(self._twin_q(self.critic, obs, action), target)
         self.critic_optim.zero_grad(set_to_none=True)

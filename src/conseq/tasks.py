@@ -3,7 +3,13 @@
 A task holds the targets of ``num_envs`` environments as arrays and works on whole batches; the
 environment classes run one (``num_envs=1``) or many. The rewards are pure array functions
 (:func:`reach_reward`, :func:`via_point_reward`, :func:`velocity_reward`) so they can be tested
-and reused on their own. Distances are metres.
+and reused on their own; :meth:`Task.relabel` scores stored transitions for another goal with
+them (hindsight relabeling). Distances are metres.
+
+Task options (keyword arguments of every task, recorded in a run's ``task_options``):
+``goal_relative=True`` appends the vector from the flange to each of the task's points (goal;
+for the via-point task goal, then via point) to the observation, 3 values each. The via-point
+task also takes ``phase_in_obs``.
 """
 
 from __future__ import annotations
@@ -107,14 +113,65 @@ class Task(ABC):
     #: Short name used by the CLI and configs.
     name: str
 
-    def __init__(self, num_envs: int) -> None:
+    #: Observation columns of the final goal g1 (after theta 1-3 and flange xyz).
+    goal_columns: slice = slice(6, 9)
+
+    def __init__(self, num_envs: int, goal_relative: bool = False) -> None:
         self.num_envs = num_envs
         self.goal = np.zeros((num_envs, 3))
+        self.goal_relative = bool(goal_relative)
 
     @property
     @abstractmethod
+    def own_dim(self) -> int:
+        """Length of the observation without the goal-relative columns."""
+
+    @property
     def observation_dim(self) -> int:
         """Length of the observation vector."""
+        return self.own_dim + 3 * len(self.points()) * self.goal_relative
+
+    def points(self) -> list[np.ndarray]:
+        """The task's target points (N, 3) [m], the goal first; one goal-relative block each."""
+        return [self.goal]
+
+    def relative_parts(self, ee_pos: np.ndarray) -> list[np.ndarray]:
+        """The goal-relative observation columns: point - flange [m] per point (none if off)."""
+        return [point - ee_pos for point in self.points()] if self.goal_relative else []
+
+    def relative_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of the goal-relative columns: a point in the workspace box minus a flange
+        within :data:`conseq.robot.EE_BOUND` of the base."""
+        if not self.goal_relative:
+            return np.zeros(0), np.zeros(0)
+        blocks = len(self.points())
+        return (np.tile(robot.WORKSPACE_LOW - robot.EE_BOUND, blocks),
+                np.tile(robot.WORKSPACE_HIGH + robot.EE_BOUND, blocks))
+
+    def relabel(self, obs: np.ndarray, next_obs: np.ndarray, phase: np.ndarray, goal: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Stored transitions as if the final goal had been ``goal`` (..., 3) [m].
+
+        ``obs`` and ``next_obs`` (..., dim) are this task's observations, ``phase`` (...,) the
+        via-point phase before the step (0 elsewhere). Returns new ``(obs, next_obs, reward,
+        terminated)``: the goal columns (and goal-relative ones) rewritten, the reward and the
+        termination recomputed by the task's own reward function from the flange position (and
+        velocity, via point and phase) the transition reached.
+        """
+        obs, next_obs = self._with_goal(obs, goal), self._with_goal(next_obs, goal)
+        reward, terminated = self.score(next_obs, goal, np.asarray(phase, dtype=bool))
+        return obs, next_obs, reward, terminated
+
+    def _with_goal(self, obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        obs = obs.copy()
+        obs[..., self.goal_columns] = goal
+        if self.goal_relative:
+            obs[..., self.own_dim:self.own_dim + 3] = goal - obs[..., 3:6]
+        return obs
+
+    @abstractmethod
+    def score(self, next_obs: np.ndarray, goal: np.ndarray, phase: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Reward and termination of steps that ended in ``next_obs`` with final goal ``goal``."""
 
     @property
     def target(self) -> np.ndarray:
@@ -128,6 +185,10 @@ class Task(ABC):
     def accept_start(self, rows: np.ndarray, q: np.ndarray, p: np.ndarray) -> np.ndarray:
         """Whether candidate start positions p (m, B, 3) do not already meet the goal (e >= 0.1)."""
         return error(p, self.goal[rows, None, :]) >= _GOAL_TOL
+
+    def phase(self) -> np.ndarray:
+        """The phase (N,) each episode is in: 1.0 once a via point is reached, else 0.0."""
+        return np.zeros(self.num_envs)
 
     def reset_info(self) -> dict[str, np.ndarray]:
         """The task's own info keys for episodes that just began, arrays of length N."""
@@ -168,8 +229,12 @@ class ReachTask(Task):
     name = "reach"
 
     @property
-    def observation_dim(self) -> int:
+    def own_dim(self) -> int:
         return 9
+
+    def score(self, next_obs, goal, phase):
+        d, e = distance_error(next_obs[..., 3:6], goal)
+        return reach_reward(e, d), e < _GOAL_TOL
 
     def evaluate(self, ee_pos, step_distance):
         d, e = distance_error(ee_pos, self.goal)
@@ -192,12 +257,12 @@ class ViaPointTask(Task):
 
     name = "via_point"
 
-    def __init__(self, num_envs: int, phase_in_obs: bool = False) -> None:
+    def __init__(self, num_envs: int, phase_in_obs: bool = False, goal_relative: bool = False) -> None:
         # Via point and goal side by side, so one step scores both at once; ``goal`` and ``via``
         # are views of it (assigning to them copies into it).
         self._points = np.zeros((num_envs, 2, 3))
-        super().__init__(num_envs)
-        self.phase_in_obs = phase_in_obs
+        super().__init__(num_envs, goal_relative)
+        self.phase_in_obs = bool(phase_in_obs)
         self.via_reached = np.zeros(num_envs, dtype=bool)
 
     @property
@@ -219,8 +284,15 @@ class ViaPointTask(Task):
         self._points[:, 0] = value
 
     @property
-    def observation_dim(self) -> int:
+    def own_dim(self) -> int:
         return 13 if self.phase_in_obs else 12
+
+    def points(self):
+        return [self.goal, self.via]
+
+    def score(self, next_obs, goal, phase):
+        reward, _, success, _ = via_point_reward(next_obs[..., 3:6], goal, next_obs[..., 9:12], phase)
+        return reward, success
 
     @property
     def target(self) -> np.ndarray:
@@ -244,6 +316,9 @@ class ViaPointTask(Task):
             "error": e,
             "via_reached": self.via_reached.copy(),
         }
+
+    def phase(self):
+        return self.via_reached.astype(np.float64)
 
     def reset_info(self):
         return {"via_reached": self.via_reached.copy()}
@@ -278,10 +353,16 @@ class VelocityTask(Task):
     """
 
     name = "velocity"
+    goal_columns = slice(7, 10)
 
     @property
-    def observation_dim(self) -> int:
+    def own_dim(self) -> int:
         return 10
+
+    def score(self, next_obs, goal, phase):
+        d, e = distance_error(next_obs[..., 3:6], goal)
+        velocity = next_obs[..., 6]
+        return velocity_reward(e, d, velocity), e < _GOAL_TOL
 
     def evaluate(self, ee_pos, step_distance):
         d, e = distance_error(ee_pos, self.goal)

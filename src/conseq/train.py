@@ -26,9 +26,11 @@ from conseq.analysis.metrics import BROWNIAN_STEP
 from conseq.batch import TaskBatch
 from conseq.config import ConfigError, TrainConfig, config_from_dict
 from conseq.envs import MAX_EPISODE_STEPS
+from conseq.noise import EpisodeNoise
 from conseq.replay import PopulationReplay
 from conseq.rundir import RunDir, atomic_write, git_commit, write_json, write_parquet
 from conseq.sac import PopulationSAC
+from conseq.sampler import BatchSampler
 from conseq.selection import Selection, SelectionContext, make_selector
 
 class TrainingDiverged(RuntimeError):
@@ -64,6 +66,10 @@ class Trainer:
         self.sac = PopulationSAC(self.obs_dim, 3, list(config.seeds), config.sac, self.device)
         capacity = min(config.sac.replay_size, config.episodes * MAX_EPISODE_STEPS + MAX_EPISODE_STEPS)
         self.replay = PopulationReplay(p, capacity, self.obs_dim, 3, self.device)
+        sac = config.sac
+        self.sampler = BatchSampler(self.replay, self.env.task, sac.gamma, sac.n_step, sac.her_ratio,
+                                    sac.bootstrap_at_goal, MAX_EPISODE_STEPS)
+        self.exploration = EpisodeNoise(sac.noise_beta, p, MAX_EPISODE_STEPS, 3)
         self.selector = _make_selector(config)
         # Counters and per-episode accumulators, one entry per agent.
         self.step_count = 0
@@ -89,6 +95,7 @@ class Trainer:
                                      "git_commit": git_commit()})
         self.run.set_status("running")
         self.env.reset(np.arange(self.num_agents), self.env_rngs)
+        self.exploration.restart(range(self.num_agents), self.sac.generators)
 
     def state_dict(self) -> dict:
         env_state = {
@@ -110,6 +117,7 @@ class Trainer:
             "elapsed": torch.from_numpy(self.elapsed.copy()),
             "acc": {k: torch.from_numpy(v.copy()) for k, v in self.acc.items()},
             "done": torch.from_numpy(self.done.copy()),
+            "exploration": self.exploration.sequences.clone(),
             "final_actor": self.final_actor,
             "episode_rows": _columns(self.episode_rows),
             "eval_rows": _columns(self.eval_rows),
@@ -134,6 +142,8 @@ class Trainer:
         self.elapsed = state["elapsed"].numpy().copy()
         self.acc = {k: v.numpy().copy() for k, v in state["acc"].items()}
         self.done = state["done"].numpy().copy()
+        if "exploration" in state:
+            self.exploration.sequences = state["exploration"].clone()
         self.final_actor = state["final_actor"]
         self.episode_rows = _rows(state["episode_rows"])
         self.eval_rows = _rows(state["eval_rows"])
@@ -187,8 +197,9 @@ class Trainer:
         self.env_step()
         if self.step_count <= self.config.sac.warmup_steps:
             return
-        with self._autocast():
-            losses = self.sac.update(self.replay.sample(self.config.sac.batch_size, self.sac.generators))
+        for _ in range(self.config.sac.updates_per_step):
+            with self._autocast():
+                losses = self.sac.update(self.sampler.sample(self.config.sac.batch_size, self.sac.generators))
         bad = ~torch.isfinite(losses["critic_loss"] + losses["actor_loss"])
         if bad.any():
             raise TrainingDiverged(
@@ -205,19 +216,22 @@ class Trainer:
             candidates = torch.stack([torch.rand((k, 3), generator=g, device=g.device)
                                       for g in self.sac.generators]) * 2 - 1
         else:
-            candidates = self.sac.act(torch.from_numpy(obs).to(self.device), num_draws=k)
+            first_noise = self.exploration.at(torch.from_numpy(self.elapsed)) if self.exploration.colored else None
+            candidates = self.sac.act(torch.from_numpy(obs).to(self.device), num_draws=k, first_noise=first_noise)
+        phase = self.env.task.phase()
         context = SelectionContext(obs, self.env.ee_pos.copy(), self.env.task.target.copy(), self.episode.copy())
         chosen = self.selector.select(candidates.cpu().numpy().astype(np.float64), context)
         reward, terminated, success, info = self.env.step(chosen.action)
         next_obs = self.env.observation()
         no_bootstrap = terminated & ~cfg.sac.bootstrap_at_goal
-        self.replay.add(torch.from_numpy(obs), torch.from_numpy(chosen.action.astype(np.float32)),
-                        torch.from_numpy(reward.astype(np.float32)), torch.from_numpy(next_obs),
-                        torch.from_numpy(no_bootstrap.astype(np.float32)))
         self.step_count += 1
         self.elapsed += 1
-        self._accumulate(reward, info["step_distance"], chosen)
         ended = terminated | (self.elapsed >= MAX_EPISODE_STEPS)
+        self.replay.add(torch.from_numpy(obs), torch.from_numpy(chosen.action.astype(np.float32)),
+                        torch.from_numpy(reward.astype(np.float32)), torch.from_numpy(next_obs),
+                        torch.from_numpy(no_bootstrap.astype(np.float32)),
+                        torch.from_numpy(ended.astype(np.float32)), torch.from_numpy(phase.astype(np.float32)))
+        self._accumulate(reward, info["step_distance"], chosen)
         if ended.any():
             self._end_episodes(np.flatnonzero(ended), success, info)
 
@@ -267,6 +281,7 @@ class Trainer:
                 self.final_actor[name][finished_now] = value[finished_now]
             self.done[finished_now] = True
         self.env.reset(rows, [self.env_rngs[i] for i in rows])
+        self.exploration.restart(rows, self.sac.generators)
 
     @torch.no_grad()
     def _evaluate(self, agents: np.ndarray) -> None:

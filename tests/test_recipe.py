@@ -1,0 +1,200 @@
+"""The strong recipe's ingredients, each switched on and off: goal-relative observations,
+hindsight relabeling, n-step returns, colored noise, critic layer norm, several updates per step."""
+
+import numpy as np
+import pytest
+import torch
+
+from conseq import tasks
+from conseq.batch import TaskBatch
+from conseq.config import load_config
+from conseq.noise import EpisodeNoise, colored_noise
+from conseq.replay import PopulationReplay
+from conseq.sac import PopulationSAC, SACConfig
+from conseq.sampler import BatchSampler
+from conseq.train import Trainer
+
+TASK_OPTIONS = {"reach": {}, "via_point": {"phase_in_obs": True}, "velocity": {}}
+
+
+def _rollout(task, options, seed, actions):
+    """Observations, rewards, terminations and phases of one episode under ``actions``."""
+    env = TaskBatch(task, 1, task_options=options)
+    env.reset(np.array([0]), [np.random.default_rng(seed)])
+    obs, next_obs, rewards, terminated, phases = [], [], [], [], []
+    for action in actions:
+        obs.append(env.observation()[0])
+        phases.append(env.task.phase()[0])
+        r, term, _, _ = env.step(action[None])
+        next_obs.append(env.observation()[0])
+        rewards.append(r[0])
+        terminated.append(term[0])
+        if term[0]:
+            break
+    return env, np.array(obs), np.array(next_obs), np.array(rewards), np.array(terminated), np.array(phases)
+
+
+@pytest.mark.parametrize("goal_relative", [False, True])
+@pytest.mark.parametrize("task", list(tasks.TASKS))
+def test_relabeled_transitions_match_stepping_the_environment(task, goal_relative):
+    """Relabel an episode with a goal it passed; stepping an environment whose goal is that
+    goal, from the same start with the same actions, gives the same observations, rewards and
+    terminations (via phase and velocity condition included)."""
+    options = {**TASK_OPTIONS[task], "goal_relative": goal_relative}
+    rng = np.random.default_rng(3)
+    checked = 0
+    for seed in range(12):
+        actions = rng.uniform(-1, 1, (50, 3))
+        actions[:, 0] = np.sign(rng.normal())  # sweep the base joint: long paths
+        env, obs, next_obs, _, _, phases = _rollout(task, options, seed, actions)
+        t = len(obs) // 2
+        new_goal = next_obs[t, 3:6].astype(np.float64)
+        o, no, reward, term = env.task.relabel(obs, next_obs, phases, new_goal)
+        # The same episode, with the goal moved to new_goal before the first step.
+        replay_env = TaskBatch(task, 1, task_options=options)
+        replay_env.reset(np.array([0]), [np.random.default_rng(seed)])
+        replay_env.task.goal[0] = next_obs[t, 3:6]
+        for i in range(len(obs)):
+            np.testing.assert_allclose(replay_env.observation()[0], o[i], atol=1e-6)
+            r, done, _, _ = replay_env.step(actions[i][None])
+            np.testing.assert_allclose(replay_env.observation()[0], no[i], atol=1e-6)
+            assert r[0] == pytest.approx(reward[i], abs=1e-5)
+            assert bool(done[0]) == bool(term[i])
+            checked += 1
+            if done[0]:
+                break
+        assert term[t] or task == "via_point" and not phases[t] or task == "velocity"
+    assert checked > 50
+
+
+def test_relabeling_scores_the_velocity_condition_and_the_via_phase():
+    velocity = tasks.VelocityTask(1)
+    obs = np.zeros((2, 10), dtype=np.float32)
+    nxt = np.zeros((2, 10), dtype=np.float32)
+    nxt[:, 3:6] = [0.5, 0.2, 0.5]
+    nxt[:, 6] = [0.08, 0.03]  # fast, slow arrival
+    _, _, reward, term = velocity.relabel(obs, nxt, np.zeros(2), np.array([0.5, 0.2, 0.5]))
+    assert reward.tolist() == [10.0, 1.0] and term.tolist() == [True, True]
+    via = tasks.ViaPointTask(1)
+    obs = np.zeros((2, 12), dtype=np.float32)
+    nxt = np.zeros((2, 12), dtype=np.float32)
+    nxt[:, 3:6] = [0.5, 0.2, 0.5]
+    nxt[:, 9:12] = [0.5, 0.6, 0.5]  # via point 0.4 m away
+    _, _, reward, term = via.relabel(obs, nxt, np.array([0.0, 1.0]), np.array([0.5, 0.2, 0.5]))
+    # via phase: the goal does not count; goal phase: +10 and done
+    assert reward[0] == pytest.approx(-0.4) and not term[0]
+    assert reward[1] == 10.0 and term[1]
+
+
+def test_goal_relative_columns_and_phase_flag_are_in_the_observation():
+    env = TaskBatch("via_point", 2, task_options={"phase_in_obs": True, "goal_relative": True})
+    env.reset(np.arange(2), [np.random.default_rng(s) for s in range(2)])
+    obs = env.observation()
+    assert obs.shape == (2, 19) and env.task.observation_dim == 19
+    np.testing.assert_allclose(obs[:, 13:16], env.task.goal - env.ee_pos, atol=1e-6)
+    np.testing.assert_allclose(obs[:, 16:19], env.task.via - env.ee_pos, atol=1e-6)
+    assert (obs[:, 12] == 0).all()
+    low, high = env.observation_bounds()
+    assert ((obs >= low) & (obs <= high)).all()
+    assert TaskBatch("reach", 1).observation().shape == (1, 9)
+
+
+def _replay_with(rewards, ended, obs_dim=9):
+    """A one-agent replay holding len(rewards) transitions; next_obs[..., 0] is the step index."""
+    replay = PopulationReplay(1, 64, obs_dim, 3)
+    for i, (r, e) in enumerate(zip(rewards, ended)):
+        next_obs = torch.full((1, obs_dim), float(i))
+        replay.add(torch.zeros(1, obs_dim), torch.zeros(1, 3), torch.tensor([r]), next_obs, torch.tensor([0.0]),
+                   torch.tensor([float(e)]), torch.tensor([0.0]))
+    return replay
+
+
+def test_n_step_targets_sum_the_right_rewards():
+    rewards = [1.0, 2.0, 4.0, 8.0, 16.0, 32.0]
+    ended = [0, 0, 1, 0, 0, 0]  # episode 1: steps 0-2; episode 2: steps 3-5 (still running)
+    replay = _replay_with(rewards, ended)
+    sampler = BatchSampler(replay, tasks.ReachTask(1), gamma=0.5, n_step=3)
+    index = torch.tensor([[0, 1, 2, 3, 4, 5]])
+    replay.sample_index = lambda batch_size, generators: index
+    batch = sampler.sample(6, [torch.Generator()])
+    expected = [1 + 0.5 * 2 + 0.25 * 4, 2 + 0.5 * 4, 4, 8 + 0.5 * 16 + 0.25 * 32, 16 + 0.5 * 32, 32]
+    np.testing.assert_allclose(batch["reward"][0].numpy(), expected)
+    np.testing.assert_allclose(batch["discount"][0].numpy(), [0.125, 0.25, 0.5, 0.125, 0.25, 0.5])
+    np.testing.assert_allclose(batch["next_obs"][0, :, 0].numpy(), [2, 2, 2, 5, 5, 5])
+    one_step = BatchSampler(replay, tasks.ReachTask(1), gamma=0.5, n_step=1)
+    assert one_step.plain and torch.equal(one_step.sample(6, [torch.Generator()])["reward"], torch.tensor([rewards]))
+
+
+def test_hindsight_goals_come_from_the_same_episode_and_later():
+    replay = _replay_with([0.0] * 6, [0, 0, 1, 0, 0, 0])
+    for i in range(6):  # achieved position of step i: (i, i, i)
+        replay.data["next_obs"][0, i, 3:6] = float(i)
+    sampler = BatchSampler(replay, tasks.ReachTask(1), gamma=0.9, her_ratio=1.0)
+    index = torch.tensor([[0, 1, 2, 3, 4, 5] * 50])
+    replay.sample_index = lambda batch_size, generators: index
+    batch = sampler.sample(300, [torch.Generator().manual_seed(0)])
+    goals = batch["obs"][0, :, 6].numpy()
+    for start, stop in [(0, 2), (1, 2), (2, 2), (3, 5), (4, 5), (5, 5)]:
+        chosen = set(goals[index[0].numpy() == start].tolist())
+        assert chosen == set(float(j) for j in range(start, stop + 1))
+    # a hindsight goal at the step's own achieved position scores the goal reward
+    own = goals == index[0].numpy()
+    assert (batch["reward"][0].numpy()[own] == 1.0).all()
+
+
+def test_colored_noise_is_correlated_and_white_noise_is_not():
+    def lag1(beta):
+        x = torch.stack([colored_noise(beta, 50, 3, torch.Generator().manual_seed(s)) for s in range(200)])
+        x = x - x.mean(dim=1, keepdim=True)
+        return float((x[:, 1:] * x[:, :-1]).mean() / x.pow(2).mean())
+
+    assert lag1(1.0) > 0.4
+    assert abs(lag1(0.0)) < 0.1
+    seq = colored_noise(1.0, 50, 3, torch.Generator().manual_seed(0))
+    assert seq.shape == (50, 3)
+    np.testing.assert_allclose(seq.std(dim=0).numpy(), 1.0, rtol=1e-4)
+    noise = EpisodeNoise(1.0, 2, 50, 3)
+    noise.restart([0, 1], [torch.Generator().manual_seed(s) for s in range(2)])
+    assert torch.equal(noise.at(torch.tensor([4, 7]))[1], noise.sequences[1, 7])
+
+
+def test_critic_layer_norm_changes_the_critic():
+    obs, act = torch.randn(1, 5, 9), torch.rand(1, 5, 3)
+    plain = PopulationSAC(9, 3, [0], SACConfig(hidden=(16, 16)))
+    normed = PopulationSAC(9, 3, [0], SACConfig(hidden=(16, 16), critic_layer_norm=True))
+    assert torch.equal(plain.critic.weights[0], normed.critic.weights[0])  # same initial weights
+    assert not torch.allclose(plain._twin_q(plain.critic, obs, act), normed._twin_q(normed.critic, obs, act))
+    assert normed.critic.layer_norm and not normed.actor.layer_norm
+
+
+def _tiny(tmp_path, *extra):
+    cfg = load_config(assignments=["episodes=6", "seeds=[0]", "sac.hidden=[16,16]", "sac.batch_size=16",
+                                   "sac.warmup_steps=20", "eval_episodes=0", "log_steps=false", *extra])
+    return Trainer(cfg, tmp_path / "run")
+
+
+def test_updates_per_step_takes_that_many_gradient_steps(tmp_path):
+    counts = {}
+    for k in (1, 3):
+        trainer = _tiny(tmp_path / str(k), f"sac.updates_per_step={k}")
+        trainer.start()
+        for _ in range(30):
+            trainer.train_step()
+        counts[k] = trainer.sac.critic_optim.state_dict()["state"][0]["step"].item()
+    assert counts == {1: 10, 3: 30}  # 30 steps, the first 20 warm-up
+
+
+def test_pink_noise_run_draws_correlated_actions(tmp_path):
+    """With noise_beta=1 the executed actions of a fresh policy move in runs (correlated)."""
+    lags = {}
+    for beta in (0.0, 1.0):
+        trainer = _tiny(tmp_path / str(beta), f"sac.noise_beta={beta}", "sac.warmup_steps=0")
+        trainer.start()
+        actions = []
+        for _ in range(40):
+            trainer.env_step()
+            actions.append(trainer.replay.data["action"][0, trainer.replay.position - 1].clone())
+        a = torch.stack(actions)[:20]  # within the first episode (reach episodes last >= 20 steps here)
+        a = a - a.mean(dim=0)
+        lags[beta] = float((a[1:] * a[:-1]).mean() / a.pow(2).mean())
+    assert lags[1.0] > lags[0.0] + 0.2
