@@ -1,14 +1,20 @@
 """Training configuration: one dataclass, loaded from TOML or JSON files and ``key=value`` overrides.
 
 Every run writes its full configuration to ``config.json`` first, so a run can be repeated from
-it alone. Errors a user can make (unknown key, bad value) raise :class:`ConfigError` naming it.
+it alone. Errors a user can make (unknown key, wrong type, bad value) raise :class:`ConfigError`
+naming the key, the value and what was expected. Types are checked against the dataclasses'
+own annotations (:func:`check_type`), so a new field is checked without further code.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import json
+import math
 import tomllib
+import types
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -18,13 +24,32 @@ from conseq.sac import SACConfig
 #: Names of the state approximators (conseq.approx.APPROXIMATORS; listed here to keep torch
 #: models out of config parsing).
 APPROX_NAMES = ("fk", "mlp", "learned")
-from conseq.selection import SELECTORS
-from conseq.sim import BACKENDS
-from conseq.tasks import TASKS
+from conseq.selection import SELECTORS  # noqa: E402
+from conseq.sim import BACKENDS  # noqa: E402
+from conseq.tasks import TASKS  # noqa: E402
+
+#: Seeds must fit every generator that takes them (numpy, torch): 0 .. 2**32 - 1.
+MAX_SEED = 2**32 - 1
 
 
 class ConfigError(ValueError):
     """A configuration value or file a user supplied is wrong."""
+
+
+def parse_seeds(text: str) -> tuple[int, ...]:
+    """'0-4' -> (0, 1, 2, 3, 4); '1,3,7' -> (1, 3, 7); '2' -> (2,). Ranges and lists combine."""
+    seeds: list[int] = []
+    for part in text.split(","):
+        low, dash, high = part.strip().partition("-")
+        try:
+            first = int(low)
+            last = int(high) if dash else first
+        except ValueError:
+            first, last = 0, -1
+        if first < 0 or last < first:
+            raise ConfigError(f"malformed seeds {text!r}; use a range like 0-4 or a list like 0,2,5")
+        seeds.extend(range(first, last + 1))
+    return tuple(seeds)
 
 
 @dataclass(frozen=True)
@@ -46,7 +71,8 @@ class TrainConfig:
 
     task: str = "reach"
     episodes: int = 1500
-    seeds: tuple[int, ...] = (0,)
+    #: A list of integers, or a string such as "0-4" or "0,2,5" (:func:`parse_seeds`).
+    seeds: tuple[int, ...] = field(default=(0,), metadata={"parse": parse_seeds})
     backend: str = "kinematic"
     device: str = "cpu"
     precision: str = "float32"
@@ -61,31 +87,50 @@ class TrainConfig:
     log_steps: bool = True
 
     def validate(self) -> TrainConfig:
-        """Raise ConfigError naming the first bad value; return self."""
+        """Raise ConfigError naming the first bad value; return self. (Types were checked when
+        the config was built; these are the values' ranges and names.)"""
+        sac, sel = self.sac, self.selection
         checks = [
             (self.task in TASKS, f"unknown task {self.task!r}; valid tasks: {', '.join(TASKS)}"),
             (self.backend in BACKENDS, f"unknown backend {self.backend!r}; valid: {', '.join(BACKENDS)}"),
             (self.episodes > 0, f"episodes must be positive, got {self.episodes}"),
             (len(self.seeds) > 0, "seeds must name at least one seed"),
+            (all(0 <= s <= MAX_SEED for s in self.seeds),
+             f"seeds must be between 0 and {MAX_SEED}, got {list(self.seeds)}"),
             (len(set(self.seeds)) == len(self.seeds), f"seeds must be distinct, got {list(self.seeds)}"),
             (self.device in ("cpu", "cuda"), f"unknown device {self.device!r}; valid: cpu, cuda"),
-            (self.precision in ("float32", "bfloat16"), f"unknown precision {self.precision!r}; valid: float32, bfloat16"),
-            (self.selection.name in SELECTORS, f"unknown selection {self.selection.name!r}; valid: {', '.join(SELECTORS)}"),
-            (self.selection.approx in APPROX_NAMES,
-             f"unknown approximator {self.selection.approx!r}; valid: {', '.join(APPROX_NAMES)}"),
-            (self.selection.name == "none" or self.selection.approx == "fk" or self.selection.approx_path,
-             f"approximator {self.selection.approx!r} must be fitted first: give selection.approx_path "
+            (self.precision in ("float32", "bfloat16"),
+             f"unknown precision {self.precision!r}; valid: float32, bfloat16"),
+            (sel.name in SELECTORS, f"unknown selection {sel.name!r}; valid: {', '.join(SELECTORS)}"),
+            (sel.approx in APPROX_NAMES,
+             f"unknown approximator {sel.approx!r}; valid: {', '.join(APPROX_NAMES)}"),
+            (sel.name == "none" or sel.approx == "fk" or sel.approx_path,
+             f"approximator {sel.approx!r} must be fitted first: give selection.approx_path "
              "(conseq approx fit writes one)"),
-            (self.selection.num_draws >= 1, f"selection.num_draws must be at least 1, got {self.selection.num_draws}"),
+            (sel.num_draws >= 1, f"selection.num_draws must be at least 1, got {sel.num_draws}"),
+            (sel.threshold >= 0, f"selection.threshold must not be negative, got {sel.threshold}"),
+            (0 <= sel.omega_start <= 1, f"selection.omega_start must be in [0, 1], got {sel.omega_start}"),
+            (sel.omega_decay_episodes > 0,
+             f"selection.omega_decay_episodes must be positive, got {sel.omega_decay_episodes}"),
             (self.eval_every > 0, f"eval_every must be positive, got {self.eval_every}"),
             (self.eval_episodes >= 0, f"eval_episodes must not be negative, got {self.eval_episodes}"),
+            (0 <= self.eval_seed <= MAX_SEED - 10**6,
+             f"eval_seed must be between 0 and {MAX_SEED - 10**6}, got {self.eval_seed}"),
             (self.checkpoint_every > 0, f"checkpoint_every must be positive, got {self.checkpoint_every}"),
-            (self.sac.batch_size > 0, f"sac.batch_size must be positive, got {self.sac.batch_size}"),
-            (0 < self.sac.gamma <= 1, f"sac.gamma must be in (0, 1], got {self.sac.gamma}"),
+            (len(sac.hidden) > 0 and all(h > 0 for h in sac.hidden),
+             f"sac.hidden must list at least one positive layer width, got {list(sac.hidden)}"),
+            (sac.lr > 0, f"sac.lr must be positive, got {sac.lr}"),
+            (sac.batch_size > 0, f"sac.batch_size must be positive, got {sac.batch_size}"),
+            (0 < sac.gamma <= 1, f"sac.gamma must be in (0, 1], got {sac.gamma}"),
+            (0 < sac.tau <= 1, f"sac.tau must be in (0, 1], got {sac.tau}"),
+            (sac.alpha >= 0, f"sac.alpha must not be negative, got {sac.alpha}"),
+            (sac.replay_size > 0, f"sac.replay_size must be positive, got {sac.replay_size}"),
+            (sac.warmup_steps >= 0, f"sac.warmup_steps must not be negative, got {sac.warmup_steps}"),
         ]
         for ok, message in checks:
             if not ok:
                 raise ConfigError(message)
+        _check_options(TASKS[self.task], self.task_options, "task_options", f"task {self.task!r}")
         if self.device == "cuda":
             import torch
 
@@ -97,45 +142,143 @@ class TrainConfig:
         return dataclasses.asdict(self)
 
 
-def parse_seeds(text: str) -> tuple[int, ...]:
-    """'0-4' -> (0, 1, 2, 3, 4); '1,3,7' -> (1, 3, 7); '2' -> (2,). Ranges and lists combine."""
-    seeds: list[int] = []
-    for part in text.split(","):
-        low, dash, high = part.strip().partition("-")
-        try:
-            first = int(low)
-            last = int(high) if dash else first
-        except ValueError:
-            first, last = 0, -1
-        if first < 0 or last < first:
-            raise ConfigError(f"malformed seeds {text!r}; use a range like 0-4 or a list like 0,2,5")
-        seeds.extend(range(first, last + 1))
-    return tuple(seeds)
+# ----- type checking against the annotations ------------------------------------------------
+def _show(value: Any, limit: int = 60) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
-def _build(cls, values: dict, prefix: str = ""):
-    """Make dataclass ``cls`` from a dict, converting nested tables; unknown keys are errors."""
-    names = {f.name: f for f in dataclasses.fields(cls)}
+def describe(hint: Any) -> str:
+    """What a value of type ``hint`` looks like, in words: 'an integer', 'a list of numbers'."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join("null" if a is type(None) else describe(a) for a in args)
+    if origin in (tuple, list):
+        if len(args) == 2 and args[1] is Ellipsis or origin is list and args:
+            return f"a list of {_plural(args[0])}"
+        return f"a list of {len(args)} values" if args else "a list"
+    if origin is dict or hint is dict:
+        return "a table"
+    if dataclasses.is_dataclass(hint):
+        return "a table"
+    return {bool: "true or false", int: "an integer", float: "a finite number", str: "a string",
+            Any: "any value"}.get(hint, getattr(hint, "__name__", str(hint)))
+
+
+def _plural(hint: Any) -> str:
+    word = describe(hint)
+    return {"an integer": "integers", "a finite number": "finite numbers", "a string": "strings",
+            "true or false": "booleans"}.get(word, word)
+
+
+def check_type(value: Any, hint: Any, key: str) -> Any:
+    """``value`` checked against the type annotation ``hint`` (the value of config key ``key``).
+
+    Returns it in the declared form (lists become tuples for tuple fields, ints floats for float
+    fields, tables the nested dataclass); raises ConfigError naming key, value and expectation.
+    bool is not accepted as an integer or a number, nor a number as a string.
+    """
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+
+    def bad() -> ConfigError:
+        return ConfigError(f"config key {key!r}: expected {describe(hint)}, got {_show(value)}")
+
+    if hint is Any:
+        return value
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return check_type(value, arg, key)
+            except ConfigError:
+                pass
+        raise bad()
+    if dataclasses.is_dataclass(hint):
+        if not isinstance(value, dict):
+            raise ConfigError(f"config key {key!r}: expected a table of {hint.__name__} keys, got {_show(value)}")
+        return build(hint, value, key + ".")
+    if origin in (tuple, list):
+        if not isinstance(value, (list, tuple)):
+            raise bad()
+        if origin is tuple and not (len(args) == 2 and args[1] is Ellipsis):
+            if args and len(value) != len(args):
+                raise bad()
+            items = [check_type(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args))] if args else value
+        else:
+            element = args[0] if args else Any
+            try:
+                items = [check_type(v, element, f"{key}[{i}]") for i, v in enumerate(value)]
+            except ConfigError:
+                raise bad() from None
+        return tuple(items) if origin is tuple else list(items)
+    if origin is dict or hint is dict:
+        if not isinstance(value, dict):
+            raise bad()
+        if len(args) == 2:
+            return {check_type(k, args[0], key): check_type(v, args[1], f"{key}.{k}") for k, v in value.items()}
+        return dict(value)
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise bad()
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise bad()
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise bad()
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise bad()
+        return value
+    if isinstance(hint, type):
+        if not isinstance(value, hint):
+            raise bad()
+        return value
+    raise TypeError(f"config key {key!r}: cannot check annotation {hint!r}")  # a programming error
+
+
+def build(cls, values: Any, prefix: str = ""):
+    """Dataclass ``cls`` from a dict, every value checked against its field's annotation; keys
+    left out keep their defaults; unknown keys are errors. ``prefix`` ('sac.') names nested keys."""
+    if not isinstance(values, dict):
+        where = f"config key {prefix.rstrip('.')!r}" if prefix else "a config"
+        raise ConfigError(f"{where}: expected a table of {cls.__name__} keys, got {_show(values)}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    hints = typing.get_type_hints(cls)
     kwargs = {}
     for key, value in values.items():
-        if key not in names:
-            raise ConfigError(f"unknown config key {prefix + key!r}; valid keys: {', '.join(names)}")
-        default = names[key].default_factory() if names[key].default_factory is not dataclasses.MISSING else names[key].default
-        if dataclasses.is_dataclass(default):
-            if not isinstance(value, dict):
-                raise ConfigError(f"config key {prefix + key!r} must be a table")
-            current = dataclasses.asdict(default)
-            current.update(value)
-            value = _build(type(default), current, prefix + key + ".")
-        elif isinstance(default, tuple) and isinstance(value, (list, tuple)):
-            value = tuple(value)
-        elif key == "seeds" and isinstance(value, str):
-            value = parse_seeds(value)
-        kwargs[key] = value
+        if key not in fields:
+            raise ConfigError(f"unknown config key {prefix + str(key)!r}; valid keys: {', '.join(fields)}")
+        parse = fields[key].metadata.get("parse")
+        if parse is not None and isinstance(value, str):
+            value = parse(value)
+        kwargs[key] = check_type(value, hints[key], prefix + key)
+    return cls(**kwargs)
+
+
+def _check_options(factory, options: dict, key: str, what: str) -> None:
+    """Free-form ``options`` (a table) checked against the keyword parameters of ``factory``."""
     try:
-        return cls(**kwargs)
-    except TypeError as exc:
-        raise ConfigError(f"bad config{(' in ' + prefix.rstrip('.')) if prefix else ''}: {exc}") from None
+        signature = inspect.signature(factory)
+        hints = typing.get_type_hints(factory.__init__ if isinstance(factory, type) else factory)
+    except (TypeError, ValueError, NameError):
+        return
+    params = {n: p for n, p in signature.parameters.items()
+              if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.default is not p.empty}
+    if any(p.kind is p.VAR_KEYWORD for p in signature.parameters.values()):
+        return
+    for name, value in options.items():
+        if name not in params:
+            valid = ", ".join(params) or "none"
+            raise ConfigError(f"unknown config key {key + '.' + str(name)!r} for {what}; valid keys: {valid}")
+        if name in hints:
+            check_type(value, hints[name], f"{key}.{name}")
 
 
 def _coerce(text: str) -> Any:
@@ -150,7 +293,7 @@ def load_config(path: Path | None = None, overrides: dict[str, Any] | None = Non
                 assignments: list[str] | None = None) -> TrainConfig:
     """A validated TrainConfig from an optional TOML/JSON file, then ``overrides`` (already typed,
     dotted keys like 'sac.lr'), then ``assignments`` ('sac.lr=1e-3' strings)."""
-    values: dict[str, Any] = {}
+    values: Any = {}
     if path is not None:
         path = Path(path)
         try:
@@ -158,8 +301,14 @@ def load_config(path: Path | None = None, overrides: dict[str, Any] | None = Non
             values = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
         except FileNotFoundError:
             raise ConfigError(f"config file {str(path)!r} does not exist") from None
+        except IsADirectoryError:
+            raise ConfigError(f"config file {str(path)!r} is a directory") from None
+        except UnicodeDecodeError:
+            raise ConfigError(f"config file {str(path)!r} is not a text file") from None
         except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
             raise ConfigError(f"config file {str(path)!r} does not parse: {exc}") from None
+        if not isinstance(values, dict):
+            raise ConfigError(f"config file {str(path)!r} must hold a table of keys, got {_show(values)}")
     flat = dict(overrides or {})
     for item in assignments or []:
         if "=" not in item:
@@ -174,9 +323,9 @@ def load_config(path: Path | None = None, overrides: dict[str, Any] | None = Non
             if not isinstance(node, dict):
                 raise ConfigError(f"config key {dotted!r}: {table!r} is not a table")
         node[leaf] = value
-    return _build(TrainConfig, values).validate()
+    return build(TrainConfig, values).validate()
 
 
 def config_from_dict(values: dict[str, Any]) -> TrainConfig:
     """Rebuild a TrainConfig from ``config.json`` contents."""
-    return _build(TrainConfig, values).validate()
+    return build(TrainConfig, values).validate()

@@ -1,16 +1,60 @@
-"""The ``conseq`` command. Each sub-command lives in its own module of this package."""
+"""The ``conseq`` command. Each sub-command lives in its own module of this package.
+
+Every bad input ends in one line on stderr, ``error: <message>``, and exit status 2: the
+commands raise :class:`conseq.config.ConfigError` (or ``typer.BadParameter``), and click's own
+usage errors (an option that takes an integer given ``abc``, an unknown option) are reformatted
+to the same one line by :class:`OneLineErrors` instead of click's usage box.
+"""
 
 from __future__ import annotations
 
+import sys
+
 import typer
+from typer.core import TyperGroup
 
-from conseq.cli import approx as _approx
-from conseq.cli import demo as _demo
-from conseq.cli import study as _study
-from conseq.cli import train as _train
-from conseq.cli import report as _report
+from conseq.config import ConfigError
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, help="Consequential action selection on a UR5e arm.")
+
+class OneLineErrors(TyperGroup):
+    """The top-level group: usage errors, ConfigError and OSError become ``error: ...``, exit 2."""
+
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        if not standalone_mode:
+            return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        try:
+            rv = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except typer.Abort:
+            typer.echo("Aborted!", err=True)
+            sys.exit(1)
+        except typer.TyperException as exc:  # click's usage errors (typer vendors click)
+            ctx = getattr(exc, "ctx", None)
+            if type(exc).__name__ == "NoArgsIsHelpError":  # the help was shown already
+                sys.exit(2)
+            message = exc.format_message() if hasattr(exc, "format_message") else str(exc)
+            hint = f" (see '{ctx.command_path} --help')" if ctx is not None and hasattr(ctx, "command_path") else ""
+            _fail(f"{message}{hint}", getattr(exc, "exit_code", 2))
+        except ConfigError as exc:
+            _fail(str(exc), 2)
+        except OSError as exc:  # a path the user gave that cannot be read or written
+            _fail(f"{exc.strerror or exc}" + (f": {str(exc.filename)!r}" if exc.filename else ""), 2)
+        sys.exit(rv if isinstance(rv, int) else 0)
+
+
+def _fail(message: str, code: int) -> None:
+    first = message.strip().splitlines()[0] if message.strip() else "bad input"
+    typer.echo(f"error: {first}", err=True)
+    sys.exit(code)
+
+
+from conseq.cli import approx as _approx  # noqa: E402
+from conseq.cli import demo as _demo  # noqa: E402
+from conseq.cli import report as _report  # noqa: E402
+from conseq.cli import study as _study  # noqa: E402
+from conseq.cli import train as _train  # noqa: E402
+
+app = typer.Typer(cls=OneLineErrors, add_completion=False, no_args_is_help=True,
+                  pretty_exceptions_enable=False, help="Consequential action selection on a UR5e arm.")
 _demo.register(app)
 _approx.register(app)
 _train.register(app)
