@@ -3,6 +3,9 @@
 ``config.json`` (written first), ``status.json`` ('running' or 'finished'), ``episodes.parquet``,
 ``steps.parquet``, ``evals.parquet``, ``checkpoint.pt`` (everything needed to resume) and
 ``policy.pt`` (each agent's actor when it finished its episodes).
+
+A run directory is input too (``--resume``, ``render --policy``): reading one that is damaged or
+foreign raises :class:`RunDirError` naming the file and what is wrong with it.
 """
 
 from __future__ import annotations
@@ -15,6 +18,23 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pandas as pd
+
+
+#: The states ``status.json`` may hold.
+STATES = ("running", "finished")
+
+
+class RunDirError(ValueError):
+    """A run directory (or one of its files) is missing, damaged or not a conseq run's."""
+
+
+class RunFinished(Exception):
+    """The run asked to be continued has finished already."""
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return f"{type(exc).__name__}: {text.splitlines()[0] if text else ''}".rstrip(": ")
 
 
 _UMASK = os.umask(0)
@@ -75,10 +95,42 @@ class RunDir:
         """'running', 'finished', or None where no run has started here."""
         if not self.status_file.exists():
             return None
-        return json.loads(self.status_file.read_text()).get("state")
+        data = self._read_json(self.status_file)
+        state = data.get("state") if isinstance(data, dict) else None
+        if state not in STATES:
+            raise RunDirError(f"{str(self.status_file)!r} is not a run status (expected a state of "
+                              f"{' or '.join(STATES)}, got {str(data)[:60]})")
+        return state
 
     def set_status(self, state: str, **extra) -> None:
         write_json(self.status_file, {"state": state, **extra})
 
     def read_config(self) -> dict:
-        return json.loads(self.config.read_text())
+        """The contents of ``config.json`` (a dict; RunDirError if missing or not JSON)."""
+        if not self.config.is_file():
+            raise RunDirError(f"{str(self.root)!r} holds no run (no config.json)")
+        data = self._read_json(self.config)
+        if not isinstance(data, dict):
+            raise RunDirError(f"{str(self.config)!r} is not a run's config (expected a JSON table, got "
+                              f"{type(data).__name__})")
+        return data
+
+    def load_checkpoint(self) -> dict:
+        """The contents of ``checkpoint.pt`` (RunDirError if it is truncated or not a checkpoint)."""
+        import torch
+
+        try:
+            state = torch.load(self.checkpoint, weights_only=True, map_location="cpu")
+        except Exception as exc:  # a damaged zip, an unpickling error, a foreign file: several types
+            raise RunDirError(f"{str(self.checkpoint)!r} cannot be read: truncated, or not a torch file ("
+                              f"{_first_line(exc)})") from None
+        if not isinstance(state, dict) or "step_count" not in state:
+            raise RunDirError(f"{str(self.checkpoint)!r} is not a conseq training checkpoint")
+        return state
+
+    @staticmethod
+    def _read_json(path: Path):
+        try:
+            return json.loads(path.read_text())
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise RunDirError(f"{str(path)!r} is not valid JSON ({_first_line(exc)})") from None

@@ -27,7 +27,7 @@ from conseq.batch import TaskBatch
 from conseq.config import ConfigError, TrainConfig, config_from_dict
 from conseq.envs import MAX_EPISODE_STEPS
 from conseq.replay import PopulationReplay
-from conseq.rundir import RunDir, atomic_write, git_commit, write_json, write_parquet
+from conseq.rundir import RunDir, RunDirError, RunFinished, atomic_write, git_commit, write_json, write_parquet
 from conseq.sac import PopulationSAC
 from conseq.selection import Selection, SelectionContext, make_selector
 
@@ -349,19 +349,39 @@ def train(config: TrainConfig, out: Path, force: bool = False, progress=None) ->
     return trainer
 
 def resume(out: Path, progress=None) -> Trainer:
-    """Continue the run in ``out`` from its last checkpoint (or from the start if it has none)."""
+    """Continue the run in ``out`` from its last checkpoint (or from the start if it has none).
+
+    Everything is read and checked before anything is written: a missing, damaged or foreign
+    run directory raises :class:`RunDirError` (or ConfigError) naming the file; a finished run
+    raises :class:`RunFinished`.
+    """
     run = RunDir(out)
+    if not run.root.is_dir():
+        raise RunDirError(f"{str(out)!r} is not a directory (--resume takes a run directory)")
     if not run.config.exists():
-        raise ConfigError(f"{str(out)!r} holds no run to resume (no config.json)")
+        hint = ": it is a study directory (continue it with conseq study --out)" \
+            if (run.root / "study.json").exists() else " (no config.json)"
+        raise RunDirError(f"{str(out)!r} holds no run to resume{hint}")
     values = run.read_config()
     values.pop("conseq_version", None)
     values.pop("git_commit", None)
-    config = config_from_dict(values)
+    try:
+        config = config_from_dict(values)
+    except ConfigError as exc:
+        raise RunDirError(f"{str(run.config)!r} is not a training run's config: {exc}") from None
+    state = run.status()
+    if state == "finished":
+        raise RunFinished(f"{str(out)!r} holds a finished run ({len(config.seeds)} agents x {config.episodes} "
+                          "episodes); nothing to resume")
+    checkpoint = run.load_checkpoint() if run.checkpoint.exists() else None
     trainer = Trainer(config, out)
-    if run.status() == "finished":
-        return trainer
-    if run.checkpoint.exists():
-        trainer.load_state_dict(torch.load(run.checkpoint, weights_only=True))
+    if checkpoint is not None:
+        try:
+            trainer.load_state_dict(checkpoint)
+        except (KeyError, IndexError, TypeError, ValueError, RuntimeError, AttributeError) as exc:
+            raise RunDirError(f"{str(run.checkpoint)!r} does not fit {str(run.config)!r} "
+                              f"({type(exc).__name__}: {str(exc).strip().splitlines()[0][:120] if str(exc).strip() else ''})"
+                              ) from None
     else:
         trainer.start()
     trainer.run_until_done(progress)

@@ -14,6 +14,7 @@ import typer
 from typer.core import TyperGroup
 
 from conseq.config import ConfigError
+from conseq.rundir import RunDirError
 
 
 class OneLineErrors(TyperGroup):
@@ -34,7 +35,7 @@ class OneLineErrors(TyperGroup):
             message = exc.format_message() if hasattr(exc, "format_message") else str(exc)
             hint = f" (see '{ctx.command_path} --help')" if ctx is not None and hasattr(ctx, "command_path") else ""
             _fail(f"{message}{hint}", getattr(exc, "exit_code", 2))
-        except ConfigError as exc:
+        except (ConfigError, RunDirError) as exc:
             _fail(str(exc), 2)
         except OSError as exc:  # a path the user gave that cannot be read or written
             _fail(f"{exc.strerror or exc}" + (f": {str(exc.filename)!r}" if exc.filename else ""), 2)

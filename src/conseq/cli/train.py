@@ -9,6 +9,7 @@ import typer
 from tqdm import tqdm
 
 from conseq.config import ConfigError, load_config, parse_seeds
+from conseq.rundir import RunDirError, RunFinished
 from conseq.train import Trainer, TrainingDiverged, resume, rolling_success, train
 
 
@@ -46,7 +47,8 @@ def register(app: typer.Typer) -> None:
         approx_path: Path = typer.Option(None, help="Saved approximator model (for mlp / learned)."),
         config: Path = typer.Option(None, help="TOML or JSON config file."),
         set_: list[str] = typer.Option([], "--set", help="Override a config key: --set sac.lr=1e-3 (repeatable)."),
-        resume_dir: Path = typer.Option(None, "--resume", help="Continue the run in this directory."),
+        resume_dir: Path = typer.Option(None, "--resume", help="Continue the run in this directory (its "
+                                        "config.json is the config; a finished run is reported, exit 0)."),
         force: bool = typer.Option(False, help="Overwrite a run directory that holds a run."),
         threads: int = typer.Option(0, help="Torch threads (0: torch's default)."),
     ) -> None:
@@ -57,6 +59,12 @@ def register(app: typer.Typer) -> None:
         progress = _Progress()
         try:
             if resume_dir is not None:
+                given = [name for name, value in {
+                    "--task": task, "--episodes": episodes, "--seeds": seeds, "--out": out, "--backend": backend,
+                    "--device": device, "--selection": selection, "--approx": approx, "--approx-path": approx_path,
+                    "--config": config, "--set": set_ or None, "--force": force or None}.items() if value is not None]
+                if given:
+                    raise ConfigError(f"--resume continues a run with its own config.json; drop {', '.join(given)}")
                 trainer = resume(resume_dir, progress)
                 out_dir = resume_dir
             else:
@@ -72,7 +80,11 @@ def register(app: typer.Typer) -> None:
                     raise ConfigError("--out is required (the run directory)")
                 trainer = train(cfg, out, force=force, progress=progress)
                 out_dir = out
-        except ConfigError as exc:
+        except RunFinished as exc:
+            progress.close()
+            typer.echo(str(exc))
+            return
+        except (ConfigError, RunDirError) as exc:
             progress.close()
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from None
