@@ -13,6 +13,7 @@ import json
 import threading
 import time
 import tomllib
+import typing
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -20,7 +21,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from conseq.config import ConfigError, TrainConfig, config_from_dict, parse_seeds
+from conseq.config import MAX_SEED, ConfigError, TrainConfig, check_type, config_from_dict, parse_seeds
 from conseq.rundir import RunDir, write_json
 from conseq.tasks import TASKS
 
@@ -95,8 +96,12 @@ def parse_preset(raw: dict[str, Any]) -> Preset:
     unknown = set(raw) - _PRESET_KEYS
     if unknown:
         raise ConfigError(f"unknown preset key {sorted(unknown)[0]!r}; valid keys: {', '.join(sorted(_PRESET_KEYS))}")
+    hints = typing.get_type_hints(Preset)
+    for key, value in raw.items():  # types from Preset's annotations; seeds may also be "0-4"
+        if not (key == "seeds" and isinstance(value, str)):
+            check_type(value, hints[key], key)
     seeds = raw.get("seeds", "0")
-    seeds = parse_seeds(seeds) if isinstance(seeds, str) else tuple(int(s) for s in seeds)
+    seeds = parse_seeds(seeds) if isinstance(seeds, str) else tuple(seeds)
     tasks = list(raw.get("tasks", list(TASKS)))
     for task in tasks:
         if task not in TASKS:
@@ -116,6 +121,11 @@ def parse_preset(raw: dict[str, Any]) -> Preset:
     bad = set(approx) - _APPROX_KEYS
     if bad:
         raise ConfigError(f"unknown [approx] key {sorted(bad)[0]!r}; valid keys: {', '.join(sorted(_APPROX_KEYS))}")
+    for key, value in approx.items():
+        check_type(value, int, f"approx.{key}")
+        low = 0 if key == "seed" else 1
+        if not low <= value <= MAX_SEED:
+            raise ConfigError(f"approx.{key} must be between {low} and {MAX_SEED}, got {value}")
     preset = Preset(raw.get("name", "custom"), raw, seeds, tasks, variants, reach_variants, episodes,
                     dict(raw.get("train", {})), approx)
     expand_grid(preset, Path("."))  # builds every TrainConfig once: bad [train] keys fail here

@@ -34,6 +34,13 @@ def _threads(n: int) -> None:
     torch.set_num_threads(max(1, n))
 
 
+def _check_seed(seed: int | None) -> None:
+    from conseq.config import MAX_SEED
+
+    if seed is not None and not 0 <= seed <= MAX_SEED:
+        raise typer.BadParameter(f"must be between 0 and {MAX_SEED}, got {seed}", param_hint="--seed")
+
+
 def _check_task(task: str) -> None:
     if task not in conseq.ENV_IDS:
         raise typer.BadParameter(f"unknown task {task!r}; valid: {', '.join(conseq.ENV_IDS)}", param_hint="--task")
@@ -59,6 +66,10 @@ def fit(
     _check_task(task)
     if samples <= 0:
         raise typer.BadParameter("must be positive", param_hint="--samples")
+    _check_seed(seed)
+    for name, value in (("--epochs", epochs), ("--members", members)):
+        if value is not None and value < 1:
+            raise typer.BadParameter(f"must be at least 1, got {value}", param_hint=name)
     _threads(threads)
     options = {}
     if model == "learned":
@@ -101,6 +112,7 @@ def evaluate(
         name, meta = approximator.name, approximator.meta
     task = task or meta.get("task", "reach")
     _check_task(task)
+    _check_seed(seed)
     seed = meta.get("seed", 0) if seed is None else seed
     if test_samples <= 0:
         raise typer.BadParameter("must be positive", param_hint="--test-samples")

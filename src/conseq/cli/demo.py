@@ -10,7 +10,45 @@ import numpy as np
 import typer
 
 import conseq
+from conseq.config import MAX_SEED, ConfigError
 from conseq.render import save_frames
+from conseq.sim import BACKENDS
+
+#: Picture formats ``render --out`` writes.
+FORMATS = (".gif", ".png")
+
+
+def _check(seed: int, backend: str) -> None:
+    if not 0 <= seed <= MAX_SEED:
+        raise ConfigError(f"--seed must be between 0 and {MAX_SEED}, got {seed}")
+    if backend not in BACKENDS:
+        raise ConfigError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
+
+
+def _load_policy(path: Path, agent_seed: int | None, task: str):
+    """The trained policy at ``path`` (a run directory or its policy.pt), checked against ``task``."""
+    from conseq.policy import TrainedPolicy
+    from conseq.rundir import RunDir
+
+    file = path / "policy.pt" if path.is_dir() else path
+    if path.is_dir() and not file.exists():
+        run = RunDir(path)
+        state = run.status() if run.config.exists() else None
+        why = "its run is not finished" if state == "running" else "it holds no finished run"
+        raise ConfigError(f"no policy.pt in {str(path)!r}: {why} (--policy takes a finished run directory)")
+    try:
+        policy = TrainedPolicy(path, agent_seed)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    except Exception as exc:  # a damaged or foreign torch file fails in several ways
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        raise ConfigError(f"{str(file)!r} is not a readable policy.pt (truncated or foreign: "
+                          f"{type(exc).__name__}: {first[:80]})") from None
+    obs_dim = gym.make(conseq.ENV_IDS[task]).observation_space.shape[0]
+    if policy.obs_dim != obs_dim:
+        raise ConfigError(f"{str(file)!r} takes observations of {policy.obs_dim} values, task {task!r} gives "
+                          f"{obs_dim}: pass the --task it was trained on")
+    return policy
 
 
 def rollout_frames(env_id: str, seed: int, backend: str = "kinematic",
@@ -38,6 +76,9 @@ def register(app: typer.Typer) -> None:
         backend: str = typer.Option("kinematic", help="Simulator: kinematic or mujoco."),
     ) -> None:
         """Random-policy rollout on each task: a summary line and a PNG strip per task."""
+        _check(seed, backend)
+        if out.exists() and not out.is_dir():
+            raise ConfigError(f"--out {str(out)!r} is a file; give a folder for the pictures")
         for task, env_id in conseq.ENV_IDS.items():
             frames, summary = rollout_frames(env_id, seed, backend)
             path = save_frames(frames, out / f"{task}.png")
@@ -57,14 +98,12 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Save a rollout of one task (random, or a trained policy) as a GIF or a PNG strip."""
         if task not in conseq.ENV_IDS:
-            raise typer.BadParameter(f"unknown task {task!r}; valid: {', '.join(conseq.ENV_IDS)}")
-        act = None
-        if policy is not None:
-            from conseq.policy import TrainedPolicy
-
-            try:
-                act = TrainedPolicy(policy, agent_seed)
-            except ValueError as exc:
-                raise typer.BadParameter(str(exc)) from None
+            raise ConfigError(f"unknown task {task!r}; valid: {', '.join(conseq.ENV_IDS)}")
+        _check(seed, backend)
+        if out.suffix.lower() not in FORMATS:
+            raise ConfigError(f"--out {str(out)!r} must end in {' or '.join(FORMATS)}")
+        if out.is_dir():
+            raise ConfigError(f"--out {str(out)!r} is a folder; give a file name ending in {' or '.join(FORMATS)}")
+        act = _load_policy(policy, agent_seed, task) if policy is not None else None
         frames, summary = rollout_frames(conseq.ENV_IDS[task], seed, backend, act)
         typer.echo(f"{summary['steps']} steps, success {summary['success']} -> {save_frames(frames, out)}")
