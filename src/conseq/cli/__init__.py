@@ -33,6 +33,9 @@ class OneLineErrors(TyperGroup):
             if type(exc).__name__ == "NoArgsIsHelpError":  # the help was shown already
                 sys.exit(2)
             message = exc.format_message() if hasattr(exc, "format_message") else str(exc)
+            given = _given(sys.argv[1:] if args is None else list(args), getattr(exc, "param", None))
+            if given is not None and repr(given) not in message:
+                message = f"{message.rstrip('.')}; got {given!r}"
             hint = f" (see '{ctx.command_path} --help')" if ctx is not None and hasattr(ctx, "command_path") else ""
             _fail(f"{message}{hint}", getattr(exc, "exit_code", 2))
         except (ConfigError, RunDirError) as exc:
@@ -40,6 +43,20 @@ class OneLineErrors(TyperGroup):
         except OSError as exc:  # a path the user gave that cannot be read or written
             _fail(f"{exc.strerror or exc}" + (f": {str(exc.filename)!r}" if exc.filename else ""), 2)
         sys.exit(rv if isinstance(rv, int) else 0)
+
+
+def _given(args: list[str], param) -> str | None:
+    """The value given on the command line for option ``param`` (its last occurrence), if any."""
+    value = None
+    for name in getattr(param, "opts", None) or []:
+        if not name.startswith("-"):
+            continue
+        for i, arg in enumerate(args):
+            if arg == name and i + 1 < len(args):
+                value = args[i + 1]
+            elif arg.startswith(name + "="):
+                value = arg[len(name) + 1:]
+    return value
 
 
 def _fail(message: str, code: int) -> None:
