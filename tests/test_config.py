@@ -1,0 +1,85 @@
+"""Config values are checked against their declared types (property-based, with Hypothesis)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import typing
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from conseq.config import ConfigError, TrainConfig, config_from_dict, load_config
+
+
+def _leaves(cls, prefix=""):
+    """Every (dotted key, annotation) of ``cls``, nested dataclasses expanded."""
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        if dataclasses.is_dataclass(hints[f.name]):
+            yield from _leaves(hints[f.name], prefix + f.name + ".")
+        else:
+            yield prefix + f.name, hints[f.name]
+
+
+KEYS = dict(_leaves(TrainConfig))
+#: conftest flushes denormals to zero (torch.set_flush_denormal), so no subnormal floats.
+FLOATS = st.floats(allow_subnormal=False)
+FLOATS_NO_NAN = st.floats(allow_nan=False, allow_infinity=False, allow_subnormal=False)
+JSON = st.recursive(st.none() | st.booleans() | st.integers() | FLOATS | st.text(max_size=8),
+                    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=4), inner, max_size=2),
+                    max_leaves=6)
+#: Values that are of the wrong type for each kind of annotation.
+WRONG = {
+    int: st.booleans() | FLOATS | st.text() | st.lists(st.integers(), max_size=2) | st.none(),
+    float: st.booleans() | st.text() | st.lists(FLOATS, max_size=2) | st.none()
+    | st.sampled_from([float("nan"), float("inf"), -float("inf")]),
+    str: st.booleans() | st.integers() | FLOATS | st.lists(st.text(), max_size=2),
+    bool: st.integers() | FLOATS | st.text() | st.none(),
+    dict: st.booleans() | st.integers() | st.text() | st.lists(st.integers(), max_size=2) | st.none(),
+    tuple[int, ...]: st.booleans() | st.integers() | FLOATS
+    | st.lists(st.booleans() | FLOATS_NO_NAN.filter(lambda x: x != int(x)) | st.text(), min_size=1, max_size=3),
+    str | None: st.booleans() | st.integers() | FLOATS | st.lists(st.text(), max_size=2),
+}
+
+
+def test_every_key_has_a_wrong_value_strategy():
+    assert {hint for hint in KEYS.values()} <= set(WRONG)
+
+
+@settings(max_examples=300, deadline=None)
+@given(key=st.sampled_from(sorted(KEYS)), data=st.data())
+def test_a_value_of_the_wrong_type_is_an_error_naming_key_and_value(key, data):
+    value = data.draw(WRONG[KEYS[key]])
+    with pytest.raises(ConfigError) as error:
+        load_config(overrides={key: value})
+    assert repr(key) in str(error.value) and "\n" not in str(error.value)
+
+
+@settings(max_examples=300, deadline=None)
+@given(key=st.sampled_from(sorted(KEYS)), value=JSON)
+def test_any_value_from_a_set_is_accepted_or_one_config_error(key, value):
+    """--set key=<any JSON>: a config that round-trips through config.json, or a ConfigError."""
+    try:
+        config = load_config(assignments=[f"{key}={json.dumps(value)}"])
+    except ConfigError as error:
+        assert "\n" not in str(error)
+        return
+    assert config_from_dict(json.loads(json.dumps(config.to_dict()))) == config
+
+
+@pytest.mark.parametrize("assignment, field, expected", [
+    ("sac.lr=1", ("sac", "lr"), 1.0),  # an integer for a float field
+    ("sac.hidden=[64, 32]", ("sac", "hidden"), (64, 32)),  # a list for a tuple field
+    ('seeds="0-2"', ("seeds",), (0, 1, 2)),
+    ("seeds=0,3", ("seeds",), (0, 3)),
+    ('task_options={"phase_in_obs": true}', ("task_options",), {"phase_in_obs": True}),
+    ("selection.approx_path=null", ("selection", "approx_path"), None),
+])
+def test_values_in_their_declared_forms(assignment, field, expected):
+    extra = ["task=via_point"] if "task_options" in assignment else []
+    value = load_config(assignments=[*extra, assignment])
+    for name in field:
+        value = getattr(value, name)
+    assert value == expected and type(value) is type(expected)
