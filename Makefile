@@ -3,7 +3,7 @@ PYTHON ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: study demo test install install-test clean
+.PHONY: study demo test install install-test system-deps clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -24,7 +24,12 @@ study: install
 demo: install
 	$(BIN)/conseq demo --out out/demo
 
-test: install-test
+# System libraries beyond PyPI: OSMesa for headless MuJoCo rendering. Installed with apt-get when
+# run as root, otherwise named in one line (the rendering tests then skip; everything else runs).
+system-deps: install-test
+	tools/system-deps $(BIN)/python
+
+test: install-test system-deps
 	$(BIN)/python -m pytest
 
 clean:

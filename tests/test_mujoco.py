@@ -11,10 +11,18 @@ import conseq
 from conseq import robot
 from conseq.envs import UR5eTaskEnv, UR5eTaskVectorEnv
 from conseq.sim import make_backend
-from conseq.sim.mujoco import MujocoBackend, load_model
+from conseq.sim.mujoco import MujocoBackend, load_model, rendering_unavailable
 from conseq.tasks import distance, error, reach_reward
 
 mujoco = pytest.importorskip("mujoco")
+
+
+@pytest.fixture
+def gl():
+    """Skip a rendering test, with the one-line reason (what to install), where MuJoCo cannot render."""
+    reason = rendering_unavailable()
+    if reason is not None:
+        pytest.skip(reason)
 
 
 def _random_joints(n: int, seed: int = 0) -> np.ndarray:
@@ -167,7 +175,7 @@ def test_vector_env_matches_single_envs():
 
 
 @pytest.mark.parametrize("task", ["reach", "via_point"])
-def test_render_frames(task):
+def test_render_frames(task, gl):
     env = UR5eTaskEnv(task, backend="mujoco", render_mode="rgb_array")
     env.reset(seed=0)
     first = env.render()
@@ -183,7 +191,7 @@ def test_render_frames(task):
     assert green.sum() > 20
 
 
-def test_render_does_not_change_simulation():
+def test_render_does_not_change_simulation(gl):
     a = UR5eTaskEnv("reach", backend="mujoco", render_mode="rgb_array")
     b = UR5eTaskEnv("reach", backend="mujoco")
     a.reset(seed=3), b.reset(seed=3)

@@ -30,23 +30,43 @@ trajectory, and :meth:`MujocoBackend.reset` restores the whole state (``mj_reset
 zero velocities, servo targets at the start pose, ``mj_forward``). Floor contact is off unless
 ``floor_contact=True`` (the arm then passes through the floor, as on the kinematic backend).
 
-Rendering is headless through MuJoCo's offscreen renderer; without a display the backend sets
-``MUJOCO_GL=osmesa`` (Debian package ``libosmesa6`` plus PyOpenGL) unless the variable is already
-set (``egl`` is faster where a GPU driver is present).
+Physics never needs OpenGL: ``mujoco`` is imported with its GL set-up switched off, whatever
+``MUJOCO_GL`` says, so importing this module, building a backend and stepping it work on a machine
+without any GL library. Only :meth:`MujocoBackend.render` needs one, and it picks the GL backend
+when its first renderer is made: ``MUJOCO_GL`` if set (``osmesa``, ``egl`` or ``glfw``), else
+``glfw`` where a display is present and ``osmesa`` (Debian package ``libosmesa6`` plus PyOpenGL)
+on a headless machine (``egl`` is faster where a GPU driver is present). If that backend cannot
+be loaded or cannot make a context, rendering raises :class:`RenderingUnavailable`, one line
+naming the package and ``MUJOCO_GL``; :func:`rendering_unavailable` asks without raising.
 """
 
 from __future__ import annotations
 
+import importlib
 import os
 import sys
 from importlib import resources
 
 import numpy as np
 
-if sys.platform.startswith("linux") and not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
-    os.environ.setdefault("MUJOCO_GL", "osmesa")
 
-import mujoco  # noqa: E402
+def _import_mujoco():
+    """``import mujoco`` with its GL set-up off: ``mujoco`` reads ``MUJOCO_GL`` once, at import,
+    and loads that GL library then (``osmesa`` without libOSMesa dies inside PyOpenGL). Rendering
+    makes its own context later (:func:`_gl_context_class`), so the import never needs OpenGL."""
+    saved = os.environ.get("MUJOCO_GL")
+    os.environ["MUJOCO_GL"] = "disable"
+    try:
+        import mujoco
+    finally:
+        if saved is None:
+            del os.environ["MUJOCO_GL"]
+        else:
+            os.environ["MUJOCO_GL"] = saved
+    return mujoco
+
+
+mujoco = _import_mujoco()
 
 from conseq import robot  # noqa: E402
 
@@ -133,7 +153,7 @@ class MujocoBackend:
         self.q = np.zeros((num_envs, 3))
         self.ee_pos = np.zeros((num_envs, 3))
         self.reset(np.arange(num_envs), np.zeros((num_envs, 3)))
-        self._renderer: mujoco.Renderer | None = None
+        self._renderer: _Offscreen | None = None
         self._render_data: mujoco.MjData | None = None
 
     @property
@@ -207,7 +227,8 @@ class MujocoBackend:
         if self._renderer is None or (self._renderer.width, self._renderer.height) != (width, height):
             if self._renderer is not None:
                 self._renderer.close()
-            self._renderer = mujoco.Renderer(m, height=height, width=width)
+                self._renderer = None
+            self._renderer = _Offscreen(m, width, height)
             self._render_data = mujoco.MjData(m)
         rd, d = self._render_data, self.data[row]
         rd.qpos[:] = d.qpos
@@ -217,7 +238,7 @@ class MujocoBackend:
             rd.mocap_pos[mocap] = np.asarray(markers[name], dtype=np.float64) if name in markers else _HIDDEN
         mujoco.mj_kinematics(m, rd)
         mujoco.mj_camlight(m, rd)  # camera and light poses
-        self._renderer.update_scene(rd, camera="overview")
+        self._renderer.update_scene(rd)
         if path is not None and len(path) > 1:
             _add_trail(self._renderer.scene, np.asarray(path, dtype=np.float64))
         return self._renderer.render().copy()
@@ -233,6 +254,113 @@ class MujocoBackend:
             self.close()
         except Exception:
             pass
+
+
+#: What a machine without a usable GL backend is told (with the backend that was tried).
+GL_HELP = (
+    "MuJoCo rendering needs an OpenGL library: install OSMesa (Debian/Ubuntu: apt-get install libosmesa6) "
+    "or set MUJOCO_GL to a GL backend this machine has (egl with a GPU driver, glfw with a display)"
+)
+_GL_MODULES = {"osmesa": "mujoco.osmesa", "egl": "mujoco.egl", "glfw": "mujoco.glfw", "glx": "mujoco.glfw"}
+_gl_failure: str | None = None
+_gl_checked: bool = False
+
+
+class RenderingUnavailable(RuntimeError):
+    """No usable OpenGL backend for MuJoCo's offscreen rendering (physics is unaffected)."""
+
+
+def gl_backend() -> str:
+    """The GL backend rendering uses: ``MUJOCO_GL`` if set, else glfw with a display, else osmesa."""
+    chosen = os.environ.get("MUJOCO_GL", "").strip().lower()
+    if chosen:
+        return chosen
+    headless = not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY")
+    return "osmesa" if sys.platform.startswith("linux") and headless else "glfw"
+
+
+def _unavailable(name: str, exc: BaseException) -> RenderingUnavailable:
+    cause = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+    return RenderingUnavailable(f"{GL_HELP} (MUJOCO_GL={name}: {type(exc).__name__}{': ' + cause if cause else ''})")
+
+
+def _gl_context_class() -> type:
+    """The ``GLContext`` class of :func:`gl_backend`, imported now (the first render) and not before."""
+    name = gl_backend()
+    if name not in _GL_MODULES:
+        raise RenderingUnavailable(f"{GL_HELP} (MUJOCO_GL={name} is not one of {', '.join(_GL_MODULES)})")
+    try:
+        return importlib.import_module(_GL_MODULES[name]).GLContext
+    except Exception as exc:  # PyOpenGL without its library fails with AttributeError, OSError, ...
+        raise _unavailable(name, exc) from exc
+
+
+def _make_gl_context(width: int, height: int):
+    global _gl_failure, _gl_checked
+    if _gl_failure is not None:  # a failed GL import leaves PyOpenGL half set up: fail the same way
+        raise RenderingUnavailable(_gl_failure)
+    try:
+        try:
+            context = _gl_context_class()(width, height)
+        except RenderingUnavailable:
+            raise
+        except Exception as exc:  # e.g. glfw without a display, EGL without a device
+            raise _unavailable(gl_backend(), exc) from exc
+    except RenderingUnavailable as exc:
+        _gl_failure = str(exc)
+        raise
+    _gl_checked = True
+    return context
+
+
+def rendering_unavailable() -> str | None:
+    """None when MuJoCo can render here, else the one-line reason (what to install)."""
+    if _gl_failure is None and not _gl_checked:
+        try:
+            _make_gl_context(1, 1).free()
+        except RenderingUnavailable:
+            pass
+    return _gl_failure
+
+
+class _Offscreen:
+    """An offscreen RGB renderer of the model's ``overview`` camera on its own GL context."""
+
+    def __init__(self, model: mujoco.MjModel, width: int, height: int) -> None:
+        buffer = (model.vis.global_.offwidth, model.vis.global_.offheight)
+        if width > buffer[0] or height > buffer[1]:
+            raise ValueError(f"image {width}x{height} is larger than the model's offscreen buffer {buffer[0]}x{buffer[1]}")
+        self.width, self.height, self.model = width, height, model
+        self._gl = _make_gl_context(width, height)
+        self._gl.make_current()
+        self._context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150.value)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._context)
+        self.scene = mujoco.MjvScene(model, maxgeom=10000)
+        self._option = mujoco.MjvOption()
+        self._camera = mujoco.MjvCamera()
+        self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self._camera.fixedcamid = model.camera("overview").id
+        self._rect = mujoco.MjrRect(0, 0, width, height)
+
+    def update_scene(self, data: mujoco.MjData) -> None:
+        mujoco.mjv_updateScene(
+            self.model, data, self._option, None, self._camera, mujoco.mjtCatBit.mjCAT_ALL.value, self.scene
+        )
+
+    def render(self) -> np.ndarray:
+        self._gl.make_current()
+        mujoco.mjr_render(self._rect, self.scene, self._context)
+        out = np.empty((self.height, self.width, 3), dtype=np.uint8)
+        mujoco.mjr_readPixels(out, None, self._rect, self._context)
+        return np.flipud(out)
+
+    def close(self) -> None:
+        if self._context is not None:
+            self._context.free()
+            self._context = None
+        if self._gl is not None:
+            self._gl.free()
+            self._gl = None
 
 
 _TRAIL_RGBA = np.array([0.85, 0.1, 0.1, 1.0], dtype=np.float32)
