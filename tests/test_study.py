@@ -1,14 +1,18 @@
 """Studies: presets, the grid, resuming, executors (local processes and a local Ray instance)."""
 
 import json
+import shutil
 import time
+from dataclasses import replace
 
 import pandas as pd
 import pytest
+import torch
 from typer.testing import CliRunner
 
 from conseq.cli import app
 from conseq.config import ConfigError
+from conseq.train import train
 from conseq.study import VARIANTS, every, expand_grid, load_preset, parse_preset, progress_line, run_study
 
 TINY = {
@@ -53,7 +57,8 @@ def test_unknown_preset_name_lists_the_builtins():
 
 
 def test_study_runs_resumes_and_skips_finished(tmp_path):
-    preset = parse_preset(TINY)
+    # checkpoints every 80 steps, so that a run can be interrupted mid-way after one
+    preset = parse_preset({**TINY, "train": {**TINY["train"], "checkpoint_every": 80}})
     logs = []
     run_study(preset, tmp_path / "s", workers=2, log=logs.append, report=False, progress_every_s=0)
     assert sorted(line.split()[0] for line in logs) == ["trained"] * 5
@@ -65,16 +70,40 @@ def test_study_runs_resumes_and_skips_finished(tmp_path):
     logs.clear()
     run_study(preset, tmp_path / "s", workers=2, log=logs.append, report=False, progress_every_s=0)
     assert [line.split()[0] for line in logs] == ["skipped"] * 5
-    # an interrupted run (status 'running', no checkpoint yet) is resumed, and ends the same
-    run = tmp_path / "s" / "runs" / "reach__sac"
-    before = pd.read_parquet(run / "episodes.parquet")
-    (run / "status.json").write_text(json.dumps({"state": "running"}))
+    # a run interrupted mid-way, after its checkpoint at step 80, is resumed and ends the same
     jobs = expand_grid(preset, tmp_path / "s")
-    assert progress_line(tmp_path / "s", jobs) == "4/5 runs finished; reach__sac 3/3"
+    job = {j.name: j for j in jobs}["reach__sac"]
+    run = tmp_path / "s" / "runs" / "reach__sac"
+    whole = {name: pd.read_parquet(run / f"{name}.parquet") for name in ("episodes", "evals")}
+    whole_steps = json.loads((run / "status.json").read_text())["steps"]
+    shutil.rmtree(run)
+
+    class Interrupted(Exception):
+        pass
+
+    def interrupt(trainer, _elapsed):
+        if trainer.step_count == 100:  # killed 20 steps after the checkpoint: those are lost
+            raise Interrupted
+
+    with pytest.raises(Interrupted):
+        train(job.config, run, progress=interrupt)
+    assert json.loads((run / "status.json").read_text())["state"] == "running"
+    checkpoint = torch.load(run / "checkpoint.pt", weights_only=True)
+    warmup = TINY["train"]["sac"]["warmup_steps"]
+    assert warmup < checkpoint["step_count"] == 80 < whole_steps  # mid-run, past the warm-up
+    assert len(pd.read_parquet(run / "episodes.parquet")) == 2  # each seed's first episode
+    assert progress_line(tmp_path / "s", jobs) == "4/5 runs finished; reach__sac 1/3"
+    config_file = (run / "config.json").stat()
     logs.clear()
     run_study(preset, tmp_path / "s", workers=1, log=logs.append, report=False, progress_every_s=0)
     assert sorted(line.split()[0] for line in logs) == ["resumed"] + ["skipped"] * 4
-    pd.testing.assert_frame_equal(before, pd.read_parquet(run / "episodes.parquet"))
+    status = json.loads((run / "status.json").read_text())
+    assert status["state"] == "finished" and status["steps"] == whole_steps
+    # continued from the checkpoint, not started again (starting rewrites config.json)
+    assert (run / "config.json").stat().st_ino == config_file.st_ino
+    assert (run / "config.json").stat().st_mtime_ns == config_file.st_mtime_ns
+    for name, frame in whole.items():
+        pd.testing.assert_frame_equal(frame, pd.read_parquet(run / f"{name}.parquet"), check_exact=True, obj=name)
 
 
 def test_every_calls_periodically_until_the_block_ends():
@@ -120,5 +149,23 @@ def test_unreachable_ray_address_is_a_clear_error(tmp_path):
     assert not (tmp_path / "s" / "study.json").exists()
 
 
-def test_variants_table_names_what_the_thesis_compares():
-    assert set(VARIANTS) == {"sac", "def1_fk", "def2_fk", "def1_learned", "sac_terminal", "sac_auto_alpha"}
+def test_each_variant_trains_what_its_name_says(tmp_path):
+    """Each variant's run differs from plain SAC on the same task exactly where its name says."""
+    names = ["sac", "def1_fk", "def2_fk", "def1_learned", "sac_terminal", "sac_auto_alpha"]
+    assert set(VARIANTS) == set(names)
+    preset = parse_preset({**TINY, "tasks": ["reach"], "variants": names[:4], "reach_variants": names[4:]})
+    configs = {j.variant: j.config for j in expand_grid(preset, tmp_path)}
+    base = configs["sac"]
+    assert base.selection.name == "none" and base.sac.bootstrap_at_goal is True and base.sac.auto_alpha is False
+    learned = str(tmp_path / "approx" / "learned" / "model.pt")
+    expected = {
+        "sac": base,
+        "def1_fk": replace(base, selection=replace(base.selection, name="def1", approx="fk")),
+        "def2_fk": replace(base, selection=replace(base.selection, name="def2", approx="fk")),
+        "def1_learned": replace(base, selection=replace(base.selection, name="def1", approx="learned",
+                                                        approx_path=learned)),
+        "sac_terminal": replace(base, sac=replace(base.sac, bootstrap_at_goal=False)),
+        "sac_auto_alpha": replace(base, sac=replace(base.sac, bootstrap_at_goal=False, auto_alpha=True)),
+    }
+    for name in names:
+        assert configs[name] == expected[name], name
