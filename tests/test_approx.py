@@ -83,9 +83,27 @@ def test_thesis_mlp_architecture():
 
 
 def test_mlp_fit_runs_400_batches(small_data):
-    model = approx.MLPApproximator(batches=40)
-    losses = model.fit(small_data, seed=0)
-    assert losses.shape == (40,) and np.isfinite(losses).all()
+    """The thesis's fit: 400 Adam steps on mini-batches of 256, successive shuffled passes."""
+    model = approx.MLPApproximator()
+    seen = []
+    hook = model.module.register_forward_hook(lambda _m, args, _out: seen.append(args[0].detach().clone()))
+    weights = [p.detach().clone() for p in model.module.parameters()]
+    try:
+        losses = model.fit(small_data, seed=0)
+    finally:
+        hook.remove()
+    assert losses.shape == (400,) and np.isfinite(losses).all()
+    assert len(seen) == 400 and all(batch.shape == (256, 9) for batch in seen)
+    per_pass = len(small_data.obs) // 256  # 15 batches, then a new shuffle
+    first_pass = torch.cat(seen[:per_pass]).numpy()
+    assert len(np.unique(first_pass, axis=0)) == per_pass * 256  # a pass draws no row twice
+    assert not torch.equal(seen[0], seen[per_pass])  # each pass is shuffled anew
+    # every batch is a step that learns: seed 0 ends near 0.09x its first losses (the ReLU output
+    # can stall other seeds, the thesis's flaw)
+    assert losses[-20:].mean() < 0.5 * losses[:5].mean()
+    assert all(not torch.equal(w, p) for w, p in zip(weights, model.module.parameters()))
+    again = approx.MLPApproximator()
+    np.testing.assert_array_equal(again.fit(small_data, seed=0), losses)  # seeded
 
 
 def test_learned_fit_beats_no_movement(small_data):
