@@ -108,14 +108,43 @@ def test_nan_loss_stops_and_keeps_last_checkpoint(tmp_path, monkeypatch):
     assert json.loads((tmp_path / "run" / "status.json").read_text())["state"] == "running"
 
 
-def test_finished_run_is_not_overwritten(tmp_path):
-    cfg = load_config(assignments=TINY[:1] + ["episodes=2", "sac.warmup_steps=1000", "eval_episodes=0"])
-    train(cfg, tmp_path / "run")
-    before = (tmp_path / "run" / "episodes.parquet").read_bytes()
+def test_finished_run_is_not_overwritten_unless_forced(tmp_path):
+    quick = ["sac.warmup_steps=1000", "eval_episodes=0"]  # no gradient steps: seconds
+    cfg = load_config(assignments=[*quick, "episodes=2"])
+    run = tmp_path / "run"
+    train(cfg, run)
+    before = (run / "episodes.parquet").read_bytes()
     with pytest.raises(ConfigError, match="already holds a finished run"):
-        train(cfg, tmp_path / "run")
-    assert (tmp_path / "run" / "episodes.parquet").read_bytes() == before
-    train(cfg, tmp_path / "run", force=True)
+        train(cfg, run)
+    assert (run / "episodes.parquet").read_bytes() == before
+    # --force: the directory then holds the new run, as if it had been empty
+    new = load_config(assignments=[*quick, "episodes=3", 'seeds="0-1"'])
+    clean = train(new, tmp_path / "clean")
+    forced = train(new, run, force=True)
+    assert json.loads((run / "config.json").read_text())["episodes"] == 3
+    assert json.loads((run / "status.json").read_text()) == {"state": "finished", "steps": clean.step_count}
+    assert forced.step_count == clean.step_count
+    for name, frame in _frames(tmp_path / "clean").items():
+        pd.testing.assert_frame_equal(frame, _frames(run)[name], check_exact=True, obj=name)
+    assert torch.load(run / "policy.pt", weights_only=True)["seeds"] == [0, 1]
+    # a forced run killed before its first checkpoint resumes from its own start, not from the old
+    # run's checkpoint
+    train(cfg, run, force=True)
+    assert (run / "checkpoint.pt").exists()
+
+    class Killed(Exception):
+        pass
+
+    def kill(trainer, _elapsed):
+        if trainer.step_count == 5:
+            raise Killed
+
+    with pytest.raises(Killed):
+        train(new, run, force=True, progress=kill)
+    assert not (run / "checkpoint.pt").exists()
+    resume(run)
+    for name, frame in _frames(tmp_path / "clean").items():
+        pd.testing.assert_frame_equal(frame, _frames(run)[name], check_exact=True, obj=name)
 
 
 @pytest.mark.parametrize(
