@@ -27,6 +27,10 @@ class PopulationReplay:
         shapes = {"obs": (obs_dim,), "action": (act_dim,), "reward": (), "next_obs": (obs_dim,), "done": (),
                   "ended": (), "phase": ()}
         self.data = {k: torch.zeros(num_agents, capacity, *shape, device=self.device) for k, shape in shapes.items()}
+        #: Slot of the last transition of each slot's episode (-1 while the episode runs).
+        self.episode_end = torch.full((num_agents, capacity), -1, dtype=torch.long, device=self.device)
+        #: Slot where each agent's current episode began.
+        self.episode_start = torch.zeros(num_agents, dtype=torch.long)
         self.position = 0
         self.size = 0
 
@@ -39,6 +43,13 @@ class PopulationReplay:
                 self.data[name][:, self.position] = 0.0
             else:
                 self.data[name][:, self.position] = value.to(self.device)
+        self.episode_end[:, self.position] = -1
+        if ended is not None and bool(ended.any()):
+            for agent in torch.nonzero(ended).flatten().tolist():
+                start = int(self.episode_start[agent])
+                slots = torch.arange(start, start + (self.position - start) % self.capacity + 1) % self.capacity
+                self.episode_end[agent, slots.to(self.device)] = self.position
+                self.episode_start[agent] = (self.position + 1) % self.capacity
         self.position = (self.position + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
@@ -51,6 +62,13 @@ class PopulationReplay:
         """How many transitions were stored after slot ``index`` (same shape)."""
         return (self.position - 1 - index) % self.capacity
 
+    def steps_left(self, index: Tensor) -> Tensor:
+        """Transitions (P, B) from slot ``index`` to the end of its episode, itself included (to
+        the newest stored transition for an episode still running)."""
+        rows = torch.arange(self.num_agents, device=self.device)[:, None]
+        end = self.episode_end[rows, index]
+        return torch.where(end >= 0, (end - index) % self.capacity, self.newer(index)) + 1
+
     def gather(self, index: Tensor, names: tuple[str, ...] = _FIELDS) -> dict[str, Tensor]:
         """The transitions at slots ``index`` (P, B): a dict of (P, B, ...) tensors."""
         rows = torch.arange(self.num_agents, device=self.device)[:, None]
@@ -62,9 +80,13 @@ class PopulationReplay:
 
     def state_dict(self) -> dict:
         return {"data": {k: v[:, : self.size].clone() for k, v in self.data.items()},
-                "position": self.position, "size": self.size}
+                "episode_end": self.episode_end[:, : self.size].clone(),
+                "episode_start": self.episode_start.clone(), "position": self.position, "size": self.size}
 
     def load_state_dict(self, state: dict) -> None:
         self.position, self.size = int(state["position"]), int(state["size"])
         for k, v in state["data"].items():
             self.data[k][:, : self.size] = v.to(self.device)
+        if "episode_end" in state:
+            self.episode_end[:, : self.size] = state["episode_end"].to(self.device)
+            self.episode_start = state["episode_start"].clone()

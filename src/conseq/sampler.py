@@ -36,15 +36,13 @@ class BatchSampler:
         her_ratio: fraction of each batch given a hindsight goal (0: none).
         bootstrap_at_goal: as :class:`conseq.sac.SACConfig`: whether reaching a relabeled goal
             still bootstraps (the stored transitions already carry the flag for their own goal).
-        max_episode_steps: the longest episode [steps], how far a hindsight goal can lie ahead.
     """
 
     def __init__(self, replay: PopulationReplay, task: Task, gamma: float, n_step: int = 1,
-                 her_ratio: float = 0.0, bootstrap_at_goal: bool = True, max_episode_steps: int = 50) -> None:
+                 her_ratio: float = 0.0, bootstrap_at_goal: bool = True) -> None:
         self.replay, self.task = replay, task
         self.gamma, self.n_step, self.her_ratio = gamma, n_step, her_ratio
         self.bootstrap_at_goal = bootstrap_at_goal
-        self.max_episode_steps = max_episode_steps
 
     @property
     def plain(self) -> bool:
@@ -59,7 +57,7 @@ class BatchSampler:
         newer = self.replay.newer(index)
         goal = relabel = None
         if self.her_ratio > 0:
-            relabel, goal = self._hindsight_goals(index, newer, generators)
+            relabel, goal = self._hindsight_goals(index, generators)
         first = self._step(index, relabel, goal)
         reward, done, next_obs = first["reward"].clone(), first["done"].clone(), first["next_obs"].clone()
         discount = torch.full_like(reward, self.gamma)
@@ -74,20 +72,14 @@ class BatchSampler:
         return {"obs": first["obs"], "action": first["action"], "reward": reward, "next_obs": next_obs,
                 "done": done, "discount": discount}
 
-    def _hindsight_goals(self, index: Tensor, newer: Tensor, generators: list[torch.Generator]
+    def _hindsight_goals(self, index: Tensor, generators: list[torch.Generator]
                          ) -> tuple[Tensor, Tensor]:
         """Which entries get a hindsight goal (P, B) and the goal for each (P, B, 3): the flange
         position after a uniformly drawn step from this one to the end of its episode (so far)."""
-        p, b = index.shape
+        b = index.shape[1]
         draws = torch.stack([torch.rand((2, b), generator=g, device=g.device) for g in generators]).to(index.device)
         relabel = draws[:, 0] < self.her_ratio
-        # Steps left in the episode, this one included: walk forward until an episode end.
-        length = torch.ones_like(index)
-        open_ = self.replay.gather(index, ("ended",))["ended"] == 0
-        for offset in range(1, self.max_episode_steps):
-            open_ = open_ & (newer >= offset)
-            length = length + open_
-            open_ = open_ & (self.replay.gather(index + offset, ("ended",))["ended"] == 0)
+        length = self.replay.steps_left(index)
         future = index + (draws[:, 1] * length).long().clamp_max(length - 1)
         goal = self.replay.gather(future, ("next_obs",))["next_obs"][..., 3:6]
         return relabel, goal

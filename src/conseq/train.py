@@ -68,7 +68,7 @@ class Trainer:
         self.replay = PopulationReplay(p, capacity, self.obs_dim, 3, self.device)
         sac = config.sac
         self.sampler = BatchSampler(self.replay, self.env.task, sac.gamma, sac.n_step, sac.her_ratio,
-                                    sac.bootstrap_at_goal, MAX_EPISODE_STEPS)
+                                    sac.bootstrap_at_goal)
         self.exploration = EpisodeNoise(sac.noise_beta, p, MAX_EPISODE_STEPS, 3)
         self.selector = _make_selector(config)
         # Counters and per-episode accumulators, one entry per agent.
