@@ -1,0 +1,309 @@
+"""The limit: a planner that knows the exact kinematics and solves the tasks without learning.
+
+It runs the real environment (a :class:`~conseq.batch.TaskBatch` on the kinematic backend, all
+episodes side by side) and picks every action by a receding-horizon search:
+
+1. **Targets in joint space.** At reset it solves the inverse kinematics of the task's points in
+   closed form (:func:`inverse_kinematics`, all branches inside the joint limits). For velocity it
+   also lists *pre-points*: joint vectors q_pre = q_goal - 0.125 a, for a final action a of the
+   grid, that lie outside the goal region (e >= 0.1 + margin) and from which that final step arrives
+   at the goal centre faster than 0.07 m/step (plus margin).
+2. **Search.** Each step it tries a grid of actions (``grid`` values per joint, 7^3 = 343 by
+   default, plus the straight joint-space move to the nearest target), simulates each with the
+   exact forward kinematics (``lookahead`` steps deep; the second level over {-1, 0, 1}^3), scores
+   the result with the task's own reward function (:mod:`conseq.tasks`: success, termination, the
+   via phase) and, where an episode goes on, with a cost-to-go: the joint-space Chebyshev distance
+   in steps to the target (reach: the goal's IK; via point: via point then goal; velocity: the
+   nearest pre-point). A success ends the search; a step that would end the episode without
+   success (velocity: a slow arrival) is never taken, so the velocity planner waits just outside
+   the goal region until its fast entry.
+
+Seeding: episode i of ``solve(task, n, seed)`` is reset with ``gymnasium.utils.seeding.np_random(
+seed + i)``, exactly as ``gym.make(env_id).reset(seed=seed + i)`` and as the trainer's
+deterministic evaluation (``eval_seed + i``), so the planner's episode i is that environment
+episode.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from gymnasium.utils import seeding
+
+from conseq import robot
+from conseq.batch import TaskBatch
+from conseq.envs import MAX_EPISODE_STEPS
+from conseq.tasks import (
+    FAST_STEP_DISTANCE,
+    GOAL_TOLERANCE,
+    TASKS,
+    distance,
+    error,
+    reach_reward,
+    velocity_reward,
+    via_point_reward,
+)
+
+# Closed-form kinematic constants (see robot.flange_position).
+_A2 = -robot.DH_A[1]
+_A3 = -robot.DH_A[2]
+_W = robot.DH_D[4]
+_L = robot.DH_D[3] + robot.DH_D[5]
+_H0 = robot.DH_D[0]
+_RHO = float(np.hypot(_A3, _W))
+_PHI = float(np.arctan2(_W, _A3))
+
+#: Value of an action that succeeds now (earlier successes score higher).
+_WIN = 1e6
+#: Value of an action that ends the episode without success.
+_LOSE = -1e9
+
+
+def inverse_kinematics(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """All joint solutions of flange positions ``p`` (N, 3) inside the joint limits.
+
+    Returns ``(q, ok)``: q (N, 4, 3) the four branches (two shoulder-pan, two elbow) with angles
+    wrapped into the limits where possible, ok (N, 4) whether a branch lies inside the limits and
+    reproduces p (to 1e-9 m).
+    """
+    p = np.asarray(p, dtype=np.float64)
+    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    rr = np.sqrt(np.maximum(x * x + y * y - _L * _L, 0.0))
+    h = _H0 - z
+    sols = []
+    for sign_r, sign_e in itertools.product((1.0, -1.0), (1.0, -1.0)):
+        r = sign_r * rr
+        q1 = np.arctan2(y, x) - np.arctan2(_L, r)
+        cos_b = np.clip((r * r + h * h - _A2 * _A2 - _RHO * _RHO) / (2 * _A2 * _RHO), -1.0, 1.0)
+        beta = sign_e * np.arccos(cos_b)  # q3 + phi
+        q3 = beta - _PHI
+        q2 = np.arctan2(h, r) - np.arctan2(_RHO * np.sin(beta), _A2 + _RHO * np.cos(beta))
+        sols.append(np.stack([q1, q2, q3], axis=-1))
+    q = np.stack(sols, axis=1)
+    # Wrap each angle by 2 pi into [low, low + 2 pi); the limits span less than 2 pi.
+    q = robot.JOINT_LOW + np.mod(q - robot.JOINT_LOW, 2 * np.pi)
+    inside = np.all((q >= robot.JOINT_LOW) & (q <= robot.JOINT_HIGH), axis=-1)
+    exact = np.linalg.norm(robot.flange_position(q) - p[:, None, :], axis=-1) < 1e-9
+    return q, inside & exact
+
+
+def action_grid(n: int) -> np.ndarray:
+    """The n^3 actions with n evenly spaced values in [-1, 1] per joint, shape (n^3, 3)."""
+    values = np.linspace(-1.0, 1.0, n)
+    return np.array(list(itertools.product(values, repeat=3)))
+
+
+def _steps(q: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """Joint-space distance in steps from q (..., 3) to targets (..., K, 3): the Chebyshev norm
+    over 0.125 rad, plus a small Euclidean tie-break; min over K. Shape (...)."""
+    diff = np.abs(q[..., None, :] - targets)
+    cheb = diff.max(axis=-1) / robot.ACTION_SCALE
+    return (cheb + 1e-3 * np.sqrt((diff * diff).sum(axis=-1))).min(axis=-1)
+
+
+@dataclass
+class PlanResult:
+    """Outcome of :func:`solve`: one entry per episode (index i: seeded ``seed + i``)."""
+
+    task: str
+    seed: int
+    success: np.ndarray  # (E,) bool
+    steps: np.ndarray  # (E,) int, steps taken until the episode ended
+    actions: np.ndarray  # (E, 50, 3) executed actions; NaN after the episode ended
+    seconds: float
+    notes: dict[int, str] = field(default_factory=dict)  # why failed episodes failed
+
+    @property
+    def episodes(self) -> int:
+        return len(self.success)
+
+    @property
+    def success_rate(self) -> float:
+        return float(self.success.mean())
+
+    @property
+    def failures(self) -> list[int]:
+        return [int(i) for i in np.flatnonzero(~self.success)]
+
+    def to_dict(self) -> dict:
+        return {
+            "task": self.task,
+            "seed": self.seed,
+            "episodes": self.episodes,
+            "success_rate": self.success_rate,
+            "failures": self.failures,
+            "failure_notes": {str(k): v for k, v in self.notes.items()},
+            "mean_steps": float(self.steps.mean()),
+            "seconds": self.seconds,
+            "seeding": "episode i: gymnasium.utils.seeding.np_random(seed + i), as env.reset(seed=seed + i)",
+        }
+
+
+class _Planner:
+    """Search state for all episodes of one :func:`solve` call."""
+
+    def __init__(self, batch: TaskBatch, grid: int, lookahead: int, pre_points: int) -> None:
+        self.batch = batch
+        self.task = batch.task
+        self.name = batch.task.name
+        self.grid = action_grid(grid)
+        self.second = action_grid(3)
+        self.lookahead = lookahead
+        n = batch.num_envs
+        big = np.full((n, 4, 3), 1e3)  # stands in for missing IK branches: far away
+        qg, okg = inverse_kinematics(self.task.goal)
+        self.goal_q = np.where(okg[..., None], qg, big)
+        self.no_ik = ~okg.any(axis=1)
+        if self.name == "via_point":
+            qv, okv = inverse_kinematics(self.task.via)
+            self.via_q = np.where(okv[..., None], qv, big)
+            # Steps from each via branch to the nearest goal branch.
+            self.via_to_goal = _steps(self.via_q, self.goal_q[:, None])
+            self.no_ik |= ~okv.any(axis=1)
+        if self.name == "velocity":
+            self.pre_q = self._pre_points(batch.q.copy(), pre_points)
+
+    def _pre_points(self, start: np.ndarray, keep: int) -> np.ndarray:
+        """(N, keep, 3): joint vectors q_pre outside the goal region from which one grid action a
+        (a joint at full speed) lands inside it, q_land = q_pre + 0.125 a, faster than 0.07 m;
+        q_land runs through the goal's IK branches shifted back along a by 0 to 3/4 of a step. The
+        ``keep`` nearest to the start (in steps); missing ones padded far away."""
+        goal = self.task.goal
+        n = len(goal)
+        finals = self.grid[np.abs(self.grid).max(axis=1) == 1.0]  # (F, 3)
+        shifts = np.array([0.0, 0.25, 0.5, 0.75])
+        move = robot.ACTION_SCALE * finals  # (F, 3)
+        land = self.goal_q[:, :, None, None, :] - shifts[:, None, None] * move  # (N, 4, S, F, 3)
+        pre = land - move
+        land, pre = land.reshape(n, -1, 3), pre.reshape(n, -1, 3)
+        branch_ok = self.goal_q[:, :, 0] < 100
+        valid = np.repeat(branch_ok, len(shifts) * len(finals), axis=1)
+        for qq in (land, pre):
+            valid &= np.all((qq >= robot.JOINT_LOW) & (qq <= robot.JOINT_HIGH), axis=-1)
+        p_land, p_pre = robot.flange_position(land), robot.flange_position(pre)
+        g = goal[:, None]
+        ok = (valid & (error(p_land, g) < GOAL_TOLERANCE - 0.005) & (error(p_pre, g) >= GOAL_TOLERANCE + 0.005)
+              & (distance(p_land, p_pre) > FAST_STEP_DISTANCE + 0.005))
+        cost = np.where(ok, _steps(start[:, None, :], pre[:, :, None, :]), np.inf)
+        order = np.argsort(cost, axis=1)[:, :keep]
+        chosen = np.take_along_axis(pre, order[..., None], axis=1)
+        chosen_ok = np.take_along_axis(ok, order, axis=1)
+        self.no_pre = ~ok.any(axis=1)
+        return np.where(chosen_ok[..., None], chosen, 1e3)
+
+    # -- scoring ---------------------------------------------------------------------------
+    def _evaluate(self, rows: np.ndarray, q_prev: np.ndarray, q: np.ndarray, via_reached: np.ndarray | None,
+                  cost: bool = True):
+        """Simulate one step from q_prev to q (R, C, 3) for episodes ``rows``; returns
+        (success, lost, via_reached_after, cost_to_go), each (R, C)."""
+        p_prev = robot.flange_position(q_prev)
+        p = robot.flange_position(q)
+        goal = self.task.goal[rows][:, None, :]
+        if self.name == "reach":
+            reward = reach_reward(error(p, goal), distance(p, goal))
+            success = reward == 1.0
+            return success, np.zeros_like(success), None, _steps(q, self.goal_q[rows][:, None]) if cost else None
+        if self.name == "velocity":
+            v = distance(p, p_prev)
+            reward = velocity_reward(error(p, goal), distance(p, goal), v)
+            success, lost = reward == 10.0, reward == 1.0
+            return success, lost, None, _steps(q, self.pre_q[rows][:, None]) if cost else None
+        via = self.task.via[rows][:, None, :]
+        _, reached, success, _ = via_point_reward(p, goal, via, via_reached)
+        if not cost:
+            return success, np.zeros_like(success), reached, None
+        to_goal = _steps(q, self.goal_q[rows][:, None])
+        # Via phase: to a via branch, then on to the goal.
+        diff = np.abs(q[..., None, :] - self.via_q[rows][:, None])
+        to_via = diff.max(axis=-1) / robot.ACTION_SCALE + 1e-3 * np.sqrt((diff * diff).sum(axis=-1))
+        via_cost = (to_via + self.via_to_goal[rows][:, None]).min(axis=-1)
+        return success, np.zeros_like(success), reached, np.where(reached, to_goal, via_cost + 1.0)
+
+    def actions(self, rows: np.ndarray, step: int) -> np.ndarray:
+        """The chosen actions (R, 3) for the live episodes ``rows``."""
+        q0 = self.batch.q[rows]
+        r = len(rows)
+        # The straight joint-space move towards the nearest target, as an extra candidate.
+        if self.name == "velocity":
+            targets = self.pre_q[rows]
+        elif self.name == "via_point":
+            targets = np.where(self.task.via_reached[rows][:, None, None], self.goal_q[rows], self.via_q[rows])
+        else:
+            targets = self.goal_q[rows]
+        nearest = np.abs(q0[:, None] - targets).max(axis=-1).argmin(axis=1)
+        straight = np.clip((targets[np.arange(r), nearest] - q0) / robot.ACTION_SCALE, -1.0, 1.0)
+        cand = np.concatenate([np.broadcast_to(self.grid, (r,) + self.grid.shape), straight[:, None]], axis=1)
+        q1 = robot.clip_joints(q0[:, None] + robot.ACTION_SCALE * cand)
+        via0 = None
+        if self.name == "via_point":
+            via0 = np.broadcast_to(self.task.via_reached[rows][:, None], q1.shape[:2])
+        success, lost, via1, cost = self._evaluate(rows, np.broadcast_to(q0[:, None], q1.shape), q1, via0)
+        value = -cost
+        if self.lookahead >= 2:
+            # One more step over {-1, 0, 1}^3 from every candidate: can it succeed then? Only
+            # for episodes near their goal (no step moves the flange more than 0.3 m).
+            near = distance(self.batch.ee_pos[rows], self.task.goal[rows]) < 0.4
+            if near.any():
+                sub = np.flatnonzero(near)
+                qs = q1[sub]
+                m, c = qs.shape[:2]
+                q2 = robot.clip_joints(qs[:, :, None] + robot.ACTION_SCALE * self.second)  # (m, C, S, 3)
+                s = q2.shape[2]
+                via1b = None if via1 is None else np.repeat(via1[sub], s, axis=1)
+                succ2 = self._evaluate(rows[sub], np.repeat(qs, s, axis=1), q2.reshape(m, c * s, 3), via1b,
+                                       cost=False)[0]
+                win2 = succ2.reshape(m, c, s).any(axis=2)
+                value[sub] = np.where(win2, _WIN / 2 - cost[sub], value[sub])
+        value = np.where(success, _WIN, np.where(lost, _LOSE, value))
+        return cand[np.arange(r), value.argmax(axis=1)]
+
+
+def solve(task: str, episodes: int, seed: int = 0, grid: int = 7, lookahead: int = 2,
+          pre_points: int = 16, chunk: int = 250) -> PlanResult:
+    """Run the planner on ``episodes`` episodes of ``task`` (episode i seeded ``seed + i``)."""
+    if task not in TASKS:
+        raise ValueError(f"unknown task {task!r}; valid tasks: {', '.join(TASKS)}")
+    if episodes < 1:
+        raise ValueError(f"episodes must be positive, got {episodes}")
+    start = time.perf_counter()
+    success = np.zeros(episodes, dtype=bool)
+    steps = np.zeros(episodes, dtype=np.int64)
+    actions = np.full((episodes, MAX_EPISODE_STEPS, 3), np.nan)
+    notes: dict[int, str] = {}
+    for lo in range(0, episodes, chunk):
+        hi = min(lo + chunk, episodes)
+        n = hi - lo
+        batch = TaskBatch(task, n)
+        batch.reset(np.arange(n), [seeding.np_random(seed + i)[0] for i in range(lo, hi)])
+        planner = _Planner(batch, grid, lookahead, pre_points)
+        live = np.ones(n, dtype=bool)
+        for t in range(MAX_EPISODE_STEPS):
+            rows = np.flatnonzero(live)
+            if not rows.size:
+                break
+            act = np.zeros((n, 3))
+            act[rows] = planner.actions(rows, t)
+            _, terminated, succ, _ = batch.step(act)
+            actions[lo + rows, t] = act[rows]
+            steps[lo + rows] += 1
+            success[lo:hi] |= live & succ
+            live &= ~terminated
+        for i in np.flatnonzero(~success[lo:hi]):
+            if planner.no_ik[i]:
+                why = "no inverse-kinematics solution found for a target"
+            elif task == "velocity" and planner.no_pre[i]:
+                why = "no joint vector one step before the goal gives a fast (> 0.07 m) entry"
+            elif live[i]:
+                why = "time limit: no fast entry found within 50 steps"
+            else:
+                why = "ended without success (slow arrival)"
+            notes[lo + int(i)] = why
+    return PlanResult(task, seed, success, steps, actions, time.perf_counter() - start, notes)
+
+
+def plan_episode(task: str, seed: int, **options) -> PlanResult:
+    """The planner on the one episode ``env.reset(seed=seed)`` gives."""
+    return solve(task, 1, seed, **options)
