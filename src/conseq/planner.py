@@ -168,31 +168,56 @@ class _Planner:
 
     def _pre_points(self, start: np.ndarray, keep: int) -> np.ndarray:
         """(N, keep, 3): joint vectors q_pre outside the goal region from which one grid action a
-        (a joint at full speed) lands inside it, q_land = q_pre + 0.125 a, faster than 0.07 m;
-        q_land runs through the goal's IK branches shifted back along a by 0 to 3/4 of a step. The
-        ``keep`` nearest to the start (in steps); missing ones padded far away."""
-        goal = self.task.goal
-        n = len(goal)
+        (a joint at full speed) lands inside it, q_land = q_pre + 0.125 a, faster than 0.07 m.
+
+        First q_land runs through the goal's IK branches shifted back along a by 0 to 3/4 of a
+        step; for episodes where that finds none (goals near the joint limits, where such lines
+        leave the limits) q_land runs over a 7^3 grid of offsets within +-0.3 rad of the branches.
+        The ``keep`` nearest to the start (in steps) are kept; missing ones are padded far away.
+        """
+        n = self.batch.num_envs
         finals = self.grid[np.abs(self.grid).max(axis=1) == 1.0]  # (F, 3)
-        shifts = np.array([0.0, 0.25, 0.5, 0.75])
-        move = robot.ACTION_SCALE * finals  # (F, 3)
-        land = self.goal_q[:, :, None, None, :] - shifts[:, None, None] * move  # (N, 4, S, F, 3)
+        move = robot.ACTION_SCALE * finals
+        line = -np.array([0.0, 0.25, 0.5, 0.75])[:, None, None] * move  # (4, F, 3)
+        pre, ok = self._pre_candidates(np.arange(n), line, move)
+        chosen, found = self._nearest(start, pre, ok, keep)
+        missing = np.flatnonzero(~found)
+        if missing.size:
+            box = np.linspace(-0.3, 0.3, 7)
+            offsets = np.broadcast_to(np.array(list(itertools.product(box, repeat=3)))[:, None, :],
+                                      (len(box) ** 3, len(finals), 3))
+            for i in missing:  # one episode at a time: 343 x F candidates per branch
+                pre_i, ok_i = self._pre_candidates(np.array([i]), offsets, move)
+                chosen[i], found[i] = (x[0] for x in self._nearest(start[[i]], pre_i, ok_i, keep))
+        self.no_pre = ~found
+        return chosen
+
+    def _pre_candidates(self, rows: np.ndarray, offsets: np.ndarray, move: np.ndarray):
+        """Landing points goal branch + offsets (O, F, 3) with final moves ``move`` (F, 3):
+        pre-points (R, 4*O*F, 3) and whether each gives a fast entry from outside (R, 4*O*F)."""
+        goal = self.task.goal[rows]
+        r = len(rows)
+        land = self.goal_q[rows][:, :, None, None, :] + offsets  # (R, 4, O, F, 3)
         pre = land - move
-        land, pre = land.reshape(n, -1, 3), pre.reshape(n, -1, 3)
-        branch_ok = self.goal_q[:, :, 0] < 100
-        valid = np.repeat(branch_ok, len(shifts) * len(finals), axis=1)
+        land, pre = land.reshape(r, -1, 3), pre.reshape(r, -1, 3)
+        valid = np.repeat(self.goal_q[rows][:, :, 0] < 100, offsets.shape[0] * offsets.shape[1], axis=1)
         for qq in (land, pre):
             valid &= np.all((qq >= robot.JOINT_LOW) & (qq <= robot.JOINT_HIGH), axis=-1)
         p_land, p_pre = robot.flange_position(land), robot.flange_position(pre)
         g = goal[:, None]
         ok = (valid & (error(p_land, g) < GOAL_TOLERANCE - 0.005) & (error(p_pre, g) >= GOAL_TOLERANCE + 0.005)
               & (distance(p_land, p_pre) > FAST_STEP_DISTANCE + 0.005))
+        return pre, ok
+
+    @staticmethod
+    def _nearest(start: np.ndarray, pre: np.ndarray, ok: np.ndarray, keep: int):
+        """The ``keep`` valid pre-points nearest to ``start`` per row (padded far away) and
+        whether a row has any."""
         cost = np.where(ok, _steps(start[:, None, :], pre[:, :, None, :]), np.inf)
         order = np.argsort(cost, axis=1)[:, :keep]
         chosen = np.take_along_axis(pre, order[..., None], axis=1)
         chosen_ok = np.take_along_axis(ok, order, axis=1)
-        self.no_pre = ~ok.any(axis=1)
-        return np.where(chosen_ok[..., None], chosen, 1e3)
+        return np.where(chosen_ok[..., None], chosen, 1e3), ok.any(axis=1)
 
     # -- scoring ---------------------------------------------------------------------------
     def _evaluate(self, rows: np.ndarray, q_prev: np.ndarray, q: np.ndarray, via_reached: np.ndarray | None,
@@ -261,13 +286,25 @@ class _Planner:
         return cand[np.arange(r), value.argmax(axis=1)]
 
 
-def solve(task: str, episodes: int, seed: int = 0, grid: int = 7, lookahead: int = 2,
+#: Search depth per task: one step suffices to follow the cost-to-go on reach and via point; on
+#: velocity the second step finds fast entries that the pre-points miss.
+LOOKAHEAD = {"reach": 1, "via_point": 1, "velocity": 2}
+
+
+def solve(task: str, episodes: int, seed: int = 0, grid: int = 7, lookahead: int | None = None,
           pre_points: int = 16, chunk: int = 250) -> PlanResult:
-    """Run the planner on ``episodes`` episodes of ``task`` (episode i seeded ``seed + i``)."""
+    """Run the planner on ``episodes`` episodes of ``task`` (episode i seeded ``seed + i``).
+
+    ``grid``: actions per joint in the search (grid^3 candidates per step); ``lookahead``: search
+    depth (default :data:`LOOKAHEAD`); ``pre_points``: velocity pre-points kept per episode;
+    ``chunk``: episodes simulated side by side (memory).
+    """
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; valid tasks: {', '.join(TASKS)}")
     if episodes < 1:
         raise ValueError(f"episodes must be positive, got {episodes}")
+    if lookahead is None:
+        lookahead = LOOKAHEAD[task]
     start = time.perf_counter()
     success = np.zeros(episodes, dtype=bool)
     steps = np.zeros(episodes, dtype=np.int64)
