@@ -220,11 +220,10 @@ class _Planner:
         return np.where(chosen_ok[..., None], chosen, 1e3), ok.any(axis=1)
 
     # -- scoring ---------------------------------------------------------------------------
-    def _evaluate(self, rows: np.ndarray, q_prev: np.ndarray, q: np.ndarray, via_reached: np.ndarray | None,
+    def _evaluate(self, rows: np.ndarray, p_prev: np.ndarray, q: np.ndarray, via_reached: np.ndarray | None,
                   cost: bool = True):
-        """Simulate one step from q_prev to q (R, C, 3) for episodes ``rows``; returns
-        (success, lost, via_reached_after, cost_to_go), each (R, C)."""
-        p_prev = robot.flange_position(q_prev)
+        """Simulate one step from flange positions p_prev to joints q (R, C, 3) for episodes
+        ``rows``; returns (success, lost, via_reached_after, cost_to_go or None), each (R, C)."""
         p = robot.flange_position(q)
         goal = self.task.goal[rows][:, None, :]
         if self.name == "reach":
@@ -265,7 +264,8 @@ class _Planner:
         via0 = None
         if self.name == "via_point":
             via0 = np.broadcast_to(self.task.via_reached[rows][:, None], q1.shape[:2])
-        success, lost, via1, cost = self._evaluate(rows, np.broadcast_to(q0[:, None], q1.shape), q1, via0)
+        p0 = self.batch.ee_pos[rows][:, None]
+        success, lost, via1, cost = self._evaluate(rows, p0, q1, via0)
         value = -cost
         if self.lookahead >= 2:
             # One more step over {-1, 0, 1}^3 from every candidate: can it succeed then? Only
@@ -278,8 +278,8 @@ class _Planner:
                 q2 = robot.clip_joints(qs[:, :, None] + robot.ACTION_SCALE * self.second)  # (m, C, S, 3)
                 s = q2.shape[2]
                 via1b = None if via1 is None else np.repeat(via1[sub], s, axis=1)
-                succ2 = self._evaluate(rows[sub], np.repeat(qs, s, axis=1), q2.reshape(m, c * s, 3), via1b,
-                                       cost=False)[0]
+                p1 = np.repeat(robot.flange_position(qs), s, axis=1)
+                succ2 = self._evaluate(rows[sub], p1, q2.reshape(m, c * s, 3), via1b, cost=False)[0]
                 win2 = succ2.reshape(m, c, s).any(axis=2)
                 value[sub] = np.where(win2, _WIN / 2 - cost[sub], value[sub])
         value = np.where(success, _WIN, np.where(lost, _LOSE, value))

@@ -1,0 +1,38 @@
+"""``conseq oracle``: the limit, a planner with exact forward kinematics (no learning)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    @app.command(name="oracle")
+    def oracle_command(
+        task: str = typer.Option(..., help="reach, via_point or velocity."),
+        episodes: int = typer.Option(1000, help="Episodes to plan (episode i is env.reset(seed=SEED + i))."),
+        seed: int = typer.Option(0, help="Seed of episode 0."),
+        out: Path = typer.Option(None, help="Also write the result (rate, failed episodes, timing) as JSON."),
+    ) -> None:
+        """Solve episodes with a planner that knows the exact kinematics; print the success rate."""
+        from conseq.planner import solve
+        from conseq.tasks import TASKS
+
+        if task not in TASKS:
+            typer.echo(f"error: unknown task {task!r}; valid tasks: {', '.join(TASKS)}", err=True)
+            raise typer.Exit(2)
+        if episodes < 1:
+            typer.echo(f"error: --episodes must be a positive integer, got {episodes}", err=True)
+            raise typer.Exit(2)
+        result = solve(task, episodes, seed)
+        ok = int(result.success.sum())
+        typer.echo(f"{task}: success {result.success_rate:.3f} ({ok}/{episodes}), episodes seeded {seed}.."
+                   f"{seed + episodes - 1}, mean {result.steps.mean():.1f} steps, {result.seconds:.1f} s")
+        if result.failures:
+            typer.echo("failed episodes: " + ", ".join(f"{i} ({result.notes.get(i, '?')})" for i in result.failures))
+        if out is not None:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            out.write_text(json.dumps(result.to_dict(), indent=2) + "\n")
+            typer.echo(f"-> {out}")

@@ -1,0 +1,89 @@
+"""The planner with exact kinematics: it solves seeded episodes of the real environments, and
+``conseq oracle`` rejects bad input with one line and exit 2."""
+
+import json
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+import conseq
+from conseq import robot
+from conseq.cli import app
+from conseq.planner import inverse_kinematics, plan_episode, solve
+
+SEED = 100
+
+
+def test_inverse_kinematics_recovers_the_joints():
+    rng = np.random.default_rng(0)
+    q = robot.JOINT_LOW + (robot.JOINT_HIGH - robot.JOINT_LOW) * rng.random((500, 3))
+    sols, ok = inverse_kinematics(robot.flange_position(q))
+    assert ok.any(axis=1).all()
+    # One of the valid branches is the sampled joint vector itself.
+    gap = np.where(ok, np.abs(sols - q[:, None]).max(axis=-1), np.inf).min(axis=1)
+    assert gap.max() < 1e-9
+
+
+@pytest.mark.parametrize("task", list(conseq.ENV_IDS))
+def test_planner_solves_seeded_episodes_of_the_real_env(task):
+    result = solve(task, 6, SEED)
+    assert result.success.all(), result.failures
+    env = gym.make(conseq.ENV_IDS[task])
+    for i in range(6):
+        env.reset(seed=SEED + i)
+        actions = result.actions[i, : result.steps[i]]
+        assert not np.isnan(actions).any() and np.isnan(result.actions[i, result.steps[i]:]).all()
+        for t, a in enumerate(actions):
+            _, _, terminated, truncated, info = env.step(a.astype(np.float32))
+            if t < len(actions) - 1:
+                assert not (terminated or truncated)
+        assert terminated and info["is_success"]
+    env.close()
+
+
+def test_plan_episode_is_solve_of_one():
+    one = plan_episode("velocity", SEED + 3)
+    many = solve("velocity", 4, SEED)
+    np.testing.assert_array_equal(one.actions[0], many.actions[3])
+
+
+def test_solve_rejects_bad_input():
+    with pytest.raises(ValueError, match="valid tasks"):
+        solve("bogus", 3)
+    with pytest.raises(ValueError, match="positive"):
+        solve("reach", 0)
+
+
+def test_cli_prints_rate_and_writes_only_when_asked(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    res = CliRunner().invoke(app, ["oracle", "--task", "reach", "--episodes", "3", "--seed", "5"])
+    assert res.exit_code == 0, res.output
+    assert "success 1.000 (3/3)" in res.output
+    assert list(tmp_path.iterdir()) == []
+    out = tmp_path / "r.json"
+    res = CliRunner().invoke(app, ["oracle", "--task", "via_point", "--episodes", "2", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    data = json.loads(out.read_text())
+    assert data["success_rate"] == 1.0 and data["episodes"] == 2 and data["failures"] == []
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--task", "bogus"], "'bogus'"),
+        (["--task", "reach", "--episodes", "0"], "got 0"),
+        (["--task", "reach", "--episodes", "-4"], "got -4"),
+        (["--task", "reach", "--episodes", "many"], "--episodes"),
+    ],
+)
+def test_cli_bad_input_exits_2_with_one_line(args, needle):
+    proc = subprocess.run([sys.executable, "-m", "conseq", "oracle", *args], capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr and needle in proc.stderr
+    if "many" not in args:  # typer's own message for type errors is a box; ours is one line
+        assert proc.stderr.strip().count("\n") == 0 and proc.stderr.startswith("error: ")
+        assert "reach, via_point, velocity" in proc.stderr or "positive" in proc.stderr
