@@ -74,16 +74,21 @@ def test_cli_prints_rate_and_writes_only_when_asked(tmp_path, monkeypatch):
 @pytest.mark.parametrize(
     ("args", "needle"),
     [
-        (["--task", "bogus"], "'bogus'"),
-        (["--task", "reach", "--episodes", "0"], "got 0"),
-        (["--task", "reach", "--episodes", "-4"], "got -4"),
-        (["--task", "reach", "--episodes", "many"], "--episodes"),
+        (["--task", "bogus"], "unknown task 'bogus'; valid tasks: reach, via_point, velocity"),
+        (["--task", "reach", "--episodes", "0"], "--episodes must be a positive integer, got 0"),
+        (["--task", "reach", "--episodes", "-4"], "--episodes must be a positive integer, got -4"),
     ],
 )
 def test_cli_bad_input_exits_2_with_one_line(args, needle):
-    proc = subprocess.run([sys.executable, "-m", "conseq", "oracle", *args], capture_output=True, text=True)
-    assert proc.returncode == 2
-    assert "Traceback" not in proc.stderr and needle in proc.stderr
-    if "many" not in args:  # typer's own message for type errors is a box; ours is one line
-        assert proc.stderr.strip().count("\n") == 0 and proc.stderr.startswith("error: ")
-        assert "reach, via_point, velocity" in proc.stderr or "positive" in proc.stderr
+    res = CliRunner().invoke(app, ["oracle", *args])
+    assert res.exit_code == 2
+    assert res.output.strip() == f"error: {needle}"
+
+
+def test_cli_bad_input_in_a_real_process():
+    """No traceback, exit 2: our own one-line error, and typer's for a count that is no integer."""
+    cmd = [sys.executable, "-m", "conseq", "oracle", "--task"]
+    proc = subprocess.run(cmd + ["bogus"], capture_output=True, text=True)
+    assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0 and "'bogus'" in proc.stderr
+    proc = subprocess.run(cmd + ["reach", "--episodes", "many"], capture_output=True, text=True)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr and "--episodes" in proc.stderr
