@@ -67,6 +67,7 @@ def _fail(message: str, code: int) -> None:
 
 from conseq.cli import approx as _approx  # noqa: E402
 from conseq.cli import demo as _demo  # noqa: E402
+from conseq.cli import oracle as _oracle  # noqa: E402
 from conseq.cli import report as _report  # noqa: E402
 from conseq.cli import study as _study  # noqa: E402
 from conseq.cli import train as _train  # noqa: E402
@@ -78,6 +79,7 @@ _approx.register(app)
 _train.register(app)
 _report.register(app)
 _study.register(app)
+_oracle.register(app)
 
 
 def main() -> None:
