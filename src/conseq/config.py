@@ -59,6 +59,7 @@ class TrainConfig:
     eval_seed: int = 1_000_000
     checkpoint_every: int = 5000
     log_steps: bool = True
+    tensorboard: bool = True  # TensorBoard event files in <run dir>/tb/ (conseq.tensorboard)
 
     def validate(self) -> TrainConfig:
         """Raise ConfigError naming the first bad value; return self."""

@@ -2,7 +2,8 @@
 
 ``config.json`` (written first), ``status.json`` ('running' or 'finished'), ``episodes.parquet``,
 ``steps.parquet``, ``evals.parquet``, ``checkpoint.pt`` (everything needed to resume) and
-``policy.pt`` (each agent's actor when it finished its episodes).
+``policy.pt`` (each agent's actor when it finished its episodes) and, unless switched off,
+``tb/seed_<seed>/`` (TensorBoard event files, see :mod:`conseq.tensorboard`).
 """
 
 from __future__ import annotations
@@ -70,6 +71,7 @@ class RunDir:
     evals = property(lambda self: self.root / "evals.parquet")
     checkpoint = property(lambda self: self.root / "checkpoint.pt")
     policy = property(lambda self: self.root / "policy.pt")
+    tensorboard = property(lambda self: self.root / "tb")
 
     def status(self) -> str | None:
         """'running', 'finished', or None where no run has started here."""

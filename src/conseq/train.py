@@ -30,6 +30,7 @@ from conseq.replay import PopulationReplay
 from conseq.rundir import RunDir, atomic_write, git_commit, write_json, write_parquet
 from conseq.sac import PopulationSAC
 from conseq.selection import Selection, SelectionContext, make_selector
+from conseq.tensorboard import TrainingBoard
 
 class TrainingDiverged(RuntimeError):
     """A loss became NaN or infinite; the last good checkpoint is kept."""
@@ -75,6 +76,7 @@ class Trainer:
         self.episode_rows: list[dict] = []
         self.eval_rows: list[dict] = []
         self.step_log: list[np.ndarray] = []
+        self.board = TrainingBoard(self.run.tensorboard, config.seeds, enabled=config.tensorboard)
 
     def _autocast(self):
         """bfloat16 matrix products when the config asks for them (float32 otherwise)."""
@@ -148,6 +150,7 @@ class Trainer:
     def save(self, finished: bool = False) -> None:
         """Write the logs, then the checkpoint (each atomically)."""
         self.write_logs()
+        self.board.flush(self.step_count)
         state = self.state_dict()
         atomic_write(self.run.checkpoint, lambda tmp: torch.save(state, tmp))
         if finished:
@@ -173,6 +176,7 @@ class Trainer:
         """Train until every agent has completed its episodes, checkpointing on the way."""
         started = time.perf_counter()
         last_save = self.step_count
+        self.board.start(self.step_count, self.episode_rows)
         while not self.done.all():
             self.train_step()
             if self.step_count - last_save >= self.config.checkpoint_every and not self.done.all():
@@ -181,6 +185,7 @@ class Trainer:
             if progress is not None:
                 progress(self, time.perf_counter() - started)
         self.save(finished=True)
+        self.board.close(self.step_count)
 
     def train_step(self) -> None:
         """One environment step of every agent, then (after warm-up) one gradient step each."""
@@ -195,6 +200,7 @@ class Trainer:
                 f"loss became NaN/inf at step {self.step_count} for seeds "
                 f"{[self.config.seeds[i] for i in np.flatnonzero(bad.cpu().numpy())]}; "
                 f"the last good checkpoint is {self.run.checkpoint}")
+        self.board.losses(self.step_count, losses["critic_loss"], losses["actor_loss"], self.sac.alpha, ~self.done)
 
     def env_step(self) -> None:
         """One environment step of every agent, with logging and episode ends."""
@@ -238,6 +244,7 @@ class Trainer:
 
     def _end_episodes(self, rows: np.ndarray, success: np.ndarray, info: dict) -> None:
         has_model = self.config.selection.name != "none"
+        logged = len(self.episode_rows)
         for i in rows:
             if self.done[i]:
                 continue
@@ -253,6 +260,7 @@ class Trainer:
                 row.update(mean_draws=self.acc["draws"][i] / n, no_qualified_fraction=self.acc["unqualified"][i] / n,
                            mean_prediction_error=self.acc["pred_error"][i] / n)
             self.episode_rows.append(row)
+        self.board.episodes(self.episode_rows[logged:])
         for v in self.acc.values():
             v[rows] = 0.0
         self.episode[rows] += 1
@@ -275,6 +283,7 @@ class Trainer:
         for i in agents:
             self.eval_rows.append({"agent": int(i), "seed": int(self.config.seeds[i]), "episode": int(self.episode[i]),
                                    "env_steps": self.step_count, **{k: float(v[i]) for k, v in results.items()}})
+        self.board.evals(self.eval_rows[-len(agents):])
 
 @torch.no_grad()
 def evaluate_policy(sac: PopulationSAC, config: TrainConfig, device: torch.device) -> dict[str, np.ndarray]:

@@ -49,6 +49,8 @@ def register(app: typer.Typer) -> None:
         resume_dir: Path = typer.Option(None, "--resume", help="Continue the run in this directory."),
         force: bool = typer.Option(False, help="Overwrite a run directory that holds a run."),
         threads: int = typer.Option(0, help="Torch threads (0: torch's default)."),
+        tensorboard: bool = typer.Option(None, "--tensorboard/--no-tensorboard",
+                                         help="Write TensorBoard event files into <out>/tb/ [default: on]."),
     ) -> None:
         """Train SAC agents, one per seed, in lockstep; logs, checkpoints and resumes."""
         if threads:
@@ -64,6 +66,7 @@ def register(app: typer.Typer) -> None:
                     "task": task, "episodes": episodes, "backend": backend, "device": device,
                     "selection.name": selection, "selection.approx": approx,
                     "selection.approx_path": str(approx_path) if approx_path else None,
+                    "tensorboard": tensorboard,
                 }.items() if v is not None}
                 if seeds is not None:
                     overrides["seeds"] = parse_seeds(seeds)
