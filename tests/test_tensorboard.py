@@ -86,3 +86,17 @@ def test_no_tensorboard_writes_none(tmp_path):
     assert result.exit_code == 0, result.output
     assert (out / "episodes.parquet").exists() and not (out / "tb").exists()
     assert load_config(assignments=["tensorboard=false"]).tensorboard is False
+
+
+def test_study_runs_write_event_files_unless_the_preset_says_not(tmp_path):
+    from conseq.study import expand_grid, parse_preset, run_job
+
+    raw = {"seeds": "0-1", "tasks": ["reach"], "variants": ["sac", "def1_fk"], "episodes": {"reach": 2},
+           "train": {"eval_episodes": 0, "log_steps": False, "sac": {"warmup_steps": 1000}}}
+    jobs = expand_grid(parse_preset(raw), tmp_path)
+    assert all(job.config.tensorboard for job in jobs)
+    assert run_job(jobs[1].config.to_dict(), str(tmp_path / "runs" / jobs[1].name)) == "trained"
+    scalars = _scalars(tmp_path / "runs" / jobs[1].name / "tb" / "seed_1")
+    assert len(scalars["rollout/success_rate"]) == 2 and len(scalars["rollout/draws_per_step"]) == 2
+    off = expand_grid(parse_preset({**raw, "train": {**raw["train"], "tensorboard": False}}), tmp_path)
+    assert not any(job.config.tensorboard for job in off)
