@@ -34,19 +34,22 @@ def test_event_files_hold_the_logged_curves(tmp_path):
     evals = pd.read_parquet(run / "evals.parquet")
     for seed in (0, 1):
         scalars = _scalars(run / "tb" / f"seed_{seed}")
-        assert {"rollout/success_rate", "rollout/ep_rew_mean", "rollout/ep_len_mean", "rollout/brownian_fraction",
-                "rollout/draws_per_step", "time/episodes", "train/critic_loss", "train/actor_loss",
-                "train/ent_coef", "eval/success_rate", "eval/mean_reward", "eval/final_distance"} <= set(scalars)
+        assert {"rollout/success_rate", "rollout/ep_rew_mean", "rollout/ep_len_mean",
+                "rollout/brownian_fraction", "rollout/draws_per_step", "time/episodes", "train/critic_loss",
+                "train/actor_loss", "train/ent_coef", "eval/success_rate", "eval/mean_reward",
+                "eval/final_distance"} <= set(scalars)
         mine = episodes[episodes.seed == seed]
         # one point per episode, at its env step, equal to the rolling mean over episodes.parquet
         for column, tag in [("is_success", "rollout/success_rate"), ("return", "rollout/ep_rew_mean"),
-                            ("length", "rollout/ep_len_mean"), ("mean_draws", "rollout/draws_per_step")]:
+                            ("length", "rollout/ep_len_mean"), ("mean_draws", "rollout/draws_per_step"),
+                            ("brownian_fraction", "rollout/brownian_fraction")]:
             steps, values = zip(*scalars[tag])
             assert list(steps) == mine.env_steps.tolist()
             np.testing.assert_allclose(values, _rolling(mine[column]), rtol=1e-6, err_msg=tag)
         assert scalars["time/episodes"][-1][1] == 30
         mine_evals = evals[evals.seed == seed]
-        assert scalars["eval/success_rate"] == list(zip(mine_evals.env_steps, mine_evals.eval_success.astype(np.float32)))
+        expected = list(zip(mine_evals.env_steps, mine_evals.eval_success.astype(np.float32)))
+        assert scalars["eval/success_rate"] == expected
         # losses: a point per checkpoint and at the end, each finite; alpha is the fixed 0.2
         steps, values = zip(*scalars["train/critic_loss"])
         assert len(steps) >= 3 and steps[-1] <= mine.env_steps.max() and np.isfinite(values).all()

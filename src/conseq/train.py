@@ -200,7 +200,8 @@ class Trainer:
                 f"loss became NaN/inf at step {self.step_count} for seeds "
                 f"{[self.config.seeds[i] for i in np.flatnonzero(bad.cpu().numpy())]}; "
                 f"the last good checkpoint is {self.run.checkpoint}")
-        self.board.losses(self.step_count, losses["critic_loss"], losses["actor_loss"], self.sac.alpha, ~self.done)
+        self.board.losses(self.step_count, losses["critic_loss"], losses["actor_loss"], self.sac.alpha,
+                          ~self.done)
 
     def env_step(self) -> None:
         """One environment step of every agent, with logging and episode ends."""

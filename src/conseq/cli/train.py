@@ -50,7 +50,7 @@ def register(app: typer.Typer) -> None:
         force: bool = typer.Option(False, help="Overwrite a run directory that holds a run."),
         threads: int = typer.Option(0, help="Torch threads (0: torch's default)."),
         tensorboard: bool = typer.Option(None, "--tensorboard/--no-tensorboard",
-                                         help="Write TensorBoard event files into <out>/tb/ [default: on]."),
+                                         help="TensorBoard event files in <out>/tb/ [default: on]."),
     ) -> None:
         """Train SAC agents, one per seed, in lockstep; logs, checkpoints and resumes."""
         if threads:
