@@ -51,6 +51,8 @@ def register(app: typer.Typer) -> None:
                                         "config.json is the config; a finished run is reported, exit 0)."),
         force: bool = typer.Option(False, help="Overwrite a run directory that holds a run."),
         threads: int = typer.Option(0, help="Torch threads (0: torch's default)."),
+        tensorboard: bool = typer.Option(None, "--tensorboard/--no-tensorboard",
+                                         help="TensorBoard event files in <out>/tb/ [default: on]."),
     ) -> None:
         """Train SAC agents, one per seed, in lockstep; logs, checkpoints and resumes."""
         if threads:
@@ -72,6 +74,7 @@ def register(app: typer.Typer) -> None:
                     "task": task, "episodes": episodes, "backend": backend, "device": device,
                     "selection.name": selection, "selection.approx": approx,
                     "selection.approx_path": str(approx_path) if approx_path else None,
+                    "tensorboard": tensorboard,
                 }.items() if v is not None}
                 if seeds is not None:
                     overrides["seeds"] = parse_seeds(seeds)
