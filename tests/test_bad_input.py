@@ -26,6 +26,7 @@ COMMANDS = {
     "report": (["report", "{d}/empty", "--out", "{out}"], "--reps"),
     "render": (["render", "--out", "{out}.gif"], "--seed"),
     "demo": (["demo", "--out", "{out}"], "--seed"),
+    "oracle": (["oracle", "--task", "reach", "--episodes", "1", "--out", "{out}.json"], "--seed"),
 }
 
 #: Bad inputs every command gets: (extra arguments, a fragment of the message). ``INT`` stands
@@ -40,6 +41,10 @@ GENERIC = [
 #: Each command's own bad inputs: (command, extra arguments, a fragment of the message).
 #: {d} is the folder of prepared inputs (see ``inputs``).
 CASES = [
+    # oracle: task and count
+    ("oracle", ["--task", "fly"], "unknown task 'fly'; valid tasks: reach, via_point, velocity"),
+    ("oracle", ["--episodes", "0"], "--episodes must be a positive integer, got 0"),
+    ("oracle", ["--episodes", "-3"], "--episodes must be a positive integer, got -3"),
     # train: types and values of config keys, in --set, in a file, in options
     ("train", ["--set", "episodes=abc"], "config key 'episodes': expected an integer, got 'abc'"),
     ("train", ["--set", "sac.lr=fast"], "config key 'sac.lr': expected a finite number, got 'fast'"),
