@@ -1,18 +1,16 @@
-"""The trained policy with and without its noise: success, time-outs, and whether the arm stalls.
+"""The trained policy with and without its noise, and with selection at deployment, on fresh episodes.
 
-Runs every agent of a finished run (its ``policy.pt``) on the same ``--episodes`` fixed episodes
-three times: with the deterministic policy (tanh of the Gaussian mean, as the training
-evaluations); with the stochastic one (a Gaussian sample through tanh, as in training); and with
-the deterministic action unless definition 1 (exact kinematics) predicts it moves the flange less
-than 0.05 m, in which case the first of 9 policy samples that moves more is taken (or the one that
-moves most): consequential action selection at deployment. For each it prints the
-success rate per seed and overall, the fraction of episodes that reach the time limit, and, of
-those, the fraction in which the arm has stalled: the flange moved less than ``--stall`` metres
-over the last 5 steps. The episodes are seeded from ``--eval-seed`` (default: not the training
-evaluations' seeds, so these are fresh episodes).
+Runs every agent of each finished run given (its ``policy.pt``) on the same ``--episodes`` fresh
+episodes (seeded from ``--eval-seed``, default 2,000,000: not the training evaluations' seeds)
+three times: the deterministic policy (tanh of the Gaussian mean, as the training evaluations);
+the stochastic one (a Gaussian sample through tanh, as in training); and the deterministic policy
+with definition 1 at deployment (``TrainedPolicy(..., selection="def1")``). For each it prints
+the success rate per seed and overall, the fraction of episodes that reach the time limit, and,
+of those, the fraction in which the arm has stalled (the flange moved less than 5 mm over the
+last 5 steps). ``--json FILE`` also writes the numbers.
 
-Run: ``.venv/bin/python benchmarks/eval_noise.py runs/paper/runs/via_point__sac`` (options:
-``--episodes``, ``--stall``, ``--eval-seed``, ``--seed``).
+Run: ``.venv/bin/python benchmarks/eval_noise.py runs/paper/runs/via_point__sac [more runs]``
+(options: ``--episodes``, ``--eval-seed``, ``--seed``, ``--json``).
 """
 
 from __future__ import annotations
@@ -23,82 +21,56 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from gymnasium.utils import seeding
 
-from conseq.approx import make_approximator
-from conseq.batch import TaskBatch
-from conseq.envs import MAX_EPISODE_STEPS
+from conseq.evaluation import rollout
 from conseq.policy import TrainedPolicy
-from conseq.sac import LOG_STD_MAX, LOG_STD_MIN
-from conseq.selection import NonBrownianSelector, SelectionContext
+from conseq.rundir import RunDir
 
-#: Steps over which a stalled arm's flange travel is summed.
-STALL_WINDOW = 5
-#: Candidates of the definition-1 fallback: the deterministic action first, then policy samples.
-FALLBACK_DRAWS = 10
-MODES = ("deterministic", "stochastic", "deterministic + def1")
+#: name -> TrainedPolicy keyword arguments.
+MODES = {"deterministic": {}, "stochastic": {"stochastic": True}, "deterministic + def1": {"selection": "def1"}}
 
 
-@torch.no_grad()
-def rollout(actor, config: dict, agents: int, episodes: int, eval_seed: int, mode: str,
-            noise: torch.Generator, stall_m: float) -> dict[str, np.ndarray]:
-    """Roll out ``agents`` x ``episodes`` episodes of the run ``config`` (its config.json) with
-    the policy of ``mode`` (one of :data:`MODES`). Returns per-episode arrays (agents, episodes):
-    success, timed_out, stalled."""
-    n = agents * episodes
-    env = TaskBatch(config["task"], n, config["backend"], config.get("task_options", {}),
-                    config.get("backend_options", {}))
-    env.reset(np.arange(n), [seeding.np_random(eval_seed + j)[0] for _ in range(agents) for j in range(episodes)])
-    ended, success = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
-    recent = np.zeros((STALL_WINDOW, n))  # flange travel [m] of the last steps of each episode
-    selector = NonBrownianSelector(make_approximator("fk"), FALLBACK_DRAWS)
-    for t in range(MAX_EPISODE_STEPS):
-        obs = env.observation()
-        out = actor(torch.from_numpy(obs).float().view(agents, episodes, -1)).reshape(n, 1, 6)
-        mean, std = out[..., :3], out[..., 3:].clamp(LOG_STD_MIN, LOG_STD_MAX).exp()
-        if mode == "deterministic":
-            action = torch.tanh(mean[:, 0])
-        elif mode == "stochastic":
-            action = torch.tanh(mean[:, 0] + std[:, 0] * torch.randn((n, 3), generator=noise))
-        else:
-            samples = mean + std * torch.randn((n, FALLBACK_DRAWS - 1, 3), generator=noise)
-            candidates = torch.tanh(torch.cat([mean, samples], dim=1)).numpy().astype(np.float64)
-            context = SelectionContext(obs, env.ee_pos.copy(), env.task.target.copy(), np.zeros(n, dtype=np.int64))
-            action = torch.from_numpy(selector.select(candidates, context).action)
-        _, terminated, succ, info = env.step(action.numpy().astype(np.float64))
-        live = ~ended
-        recent[t % STALL_WINDOW, live] = info["step_distance"][live]
-        success |= live & succ
-        ended |= terminated
-        if ended.all():
-            break
-    timed_out = ~ended
-    stalled = timed_out & (recent.sum(0) < stall_m)
-    return {k: v.reshape(agents, episodes) for k, v in
-            (("success", success), ("timed_out", timed_out), ("stalled", stalled))}
+def evaluate_run(run: Path, episodes: int, eval_seed: int, seed: int) -> dict:
+    """Per mode: success per agent seed, time-out and stall fractions of one finished run."""
+    config = RunDir(run).read_config()
+    out = {"run": str(run), "task": config["task"], "episodes": episodes, "eval_seed": eval_seed, "modes": {}}
+    for mode, options in MODES.items():
+        per_seed, timed_out, stalled = {}, [], []
+        for agent_seed in config["seeds"]:
+            policy = TrainedPolicy(run, agent_seed, noise_seed=seed, **options)
+            r = rollout(policy.act, config["task"], episodes, eval_seed, config.get("task_options", {}),
+                        config["backend"], config.get("backend_options", {}))
+            per_seed[int(agent_seed)] = r.success_rate
+            timed_out.append(r.timed_out)
+            stalled.append(r.stalled)
+        timed_out, stalled = np.concatenate(timed_out), np.concatenate(stalled)
+        out["modes"][mode] = {"success": float(np.mean(list(per_seed.values()))), "per_seed": per_seed,
+                              "timed_out": float(timed_out.mean()),
+                              "stalled_of_timed_out": float(stalled.sum() / max(timed_out.sum(), 1))}
+    return out
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("run", type=Path, help="a finished run directory (holds policy.pt and config.json)")
+    parser.add_argument("runs", type=Path, nargs="+", help="finished run directories (policy.pt and config.json)")
     parser.add_argument("--episodes", type=int, default=200, help="episodes per agent")
-    parser.add_argument("--stall", type=float, default=0.005, help="stall threshold [m] over the last 5 steps")
     parser.add_argument("--eval-seed", type=int, default=2_000_000)
     parser.add_argument("--seed", type=int, default=0, help="seed of the policy noise")
+    parser.add_argument("--json", type=Path, default=None, help="also write the results here")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    config = json.loads((args.run / "config.json").read_text())
-    policy = TrainedPolicy(args.run)
-    agents = policy.actor.weights[0].shape[0]
-    print(f"{args.run}: task {config['task']}, {agents} agents x {args.episodes} episodes")
-    for mode in MODES:
-        r = rollout(policy.actor, config, agents, args.episodes, args.eval_seed, mode,
-                    torch.Generator().manual_seed(args.seed), args.stall)
-        per_seed = " ".join(f"{s:.2f}" for s in r["success"].mean(1))
-        timed_out = r["timed_out"].mean()
-        stalled = r["stalled"].sum() / max(r["timed_out"].sum(), 1)
-        print(f"{mode:>20}: success {r['success'].mean():.3f} (per seed {per_seed}); "
-              f"timed out {timed_out:.3f}, of which stalled {stalled:.3f}")
+    results = []
+    for run in args.runs:
+        result = evaluate_run(run, args.episodes, args.eval_seed, args.seed)
+        results.append(result)
+        print(f"{run}: task {result['task']}, {len(result['modes']['deterministic']['per_seed'])} agents "
+              f"x {args.episodes} episodes")
+        for mode, r in result["modes"].items():
+            per_seed = " ".join(f"{s:.3f}" for s in r["per_seed"].values())
+            print(f"{mode:>22}: success {r['success']:.3f} (per seed {per_seed}); "
+                  f"timed out {r['timed_out']:.3f}, of which stalled {r['stalled_of_timed_out']:.3f}")
+    if args.json is not None:
+        args.json.write_text(json.dumps(results, indent=2) + "\n")
 
 
 if __name__ == "__main__":

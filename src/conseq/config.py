@@ -8,6 +8,7 @@ own annotations (:func:`check_type`), so a new field is checked without further 
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import inspect
 import json
@@ -16,6 +17,7 @@ import tomllib
 import types
 import typing
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -292,30 +294,17 @@ def _coerce(text: str) -> Any:
 
 def load_config(path: Path | None = None, overrides: dict[str, Any] | None = None,
                 assignments: list[str] | None = None) -> TrainConfig:
-    """A validated TrainConfig from an optional TOML/JSON file, then ``overrides`` (already typed,
-    dotted keys like 'sac.lr'), then ``assignments`` ('sac.lr=1e-3' strings)."""
-    values: Any = {}
-    if path is not None:
-        path = Path(path)
-        try:
-            text = path.read_text()
-            values = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
-        except FileNotFoundError:
-            raise ConfigError(f"config file {str(path)!r} does not exist") from None
-        except IsADirectoryError:
-            raise ConfigError(f"config file {str(path)!r} is a directory") from None
-        except UnicodeDecodeError:
-            raise ConfigError(f"config file {str(path)!r} is not a text file") from None
-        except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
-            raise ConfigError(f"config file {str(path)!r} does not parse: {exc}") from None
-        if not isinstance(values, dict):
-            raise ConfigError(f"config file {str(path)!r} must hold a table of keys, got {_show(values)}")
+    """A validated TrainConfig from an optional TOML/JSON file or shipped config name (see
+    :func:`read_config_file`), then ``overrides`` (already typed, dotted keys like 'sac.lr'),
+    then ``assignments`` ('sac.lr=1e-3' strings)."""
     flat = dict(overrides or {})
     for item in assignments or []:
         if "=" not in item:
             raise ConfigError(f"override {item!r} must look like key=value")
         key, raw = item.split("=", 1)
         flat[key.strip()] = _coerce(raw.strip())
+    task = flat.get("task")
+    values = read_config_file(path, task if isinstance(task, str) else None) if path is not None else {}
     for dotted, value in flat.items():
         *tables, leaf = dotted.split(".")
         node = values
@@ -325,6 +314,70 @@ def load_config(path: Path | None = None, overrides: dict[str, Any] | None = Non
                 raise ConfigError(f"config key {dotted!r}: {table!r} is not a table")
         node[leaf] = value
     return build(TrainConfig, values).validate()
+
+
+def read_config_file(name_or_path: str | Path, task: str | None = None) -> dict[str, Any]:
+    """The values of a config file (TOML or JSON) or of a shipped config by name (``strong``).
+
+    A file may hold a ``[per_task.<task>]`` table for each task, merged over the other values
+    for runs of that task (the task given by ``task``, else by the file, else the default);
+    ``task=None`` keeps the table for :func:`load_config` to resolve once the task is known.
+    """
+    path = _config_path(name_or_path)
+    try:
+        text = path.read_text()
+        values = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
+    except FileNotFoundError:
+        raise ConfigError(f"config file {str(path)!r} does not exist") from None
+    except IsADirectoryError:
+        raise ConfigError(f"config file {str(path)!r} is a directory") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"config file {str(path)!r} is not a text file") from None
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"config file {str(path)!r} does not parse: {exc}") from None
+    if not isinstance(values, dict):
+        raise ConfigError(f"config file {str(path)!r} must hold a table of keys, got {_show(values)}")
+    per_task = values.pop("per_task", {})
+    if not isinstance(per_task, dict) or not all(isinstance(v, dict) for v in per_task.values()):
+        raise ConfigError(f"config file {str(path)!r}: per_task must hold one table per task")
+    for name in per_task:
+        if name not in TASKS:
+            raise ConfigError(f"config file {str(path)!r}: unknown task {name!r} in per_task; "
+                              f"valid tasks: {', '.join(TASKS)}")
+    if task is None:
+        task = values.get("task", TrainConfig.task)
+    return merge_values(values, per_task.get(task, {}))
+
+
+def merge_values(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
+    """``base`` with ``extra`` merged in, table by table (neither is changed)."""
+    out = copy.deepcopy(base)
+    for key, value in extra.items():
+        out[key] = merge_values(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) \
+            else copy.deepcopy(value)
+    return out
+
+
+#: Where the shipped configs (``conseq train --config NAME``) live in the package.
+SHIPPED_CONFIG_DIR = "configs"
+
+
+def shipped_configs() -> list[str]:
+    """Names of the configs that ship with the package."""
+    folder = resources.files("conseq") / SHIPPED_CONFIG_DIR
+    return sorted(p.name.removesuffix(".toml") for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def _config_path(name_or_path: str | Path) -> Path:
+    """A config file's path: the path itself if it is a file, else the shipped config so named."""
+    path = Path(name_or_path)
+    if path.exists():
+        return path
+    shipped = resources.files("conseq") / SHIPPED_CONFIG_DIR / f"{name_or_path}.toml"
+    if path.suffix == "" and shipped.is_file():
+        return Path(str(shipped))
+    raise ConfigError(f"config {str(name_or_path)!r} is neither a file nor a shipped config; "
+                      f"shipped configs: {', '.join(shipped_configs())}")
 
 
 def config_from_dict(values: dict[str, Any]) -> TrainConfig:

@@ -1,23 +1,50 @@
-"""Trained policies: load an agent's actor from a run's ``policy.pt`` and act with it."""
+"""Trained policies: load an agent's actor from a run's ``policy.pt`` and act with it.
+
+The deterministic policy is the tanh of the Gaussian mean. With ``selection="def1"`` it applies
+definition 1 at deployment: the mean action is kept where the exact kinematics predict that it
+moves the flange at least the consequential threshold (0.05 m); otherwise the first of
+``num_draws - 1`` policy samples that does is taken, or, if none does, the candidate that moves
+most. A policy whose mean action has fixed points (the arm stops short of its target) then keeps
+moving instead of stalling.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import torch
 
-from conseq.sac import StackedMLP
+import conseq
+from conseq.sac import LOG_STD_MAX, LOG_STD_MIN, StackedMLP
+
+#: Selections a trained policy can apply at deployment.
+DEPLOYMENT_SELECTIONS = ("none", "def1")
 
 
 class TrainedPolicy:
-    """The deterministic policy (tanh of the Gaussian mean) of one agent of a finished run.
+    """The deterministic policy of one agent of a finished run.
 
-    ``path`` is a run directory or its ``policy.pt``; ``seed`` picks the agent (default: the
-    first). Call it with one observation (obs_dim,) to get an action (3,).
+    Args:
+        path: a run directory or its ``policy.pt``.
+        seed: the agent (its training seed; default: the first).
+        selection: ``"none"`` (the mean action) or ``"def1"`` (definition 1 at deployment).
+        num_draws: candidates per step with ``def1``: the mean action, then policy samples.
+        noise_seed: seed of the policy samples that ``def1`` (or ``stochastic``) draws.
+        stochastic: act with a Gaussian sample through tanh (as in training) instead of the mean.
+
+    Call it with one observation (obs_dim,) to get an action (3,), or use :meth:`act` on a
+    batch (N, obs_dim). :attr:`task` and :attr:`task_options` say which environment it expects:
+    :meth:`make_env` builds it (``gym.make(env_id, **task_options)``).
     """
 
-    def __init__(self, path: str | Path, seed: int | None = None) -> None:
+    def __init__(self, path: str | Path, seed: int | None = None, selection: str = "none",
+                 num_draws: int = 10, noise_seed: int = 0, stochastic: bool = False) -> None:
+        if selection not in DEPLOYMENT_SELECTIONS:
+            raise ValueError(f"unknown deployment selection {selection!r}; valid: {', '.join(DEPLOYMENT_SELECTIONS)}")
+        if num_draws < 1:
+            raise ValueError(f"num_draws must be at least 1, got {num_draws}")
         path = Path(path)
         if path.is_dir():
             path = path / "policy.pt"
@@ -29,14 +56,66 @@ class TrainedPolicy:
             raise ValueError(f"seed {seed} is not in {str(path)!r}; its seeds: {seeds}")
         self.agent = seeds.index(seed) if seed is not None else 0
         self.obs_dim = int(blob["obs_dim"])
-        sizes = (self.obs_dim, *blob["hidden"], 6)
+        #: The task and task options the policy was trained on (None / {} for runs from before they were saved).
+        self.task: str | None = blob.get("task")
+        self.task_options: dict = dict(blob.get("task_options", {}))
+        self.act_dim = int(blob.get("act_dim", 3))
+        sizes = (self.obs_dim, *blob["hidden"], 2 * self.act_dim)
         self.actor = StackedMLP(len(seeds), sizes, [torch.Generator() for _ in seeds])
         self.actor.load_state_dict(blob["actor"])
+        self.selection = selection
+        self.stochastic = stochastic
+        self.num_draws = num_draws
+        self.noise = torch.Generator().manual_seed(noise_seed)
+        self._selector = None
+        if selection == "def1":
+            from conseq.approx import make_approximator
+            from conseq.selection import NonBrownianSelector
+
+            self._selector = NonBrownianSelector(make_approximator("fk"), num_draws)
+
+    def make_env(self, **kwargs) -> gym.Env:
+        """The environment the policy was trained for (its task and task options)."""
+        if self.task is None:
+            raise ValueError("this policy.pt does not record its task; make the environment with gym.make")
+        return gym.make(conseq.ENV_IDS[self.task], **self.task_options, **kwargs)
+
+    def _check(self, obs: np.ndarray) -> None:
+        if obs.shape[-1] != self.obs_dim:
+            options = ", ".join(f"{k}={v!r}" for k, v in self.task_options.items()) or "none"
+            raise ValueError(
+                f"observation has {obs.shape[-1]} values, but this policy takes {self.obs_dim}: it was trained "
+                f"on task {self.task!r} with task options {options}; make the environment with those options "
+                f"(gym.make(env_id, **policy.task_options), or policy.make_env())")
 
     @torch.no_grad()
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Actions (N, 3) for observations (N, obs_dim)."""
+        obs = np.asarray(obs, dtype=np.float32)
+        if obs.ndim != 2:
+            raise ValueError(f"act takes a batch (N, {self.obs_dim}) of observations, got shape {obs.shape}")
+        self._check(obs)
+        n, groups = len(obs), self.actor.weights[0].shape[0]
+        x = torch.zeros(groups, n, self.obs_dim)
+        x[self.agent] = torch.from_numpy(obs)
+        out = self.actor(x)[self.agent]
+        mean = out[:, : self.act_dim]
+        std = out[:, self.act_dim:].clamp(LOG_STD_MIN, LOG_STD_MAX).exp()
+        if self.stochastic:
+            mean = mean + std * torch.randn(mean.shape, generator=self.noise)
+        if self._selector is None:
+            return torch.tanh(mean).numpy()
+        from conseq.selection import SelectionContext
+
+        eps = torch.randn((n, self.num_draws - 1, self.act_dim), generator=self.noise)
+        candidates = torch.tanh(torch.cat([mean[:, None], mean[:, None] + std[:, None] * eps], dim=1))
+        obs64 = obs.astype(np.float64)
+        context = SelectionContext(obs, obs64[:, 3:6], obs64[:, 3:6], np.zeros(n, dtype=np.int64))
+        return self._selector.select(candidates.numpy().astype(np.float64), context).action.astype(np.float32)
+
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        if obs.shape != (self.obs_dim,):
+        obs = np.asarray(obs)
+        if obs.ndim != 1:
             raise ValueError(f"observation must have shape ({self.obs_dim},), got {obs.shape}")
-        x = torch.zeros(self.actor.weights[0].shape[0], 1, self.obs_dim)
-        x[self.agent, 0] = torch.from_numpy(np.asarray(obs, dtype=np.float32))
-        return torch.tanh(self.actor(x)[self.agent, 0, :3]).numpy()
+        self._check(obs)
+        return self.act(obs[None])[0]

@@ -165,8 +165,9 @@ class Trainer:
         atomic_write(self.run.checkpoint, lambda tmp: torch.save(state, tmp))
         if finished:
             atomic_write(self.run.policy, lambda tmp: torch.save(
-                {"actor": self.final_actor, "obs_dim": self.obs_dim, "hidden": list(self.config.sac.hidden),
-                 "seeds": list(self.config.seeds)}, tmp))
+                {"actor": self.final_actor, "obs_dim": self.obs_dim, "act_dim": self.sac.act_dim,
+                 "hidden": list(self.config.sac.hidden), "seeds": list(self.config.seeds),
+                 "task": self.config.task, "task_options": dict(self.config.task_options)}, tmp))
             self.run.set_status("finished", steps=self.step_count)
 
     def write_logs(self) -> None:

@@ -1,0 +1,61 @@
+"""Rolling out a policy on fresh episodes: success, time-outs and stalls.
+
+:func:`rollout` runs ``episodes`` episodes of one task at once (a :class:`TaskBatch`), episode
+``i`` reset with ``seeding.np_random(seed + i)`` (the same episode as ``env.reset(seed=seed+i)``
+of the Gymnasium environment, and as :mod:`conseq.planner` plans), acting with any function from
+observations (N, obs_dim) to actions (N, 3), such as :meth:`conseq.policy.TrainedPolicy.act`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from gymnasium.utils import seeding
+
+from conseq.batch import TaskBatch
+from conseq.envs import MAX_EPISODE_STEPS
+
+#: Steps over which a stalled arm's flange travel is summed.
+STALL_WINDOW = 5
+#: Flange travel [m] over the last :data:`STALL_WINDOW` steps below which a timed-out arm stalled.
+STALL_DISTANCE = 0.005
+
+
+@dataclass(frozen=True)
+class Rollout:
+    """Per-episode outcomes (episodes,): success, timed out (no termination in 50 steps), stalled
+    (timed out with the flange nearly still at the end), and steps taken."""
+
+    success: np.ndarray
+    timed_out: np.ndarray
+    stalled: np.ndarray
+    steps: np.ndarray
+
+    @property
+    def success_rate(self) -> float:
+        return float(self.success.mean())
+
+
+def rollout(act: Callable[[np.ndarray], np.ndarray], task: str, episodes: int, seed: int,
+            task_options: dict | None = None, backend: str = "kinematic", backend_options: dict | None = None,
+            stall_distance: float = STALL_DISTANCE) -> Rollout:
+    """Run ``episodes`` episodes (seeded ``seed + i``) of ``task`` with ``act``."""
+    env = TaskBatch(task, episodes, backend, task_options, backend_options)
+    env.reset(np.arange(episodes), [seeding.np_random(seed + i)[0] for i in range(episodes)])
+    ended, success = np.zeros(episodes, dtype=bool), np.zeros(episodes, dtype=bool)
+    steps = np.zeros(episodes, dtype=np.int64)
+    recent = np.zeros((STALL_WINDOW, episodes))  # flange travel [m] of the last steps
+    for t in range(MAX_EPISODE_STEPS):
+        action = np.asarray(act(env.observation()), dtype=np.float64)
+        _, terminated, succ, info = env.step(np.clip(action, -1.0, 1.0))
+        live = ~ended
+        recent[t % STALL_WINDOW, live] = info["step_distance"][live]
+        steps[live] += 1
+        success |= live & succ
+        ended |= terminated
+        if ended.all():
+            break
+    timed_out = ~ended
+    return Rollout(success, timed_out, timed_out & (recent.sum(0) < stall_distance), steps)
