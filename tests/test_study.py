@@ -13,11 +13,12 @@ from typer.testing import CliRunner
 from conseq.cli import app
 from conseq.config import ConfigError
 from conseq.train import train
-from conseq.study import VARIANTS, every, expand_grid, load_preset, parse_preset, progress_line, run_study
+from conseq import variants as V
+from conseq.study import every, expand_grid, load_preset, parse_preset, progress_line, run_study
 
 TINY = {
-    "name": "tiny", "seeds": "0-1", "tasks": ["reach", "velocity"], "variants": ["sac", "def1_fk"],
-    "reach_variants": ["sac_terminal"], "episodes": {"reach": 3, "velocity": 2},
+    "name": "tiny", "seeds": "0-1", "tasks": ["reach", "velocity"], "variants": ["sac", "def1_fk", "sac_terminal"],
+    "episodes": {"reach": 3, "velocity": 2},
     "train": {"eval_episodes": 1, "eval_every": 2, "log_steps": False, "sac": {"hidden": [8], "warmup_steps": 60, "batch_size": 16}},
 }
 
@@ -119,7 +120,7 @@ def test_every_calls_periodically_until_the_block_ends():
 
 
 def test_output_directory_holding_another_study_is_refused(tmp_path):
-    run_study(parse_preset({**TINY, "tasks": ["reach"], "variants": ["sac"], "reach_variants": []}),
+    run_study(parse_preset({**TINY, "tasks": ["reach"], "variants": ["sac"]}),
               tmp_path / "s", workers=1, log=lambda _: None, report=False)
     before = (tmp_path / "s" / "study.json").read_text()
     result = CliRunner().invoke(app, ["study", "--preset", "quick", "--out", str(tmp_path / "s")])
@@ -129,7 +130,7 @@ def test_output_directory_holding_another_study_is_refused(tmp_path):
 
 def test_ray_executor_on_a_local_instance(tmp_path):
     ray = pytest.importorskip("ray")
-    preset = parse_preset({**TINY, "tasks": ["reach"], "variants": ["def1_fk"], "reach_variants": []})
+    preset = parse_preset({**TINY, "tasks": ["reach"], "variants": ["def1_fk"]})
     logs = []
     try:
         run_study(preset, tmp_path / "s", executor="ray", log=logs.append, report=False,
@@ -152,8 +153,8 @@ def test_unreachable_ray_address_is_a_clear_error(tmp_path):
 def test_each_variant_trains_what_its_name_says(tmp_path):
     """Each variant's run differs from plain SAC on the same task exactly where its name says."""
     names = ["sac", "def1_fk", "def2_fk", "def1_learned", "sac_terminal", "sac_auto_alpha"]
-    assert set(VARIANTS) == set(names)
-    preset = parse_preset({**TINY, "tasks": ["reach"], "variants": names[:4], "reach_variants": names[4:]})
+    assert set(V.names()) == set(names)
+    preset = parse_preset({**TINY, "tasks": ["reach"], "variants": names})
     configs = {j.variant: j.config for j in expand_grid(preset, tmp_path)}
     base = configs["sac"]
     assert base.selection.name == "none" and base.sac.bootstrap_at_goal is True and base.sac.auto_alpha is False
@@ -169,3 +170,49 @@ def test_each_variant_trains_what_its_name_says(tmp_path):
     }
     for name in names:
         assert configs[name] == expected[name], name
+
+
+def test_a_variant_registered_in_one_place_runs_in_a_preset_and_has_its_report_style(tmp_path):
+    """Adding a variant is one record in conseq.variants: a preset can list it, the grid runs it on
+    its tasks with its overrides (and its fitted approximator), and the report names and draws it."""
+    import numpy as np
+
+    from conseq.analysis import stats as S
+    from conseq.analysis.plots import variant_curve
+    from conseq.analysis.reportparts import selection_variants, variant_label
+
+    record = V.Variant("slow_def1", {"sac": {"lr": 1e-4}, "selection": {"name": "def1", "num_draws": 4}},
+                       "def. 1, slow", "#123456", ":", "x", fit="learned", tasks=("reach",), group="selection")
+    V.register(record)
+    try:
+        with pytest.raises(ValueError, match="already registered"):
+            V.register(record)
+        preset = parse_preset({**TINY, "variants": ["sac", "slow_def1"]})
+        jobs = {j.name: j for j in expand_grid(preset, tmp_path)}
+        assert set(jobs) == {"reach__sac", "reach__slow_def1", "velocity__sac"}
+        cfg = jobs["reach__slow_def1"].config
+        assert cfg.sac.lr == 1e-4 and cfg.sac.hidden == (8,)  # the variant's overrides over the preset's [train]
+        assert (cfg.selection.name, cfg.selection.num_draws, cfg.selection.approx) == ("def1", 4, "learned")
+        assert cfg.selection.approx_path == str(tmp_path / "approx" / "learned" / "model.pt")
+        assert preset.needs_fit() and preset.approx_models() == ("mlp", "learned")
+        assert variant_label("slow_def1") == "def. 1, slow" and "slow_def1" in selection_variants()
+        x = np.arange(3.0)
+        curve = variant_curve("slow_def1", x, S.Band(x, x, x, 2), markers=True)
+        assert (curve.label, curve.color, curve.linestyle, curve.marker) == ("def. 1, slow", "#123456", ":", "x")
+    finally:
+        V.unregister("slow_def1")
+    with pytest.raises(ConfigError, match="unknown variant 'slow_def1'; valid variants: sac, def1_fk"):
+        parse_preset({**TINY, "variants": ["slow_def1"]})
+    assert variant_label("slow_def1") == "slow_def1"  # an old study's run of a removed variant still gets a label
+
+
+def test_older_presets_with_reach_variants_mean_the_same_grid(tmp_path):
+    from conseq.study import _same_preset
+
+    new = load_preset("quick")
+    old_raw = {**new.raw, "variants": new.variants[:4], "reach_variants": ["sac_terminal", "sac_auto_alpha"]}
+    old = parse_preset(old_raw)
+    assert expand_grid(old, tmp_path) == expand_grid(new, tmp_path)
+    assert _same_preset(old_raw, new.raw) and not _same_preset({**old_raw, "seeds": "0-4"}, new.raw)
+    with pytest.raises(ConfigError, match="does not run on reach only"):
+        parse_preset({**old_raw, "reach_variants": ["def1_fk"]})

@@ -21,21 +21,16 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from conseq import variants as V
 from conseq.config import MAX_SEED, ConfigError, TrainConfig, check_type, config_from_dict, parse_seeds
 from conseq.rundir import RunDir, write_json
 from conseq.tasks import TASKS
 
-#: TrainConfig overrides that make each variant (SPEC sections 4-5).
-VARIANTS: dict[str, dict[str, Any]] = {
-    "sac": {},
-    "def1_fk": {"selection": {"name": "def1", "approx": "fk"}},
-    "def2_fk": {"selection": {"name": "def2", "approx": "fk"}},
-    "def1_learned": {"selection": {"name": "def1", "approx": "learned"}},
-    "sac_terminal": {"sac": {"bootstrap_at_goal": False}},
-    "sac_auto_alpha": {"sac": {"bootstrap_at_goal": False, "auto_alpha": True}},
-}
-#: Approximators a study fits: ``learned`` for the def1_learned runs, ``mlp`` for Figs 4.3/4.4.
-APPROX_MODELS = ("mlp", "learned")
+#: Approximators a study with fitted-approximator variants fits besides theirs (``Variant.fit``):
+#: ``mlp``, the thesis's network, for the report's Figs 4.3/4.4.
+APPROX_MODELS = ("mlp",)
+#: ``reach_variants`` is the older spelling of variants that run on reach only (kept so that older
+#: presets and study directories still load; see :func:`upgrade_preset`).
 _PRESET_KEYS = {"name", "seeds", "tasks", "variants", "reach_variants", "episodes", "train", "approx"}
 _APPROX_KEYS = {"samples", "test_samples", "seed"}
 
@@ -59,13 +54,18 @@ class Preset:
     seeds: tuple[int, ...]
     tasks: list[str]
     variants: list[str]
-    reach_variants: list[str]
     episodes: dict[str, int]
     train: dict[str, Any] = field(default_factory=dict)
     approx: dict[str, Any] = field(default_factory=dict)
 
-    def needs_learned(self) -> bool:
-        return any("learned" in v for v in self.variants + self.reach_variants)
+    def needs_fit(self) -> bool:
+        """Whether a variant of the study runs on a fitted state approximator."""
+        return any(V.get(v).fit is not None for v in self.variants)
+
+    def approx_models(self) -> tuple[str, ...]:
+        """The approximators the study fits: :data:`APPROX_MODELS`, then those its variants need."""
+        fits = [V.get(v).fit for v in self.variants if V.get(v).fit is not None]
+        return tuple(dict.fromkeys([*APPROX_MODELS, *fits])) if fits else ()
 
 
 def load_preset(name_or_path: str | Path) -> Preset:
@@ -91,25 +91,49 @@ def load_preset(name_or_path: str | Path) -> Preset:
     return parse_preset(raw)
 
 
+def upgrade_preset(raw: dict[str, Any]) -> dict[str, Any]:
+    """``raw`` with an older preset's ``reach_variants`` (variants run on reach only) moved into
+    ``variants``: those variants now declare their tasks themselves (``Variant.tasks``)."""
+    if "reach_variants" not in raw:
+        return raw
+    out = {k: v for k, v in raw.items() if k != "reach_variants"}
+    extra = raw["reach_variants"]
+    check_type(extra, list[str], "reach_variants")
+    for name in extra:
+        try:
+            variant = V.get(name)
+        except V.UnknownVariant as exc:
+            raise ConfigError(f"{exc} (in reach_variants)") from None
+        if variant.tasks != ("reach",):
+            raise ConfigError(f"reach_variants lists {name!r}, which does not run on reach only; "
+                              "list it under variants (each variant declares its tasks)")
+    out["variants"] = list(raw.get("variants", ["sac"])) + [v for v in extra if v not in raw.get("variants", [])]
+    return out
+
+
 def parse_preset(raw: dict[str, Any]) -> Preset:
     """Validate a preset's contents; ConfigError names the first bad key or value."""
+    original = raw
     unknown = set(raw) - _PRESET_KEYS
     if unknown:
         raise ConfigError(f"unknown preset key {sorted(unknown)[0]!r}; valid keys: {', '.join(sorted(_PRESET_KEYS))}")
     hints = typing.get_type_hints(Preset)
     for key, value in raw.items():  # types from Preset's annotations; seeds may also be "0-4"
         if not (key == "seeds" and isinstance(value, str)):
-            check_type(value, hints[key], key)
+            check_type(value, hints.get(key, list[str]), key)
+    raw = upgrade_preset(raw)
     seeds = raw.get("seeds", "0")
     seeds = parse_seeds(seeds) if isinstance(seeds, str) else tuple(seeds)
     tasks = list(raw.get("tasks", list(TASKS)))
     for task in tasks:
         if task not in TASKS:
             raise ConfigError(f"unknown task {task!r} in preset; valid tasks: {', '.join(TASKS)}")
-    variants, reach_variants = list(raw.get("variants", ["sac"])), list(raw.get("reach_variants", []))
-    for variant in variants + reach_variants:
-        if variant not in VARIANTS:
-            raise ConfigError(f"unknown variant {variant!r} in preset; valid variants: {', '.join(VARIANTS)}")
+    variants = list(raw.get("variants", ["sac"]))
+    for variant in variants:
+        try:
+            V.get(variant)
+        except V.UnknownVariant as exc:
+            raise ConfigError(f"{exc} (in preset)") from None
     episodes = dict(raw.get("episodes", {}))
     for task in episodes:
         if task not in TASKS:
@@ -126,7 +150,7 @@ def parse_preset(raw: dict[str, Any]) -> Preset:
         low = 0 if key == "seed" else 1
         if not low <= value <= MAX_SEED:
             raise ConfigError(f"approx.{key} must be between {low} and {MAX_SEED}, got {value}")
-    preset = Preset(raw.get("name", "custom"), raw, seeds, tasks, variants, reach_variants, episodes,
+    preset = Preset(raw.get("name", "custom"), original, seeds, tasks, variants, episodes,
                     dict(raw.get("train", {})), approx)
     expand_grid(preset, Path("."))  # builds every TrainConfig once: bad [train] keys fail here
     return preset
@@ -144,16 +168,18 @@ def approx_model_path(study_dir: Path, model: str) -> Path:
 
 
 def expand_grid(preset: Preset, study_dir: Path) -> list[Job]:
-    """The study's runs: every task with every variant, plus the reach-only variants on reach."""
+    """The study's runs: every task with every variant that runs on it (``Variant.tasks``), in the
+    preset's order; run ``<task>__<variant>``."""
     jobs = []
     for task in preset.tasks:
-        variants = preset.variants + (preset.reach_variants if task == "reach" else [])
-        for variant in variants:
-            values = _merge(preset.train, VARIANTS[variant])
+        for name in preset.variants:
+            variant = V.get(name)
+            if not variant.runs_on(task):
+                continue
+            path = str(approx_model_path(study_dir, variant.fit)) if variant.fit else None
+            values = _merge(preset.train, variant.config_overrides(approx_path=path))
             values.update(task=task, episodes=int(preset.episodes[task]), seeds=list(preset.seeds))
-            if "learned" in variant:
-                values = _merge(values, {"selection": {"approx_path": str(approx_model_path(study_dir, "learned"))}})
-            jobs.append(Job(f"{task}__{variant}", task, variant, config_from_dict(values)))
+            jobs.append(Job(f"{task}__{name}", task, name, config_from_dict(values)))
     return jobs
 
 
@@ -176,8 +202,11 @@ def run_job(config_dict: dict, run_dir: str) -> str:
     return "trained"
 
 
-def fit_approximators(preset: Preset, study_dir: Path, models=APPROX_MODELS, log: Callable[[str], None] = print) -> None:
-    """Fit the state approximators the study needs (skipping any already saved)."""
+def fit_approximators(preset: Preset, study_dir: Path, models: tuple[str, ...] | None = None,
+                      log: Callable[[str], None] = print) -> None:
+    """Fit the state approximators the study needs (default: ``preset.approx_models()``), skipping
+    any already saved."""
+    models = preset.approx_models() if models is None else models
     from conseq.approx import fit_and_evaluate
 
     opts = {"samples": 20000, "test_samples": 10000, "seed": 0, **preset.approx}
@@ -234,6 +263,17 @@ def every(seconds: float, fn: Callable[[], None]) -> Iterator[None]:
         thread.join()
 
 
+def _same_preset(stored: Any, raw: dict[str, Any]) -> bool:
+    """Whether a study directory's stored preset is ``raw`` (up to the older ``reach_variants``
+    spelling)."""
+    if stored == raw:
+        return True
+    try:
+        return isinstance(stored, dict) and upgrade_preset(stored) == upgrade_preset(raw)
+    except ConfigError:
+        return False
+
+
 def run_study(preset: Preset, study_dir: Path, executor: str = "local", address: str | None = None,
               workers: int | None = None, log: Callable[[str], None] = print, report: bool = True,
               progress_every_s: float = 120.0) -> Path | None:
@@ -246,7 +286,7 @@ def run_study(preset: Preset, study_dir: Path, executor: str = "local", address:
     marker = study_dir / "study.json"
     if marker.exists():
         existing = json.loads(marker.read_text())
-        if existing.get("preset") != preset.raw:
+        if not _same_preset(existing.get("preset"), preset.raw):
             raise ConfigError(f"{str(study_dir)!r} holds another study (preset {existing.get('preset', {}).get('name')!r}); "
                               "choose another --out")
     elif study_dir.exists() and any(study_dir.iterdir()):
@@ -255,7 +295,7 @@ def run_study(preset: Preset, study_dir: Path, executor: str = "local", address:
     pool = make_executor(executor, address=address, workers=workers)  # fails early on a bad address
     write_json(marker, {"preset": preset.raw,
                         "runs": [{"name": j.name, "task": j.task, "variant": j.variant} for j in jobs]})
-    if preset.needs_learned():
+    if preset.needs_fit():
         fit_approximators(preset, study_dir, log=log)
     started = time.perf_counter()
     last_progress = [""]

@@ -22,20 +22,18 @@ from conseq.analysis.measures import (
 )
 from conseq.analysis.plots import (
     TASK_COLORS,
-    VARIANT_COLORS,
-    VARIANT_MARKERS,
-    VARIANT_STYLES,
     Curve,
     Marker,
     Panel,
+    variant_curve,
 )
 from conseq.analysis.reportparts import (
-    MAIN_VARIANTS,
-    SELECTION_VARIANTS,
-    TARGET_VARIANTS,
     TASK_LABELS,
-    VARIANT_LABELS,
     ReportParts,
+    variant_label,
+    main_variants,
+    selection_variants,
+    target_variants,
 )
 from conseq.analysis.tables import THESIS_MLP_ERROR
 
@@ -112,7 +110,7 @@ def fig_4_2(parts: ReportParts) -> None:
             if dens:
                 curves.append(Curve(label, grid, parts.band(np.stack(dens)), color))
         if curves:
-            panels.append(Panel(f"{VARIANT_LABELS[variant]} on {TASK_LABELS[task]}", curves,
+            panels.append(Panel(f"{variant_label(variant)} on {TASK_LABELS[task]}", curves,
                                 [Marker(metrics.BROWNIAN_STEP, f"Brownian threshold {metrics.BROWNIAN_STEP} m",
                                         "#555555", "--")], xlim=(0, grid[-1])))
     if not panels:
@@ -204,12 +202,12 @@ def _success_panels(parts: ReportParts, variants: tuple[str, ...], difference: b
                 x, a = success_curve(run, t)
                 _, b = success_curve(sac, t)
                 band = S.bootstrap_difference_curve(a, b, reps=parts.reps, rng=parts.rng_for(a, b))
-                curves.append(Curve(f"{VARIANT_LABELS[v]} − SAC", x, band, VARIANT_COLORS[v], VARIANT_STYLES.get(v, "-")))
+                curves.append(variant_curve(v, x, band, label=f"{variant_label(v)} − SAC"))
             panels.append(Panel(TASK_LABELS.get(task, task), curves, zero_line=True))
         else:
             for v in ("sac", *others):
                 x, c = success_curve(parts.study.get(task, v))
-                curves.append(Curve(VARIANT_LABELS[v], x, parts.band(c), VARIANT_COLORS[v], VARIANT_STYLES.get(v, "-")))
+                curves.append(variant_curve(v, x, parts.band(c)))
             panels.append(Panel(TASK_LABELS.get(task, task), curves, ylim=(-0.02, 1.02)))
     return panels
 
@@ -265,18 +263,17 @@ def fig_4_5(parts: ReportParts) -> None:
 def fig_target(parts: ReportParts) -> None:
     panels = []
     for task in parts.study.tasks:
-        variants = [v for v in TARGET_VARIANTS if parts.study.get(task, v)]
+        variants = [v for v in target_variants() if parts.study.get(task, v)]
         if len(variants) < 2:
             continue
         train_curves, eval_c = [], []
         for v in variants:
             run = parts.study.get(task, v)
             x, c = success_curve(run)
-            train_curves.append(Curve(VARIANT_LABELS[v], x, parts.band(c), VARIANT_COLORS[v], VARIANT_STYLES.get(v, "-")))
+            train_curves.append(variant_curve(v, x, parts.band(c)))
             ev = eval_curves(run)
             if ev is not None:
-                eval_c.append(Curve(VARIANT_LABELS[v], ev[0], parts.band(ev[1]), VARIANT_COLORS[v],
-                                    VARIANT_STYLES.get(v, "-"), marker=_marker(v, ev[0])))
+                eval_c.append(variant_curve(v, ev[0], parts.band(ev[1]), markers=True))
         panels.append(Panel(f"{TASK_LABELS.get(task, task)}: training episodes (rolling {metrics.SUCCESS_WINDOW})",
                             train_curves, ylim=(-0.02, 1.02)))
         if eval_c:
@@ -296,12 +293,12 @@ def fig_brownian(parts: ReportParts) -> None:
     panels = []
     for task in parts.study.tasks:
         curves = []
-        for v in MAIN_VARIANTS:
+        for v in main_variants():
             run = parts.study.get(task, v)
             if run is None:
                 continue
             x, c = rolling_curve(run, "brownian_fraction")
-            curves.append(Curve(VARIANT_LABELS[v], x, parts.band(c), VARIANT_COLORS[v], VARIANT_STYLES.get(v, "-")))
+            curves.append(variant_curve(v, x, parts.band(c)))
         if curves:
             panels.append(Panel(TASK_LABELS.get(task, task), curves, ylim=(-0.02, 1.02)))
     if not panels:
@@ -317,12 +314,11 @@ def fig_eval(parts: ReportParts) -> None:
     panels = []
     for task in parts.study.tasks:
         curves = []
-        for v in MAIN_VARIANTS:
+        for v in main_variants():
             run = parts.study.get(task, v)
             ev = eval_curves(run) if run else None
             if ev is not None:
-                curves.append(Curve(VARIANT_LABELS[v], ev[0], parts.band(ev[1]), VARIANT_COLORS[v],
-                                    VARIANT_STYLES.get(v, "-"), marker=_marker(v, ev[0])))
+                curves.append(variant_curve(v, ev[0], parts.band(ev[1]), markers=True))
         if curves:
             panels.append(Panel(TASK_LABELS.get(task, task), curves, ylim=(-0.02, 1.02)))
     if not panels:
@@ -338,12 +334,12 @@ def fig_draws(parts: ReportParts) -> None:
     panels = []
     for task in parts.study.tasks:
         curves = []
-        for v in SELECTION_VARIANTS:
+        for v in selection_variants():
             run = parts.study.get(task, v)
             if run is None or "mean_draws" not in run.episodes.columns:
                 continue
             x, c = rolling_curve(run, "mean_draws")
-            curves.append(Curve(VARIANT_LABELS[v], x, parts.band(c), VARIANT_COLORS[v], VARIANT_STYLES.get(v, "-")))
+            curves.append(variant_curve(v, x, parts.band(c)))
         if curves:
             panels.append(Panel(TASK_LABELS.get(task, task), curves))
     if not panels:
@@ -354,11 +350,6 @@ def fig_draws(parts: ReportParts) -> None:
                 f"mean over {metrics.SUCCESS_WINDOW} episodes, mean over seeds with 95% bootstrap bands.",
                 panels, "episode", "draws per step")
 
-
-
-def _marker(variant: str, x: np.ndarray) -> str | None:
-    """Point markers on curves with few points (evaluations), so overlapping ones stay visible."""
-    return VARIANT_MARKERS.get(variant) if len(x) <= 60 else None
 
 
 #: The figure steps in the order the report runs them (after the tables; they share its random generator).

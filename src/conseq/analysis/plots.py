@@ -18,23 +18,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
+from conseq import variants as V  # noqa: E402
 from conseq.analysis.stats import Band  # noqa: E402
 from conseq.rundir import atomic_write  # noqa: E402
 
-#: Line colours of the variants (the thesis draws SAC red and consequential selection blue).
-VARIANT_COLORS = {
-    "sac": "#d62728",
-    "def1_fk": "#1f77b4",
-    "def2_fk": "#9467bd",
-    "def1_learned": "#17becf",
-    "sac_terminal": "#ff7f0e",
-    "sac_auto_alpha": "#2ca02c",
-}
-#: Line styles of the variants (so overlapping curves stay distinguishable).
-VARIANT_STYLES = {"def1_learned": "--", "sac_terminal": "--", "sac_auto_alpha": "-."}
-#: Point markers of the variants (curves with few points, such as evaluations).
-VARIANT_MARKERS = {"sac": "o", "def1_fk": "s", "def2_fk": "^", "def1_learned": "D", "sac_terminal": "v",
-                   "sac_auto_alpha": "P"}
 #: Colours of the tasks (the thesis's Figure 4.5: task 1 green, task 2 blue, task 3 red).
 TASK_COLORS = {"reach": "#2ca02c", "via_point": "#1f77b4", "velocity": "#d62728"}
 #: Figure width [inches] per panel and height; saved at :data:`DPI`.
@@ -86,6 +73,15 @@ class Panel:
     hlines: list[tuple[float, str]] = field(default_factory=list)
     ylabel: str | None = None
     integer_x: bool = True  # integer ticks where the x axis counts something (episodes, steps, batches)
+
+
+def variant_curve(variant: str, x: np.ndarray, band: Band, label: str | None = None, markers: bool = False) -> Curve:
+    """A curve drawn in the variant's colour and line style (its registry record), labelled with its
+    report label unless ``label`` is given; with ``markers``, its point marker where ``x`` has few points
+    (evaluations), so that overlapping curves stay visible."""
+    record = V.display(variant)
+    marker = record.marker if markers and len(x) <= 60 else None
+    return Curve(record.label if label is None else label, x, band, record.color, record.linestyle, marker=marker)
 
 
 def curve_figure(

@@ -11,25 +11,32 @@ from pathlib import Path
 
 import numpy as np
 
+from conseq import variants as V
 from conseq.analysis import stats as S
 from conseq.analysis.plots import Panel, curve_figure
 from conseq.analysis.studydata import StudyData
 
-#: Variant names as the report writes them.
-VARIANT_LABELS = {
-    "sac": "SAC",
-    "def1_fk": "def. 1 (fk)",
-    "def2_fk": "def. 2 (fk)",
-    "def1_learned": "def. 1 (learned)",
-    "sac_terminal": "SAC, goal terminal",
-    "sac_auto_alpha": "SAC, automatic α",
-}
 TASK_LABELS = {"reach": "task 1: reach", "via_point": "task 2: via point", "velocity": "task 3: velocity"}
-#: Variants that compare consequential action selection with SAC (Table 4.2, Figures 4.6/4.7, D.1/D.2).
-SELECTION_VARIANTS = ("def1_fk", "def2_fk", "def1_learned")
-MAIN_VARIANTS = ("sac", *SELECTION_VARIANTS)
-TARGET_VARIANTS = ("sac", "sac_terminal", "sac_auto_alpha")
 
+
+def variant_label(variant: str) -> str:
+    """The variant's name as the report writes it (its registry record's label)."""
+    return V.display(variant).label
+
+
+def selection_variants() -> tuple[str, ...]:
+    """Variants that compare consequential action selection with SAC (Table 4.2, Figures 4.6/4.7, D.1/D.2)."""
+    return V.in_group("selection")
+
+
+def main_variants() -> tuple[str, ...]:
+    """SAC, then the selection variants."""
+    return (*V.in_group("baseline"), *selection_variants())
+
+
+def target_variants() -> tuple[str, ...]:
+    """SAC, then the variants that change its TD target at the goal or its alpha."""
+    return (*V.in_group("baseline"), *V.in_group("target"))
 
 @dataclass
 class Table:

@@ -25,13 +25,13 @@ from conseq.analysis.measures import (
     truncated_fraction,
 )
 from conseq.analysis.reportparts import (
-    MAIN_VARIANTS,
-    SELECTION_VARIANTS,
-    TARGET_VARIANTS,
     TASK_LABELS,
-    VARIANT_LABELS,
     ReportParts,
     Table,
+    variant_label,
+    main_variants,
+    selection_variants,
+    target_variants,
 )
 
 #: The thesis's numbers (SPEC section 7; one run each).
@@ -62,7 +62,7 @@ def table_runs(parts: ReportParts) -> None:
     rows = []
     for (task, variant), run in parts.study.runs.items():
         target = run.config.get("episodes", "?")
-        rows.append([run.name, task, VARIANT_LABELS.get(variant, variant), run.status or "–",
+        rows.append([run.name, task, variant_label(variant), run.status or "–",
                      ", ".join(str(s) for s in run.seeds), f"{run.num_episodes} / {target}",
                      str(int(run.episodes["env_steps"].max()))])
     parts.tables.append(Table("runs", "Runs", "The population runs of this study (one agent per seed).",
@@ -100,13 +100,13 @@ def table_4_2(parts: ReportParts) -> None:
     rows = []
     for task in parts.study.tasks:
         sac = parts.study.get(task, "sac")
-        for variant in MAIN_VARIANTS:
+        for variant in main_variants():
             run = parts.study.get(task, variant)
             if run is None or (variant != "sac" and sac is None):
                 continue
             n = early_late_episodes(run.num_episodes)
             succ, conv = final_success(run), convergence(run)
-            row = [TASK_LABELS.get(task, task), VARIANT_LABELS[variant],
+            row = [TASK_LABELS.get(task, task), variant_label(variant),
                    _pct(parts.record("4.2", task, variant, "success_rate", parts.ci(succ))),
                    _eps(parts.record("4.2", task, variant, "convergence_episode", parts.ci(conv))),
                    converged_count(run, conv),
@@ -145,7 +145,7 @@ def table_4_2(parts: ReportParts) -> None:
 
 
 def table_iqm(parts: ReportParts) -> None:
-    variants = [v for v in MAIN_VARIANTS[1:] + TARGET_VARIANTS[1:] if parts.study.has(v)]
+    variants = [v for v in main_variants()[1:] + target_variants()[1:] if parts.study.has(v)]
     if not variants:
         parts.skip("IQM / probability of improvement", "no variant beside SAC")
         return
@@ -164,7 +164,7 @@ def table_iqm(parts: ReportParts) -> None:
         if len(tasks) > 1:
             groups.append(("all tasks", tasks))
         for label, group in groups:
-            row = [VARIANT_LABELS[variant], label]
+            row = [variant_label(variant), label]
             for metric, fn in (("final_success", final_success), ("mean_success", mean_success)):
                 x = _stack_tasks([fn(parts.study.get(t, variant)) for t in group])
                 y = _stack_tasks([fn(parts.study.get(t, "sac")) for t in group])
@@ -200,7 +200,7 @@ def table_iqm(parts: ReportParts) -> None:
 def table_brownian(parts: ReportParts) -> None:
     rows = []
     for task in parts.study.tasks:
-        for variant in (*MAIN_VARIANTS, *TARGET_VARIANTS[1:]):
+        for variant in (*main_variants(), *target_variants()[1:]):
             run = parts.study.get(task, variant)
             if run is None:
                 continue
@@ -211,7 +211,7 @@ def table_brownian(parts: ReportParts) -> None:
                                parts.ci(step_weighted(run, "brownian_fraction", "late", n)))
             change = parts.record("brownian", task, variant, "brownian_late_minus_early", parts.ci(
                 step_weighted(run, "brownian_fraction", "late", n) - step_weighted(run, "brownian_fraction", "early", n)))
-            rows.append([TASK_LABELS.get(task, task), VARIANT_LABELS[variant], str(n), _pct(early), _pct(late),
+            rows.append([TASK_LABELS.get(task, task), variant_label(variant), str(n), _pct(early), _pct(late),
                          change.format(100.0, 1, " pp")])
     parts.tables.append(Table(
         "table-brownian", "Brownian fraction early vs late",
@@ -223,12 +223,12 @@ def table_brownian(parts: ReportParts) -> None:
 def table_selection(parts: ReportParts) -> None:
     rows = []
     for task in parts.study.tasks:
-        for variant in SELECTION_VARIANTS:
+        for variant in selection_variants():
             run = parts.study.get(task, variant)
             if run is None or "mean_draws" not in run.episodes.columns:
                 continue
             n = early_late_episodes(run.num_episodes)
-            cells = [TASK_LABELS.get(task, task), VARIANT_LABELS[variant]]
+            cells = [TASK_LABELS.get(task, task), variant_label(variant)]
             for column, part, fmt in (("mean_draws", "all", "draws"), ("mean_draws", "early", "draws"),
                                       ("mean_draws", "late", "draws"), ("no_qualified_fraction", "all", "pct"),
                                       ("no_qualified_fraction", "late", "pct"),
@@ -253,16 +253,16 @@ def table_selection(parts: ReportParts) -> None:
 def table_target(parts: ReportParts) -> None:
     rows = []
     for task in parts.study.tasks:
-        if not any(parts.study.get(task, v) for v in TARGET_VARIANTS[1:]):
+        if not any(parts.study.get(task, v) for v in target_variants()[1:]):
             continue
-        for variant in TARGET_VARIANTS:
+        for variant in target_variants():
             run = parts.study.get(task, variant)
             if run is None:
                 continue
             sac_cfg = run.config.get("sac", {})
             n = early_late_episodes(run.num_episodes)
             rows.append([
-                TASK_LABELS.get(task, task), VARIANT_LABELS[variant],
+                TASK_LABELS.get(task, task), variant_label(variant),
                 "bootstrap through the goal" if sac_cfg.get("bootstrap_at_goal", True) else "goal is terminal",
                 "automatic" if sac_cfg.get("auto_alpha", False) else f"fixed {sac_cfg.get('alpha', 0.2)}",
                 _pct(parts.record("target", task, variant, "success_rate", parts.ci(final_success(run)))),
@@ -289,7 +289,7 @@ def table_thesis(parts: ReportParts) -> None:
     rows = []
     for (variant, task), (success, conv) in THESIS.items():
         run = parts.study.get(task, variant)
-        name = f"{VARIANT_LABELS[variant]}, {TASK_LABELS.get(task, task)}"
+        name = f"{variant_label(variant)}, {TASK_LABELS.get(task, task)}"
         if run is None:
             rows.append([f"{name}: success rate", f"{success:.0%}", "not run", "–"])
             rows.append([f"{name}: episodes before convergence", f"{conv}", "not run", "–"])
