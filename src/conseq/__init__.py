@@ -20,12 +20,14 @@ ENV_IDS = {
     "velocity": "conseq/UR5eVelocity-v0",
 }
 
+from conseq.tasks import MAX_EPISODE_STEPS  # noqa: E402
+
 for _task, _env_id in ENV_IDS.items():
     if _env_id not in gym.registry:
         gym.register(
             id=_env_id,
             entry_point="conseq.envs:UR5eTaskEnv",
             vector_entry_point="conseq.envs:UR5eTaskVectorEnv",
-            max_episode_steps=50,
+            max_episode_steps=MAX_EPISODE_STEPS,
             kwargs={"task": _task},
         )

@@ -21,12 +21,11 @@ from typing import Any
 
 from conseq.sac import SACConfig
 
-#: Names of the state approximators (conseq.approx.APPROXIMATORS; listed here to keep torch
-#: models out of config parsing).
-APPROX_NAMES = ("fk", "mlp", "learned")
-from conseq.selection import SELECTORS  # noqa: E402
-from conseq.sim import BACKENDS  # noqa: E402
-from conseq.tasks import TASKS  # noqa: E402
+from conseq.approx.registry import APPROXIMATORS
+from conseq.robot import BROWNIAN_STEP
+from conseq.selection import SELECTORS
+from conseq.sim import BACKENDS
+from conseq.tasks import TASKS
 
 #: Seeds must fit every generator that takes them (numpy, torch): 0 .. 2**32 - 1.
 MAX_SEED = 2**32 - 1
@@ -60,7 +59,7 @@ class SelectionConfig:
     approx: str = "fk"
     approx_path: str | None = None
     num_draws: int = 10
-    threshold: float = 0.05
+    threshold: float = BROWNIAN_STEP
     omega_start: float = 0.15
     omega_decay_episodes: float = 1000.0
 
@@ -102,8 +101,8 @@ class TrainConfig:
             (self.precision in ("float32", "bfloat16"),
              f"unknown precision {self.precision!r}; valid: float32, bfloat16"),
             (sel.name in SELECTORS, f"unknown selection {sel.name!r}; valid: {', '.join(SELECTORS)}"),
-            (sel.approx in APPROX_NAMES,
-             f"unknown approximator {sel.approx!r}; valid: {', '.join(APPROX_NAMES)}"),
+            (sel.approx in APPROXIMATORS,
+             f"unknown approximator {sel.approx!r}; valid: {', '.join(APPROXIMATORS)}"),
             (sel.name == "none" or sel.approx == "fk" or sel.approx_path,
              f"approximator {sel.approx!r} must be fitted first: give selection.approx_path "
              "(conseq approx fit writes one)"),

@@ -29,16 +29,15 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from conseq.batch import TaskBatch, check_action
-from conseq.tasks import distance_error
-
-MAX_EPISODE_STEPS = 50
+from conseq.robot import ACTION_DIM
+from conseq.tasks import MAX_EPISODE_STEPS, distance_error
 _ROW0 = np.array([0])
 
 
 def _spaces(batch: TaskBatch) -> tuple[gym.spaces.Box, gym.spaces.Box]:
     low, high = batch.observation_bounds()
     observation = gym.spaces.Box(low, high, dtype=np.float32)
-    action = gym.spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
+    action = gym.spaces.Box(-1.0, 1.0, shape=(ACTION_DIM,), dtype=np.float32)
     return observation, action
 
 
@@ -106,7 +105,7 @@ class UR5eTaskEnv(gym.Env):
     def step(self, action):
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        clipped = check_action(action, (3,))
+        clipped = check_action(action, (ACTION_DIM,))
         reward, terminated, success, info = self._batch.step(clipped[None])
         info["is_success"] = success
         info = _row0(info)
@@ -205,7 +204,7 @@ class UR5eTaskVectorEnv(VectorEnv):
     def step(self, actions):
         if self._rngs is None:
             raise RuntimeError("call reset() before step()")
-        clipped = check_action(actions, (self.num_envs, 3))
+        clipped = check_action(actions, (self.num_envs, ACTION_DIM))
         restarting = self._needs_reset
         if self.metadata["autoreset_mode"] is AutoresetMode.NEXT_STEP and restarting.any():
             clipped[restarting] = 0.0

@@ -36,6 +36,11 @@ EE_BOUND = np.full(3, 1.5)
 
 #: Joint change [rad] per unit of action.
 ACTION_SCALE = 0.125
+#: Action size: one joint change per actuated joint (:data:`JOINT_NAMES`).
+ACTION_DIM = len(JOINT_NAMES)
+#: Flange travel [m] per step below which a step is Brownian (SPEC 6); def. 1 calls an action
+#: consequential when its predicted travel exceeds it (SPEC 5, eq 3.13).
+BROWNIAN_STEP = 0.05
 
 # Closed-form constants of the flange position with the wrists at WRIST_POSE = 0.
 _UPPER_ARM = -DH_A[1]  # 0.425 m
@@ -49,6 +54,19 @@ _BASE_HEIGHT = DH_D[0]  # 0.1625 m
 _UPPER_ARM_0D, _FOREARM_0D = np.array(_UPPER_ARM), np.array(_FOREARM)
 _WRIST_DROP_0D, _LATERAL_0D = np.array(_WRIST_DROP), np.array(_LATERAL)
 _BASE_HEIGHT_0D = np.array(_BASE_HEIGHT)
+
+
+# Column by column rather than with reductions over the last axis: NumPy reduces a length-3 axis
+# row by row, which is slow for large batches.
+def norm3(diff: np.ndarray) -> np.ndarray:
+    """Euclidean norm over a last axis of length 3."""
+    x, y, z = diff[..., 0], diff[..., 1], diff[..., 2]
+    return np.sqrt(x * x + y * y + z * z)
+
+
+def distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Euclidean distance d [m] over the last axis (eq 3.4)."""
+    return norm3(a - b)
 
 
 def flange_position(q: np.ndarray) -> np.ndarray:

@@ -24,7 +24,7 @@ import torch
 from torch import Tensor
 
 from conseq.replay import PopulationReplay
-from conseq.tasks import Task
+from conseq.tasks import MAX_EPISODE_STEPS, Task
 
 
 class BatchSampler:
@@ -40,7 +40,7 @@ class BatchSampler:
     """
 
     def __init__(self, replay: PopulationReplay, task: Task, gamma: float, n_step: int = 1,
-                 her_ratio: float = 0.0, bootstrap_at_goal: bool = True, max_episode_steps: int = 50) -> None:
+                 her_ratio: float = 0.0, bootstrap_at_goal: bool = True, max_episode_steps: int = MAX_EPISODE_STEPS) -> None:
         self.replay, self.task = replay, task
         self.gamma, self.n_step, self.her_ratio = gamma, n_step, her_ratio
         self.bootstrap_at_goal = bootstrap_at_goal

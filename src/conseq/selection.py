@@ -11,17 +11,14 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from conseq.tasks import distance
+from conseq.robot import BROWNIAN_STEP, distance
 
-
-class Approximator(Protocol):
-    """Predicts the next flange position [m] (..., 3) from observations and actions."""
-
-    def predict(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray: ...
+if TYPE_CHECKING:
+    from conseq.approx.base import Approximator
 
 
 @dataclass
@@ -101,7 +98,7 @@ class NonBrownianSelector(_RejectionSelector):
 
     name = "def1"
 
-    def __init__(self, approximator: Approximator, num_draws: int = 10, threshold: float = 0.05) -> None:
+    def __init__(self, approximator: Approximator, num_draws: int = 10, threshold: float = BROWNIAN_STEP) -> None:
         super().__init__(approximator, num_draws)
         self.min_displacement = threshold
 

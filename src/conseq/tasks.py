@@ -29,6 +29,8 @@ VIA_TOLERANCE = 0.2
 VIA_DISTANCE_RANGE = (0.2, 0.4)
 #: Step distance [m] above which an arrival counts as fast (eq 3.11).
 FAST_STEP_DISTANCE = 0.07
+#: Episode length [steps]: an episode is truncated after this many steps.
+MAX_EPISODE_STEPS = 50
 
 # The same thresholds as 0-d arrays: ufuncs take them faster than Python floats (hot path).
 _GOAL_TOL = np.array(GOAL_TOLERANCE)
@@ -36,21 +38,13 @@ _VIA_TOL = np.array(VIA_TOLERANCE)
 _FAST = np.array(FAST_STEP_DISTANCE)
 
 
-# Column by column rather than with reductions over the last axis: NumPy reduces a length-3 axis
-# row by row, which is slow for large batches.
-def _norm(diff: np.ndarray) -> np.ndarray:
-    x, y, z = diff[..., 0], diff[..., 1], diff[..., 2]
-    return np.sqrt(x * x + y * y + z * z)
+_norm = robot.norm3
+distance = robot.distance  # eq 3.4, defined with the robot so that selection needs no task
 
 
 def _max_norm(diff: np.ndarray) -> np.ndarray:
     diff = np.abs(diff)
     return np.maximum(np.maximum(diff[..., 0], diff[..., 1]), diff[..., 2])
-
-
-def distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Euclidean distance d [m] over the last axis (eq 3.4)."""
-    return _norm(a - b)
 
 
 def error(a: np.ndarray, b: np.ndarray) -> np.ndarray:

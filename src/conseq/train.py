@@ -22,16 +22,16 @@ import torch
 from gymnasium.utils import seeding
 
 import conseq
-from conseq.analysis.metrics import BROWNIAN_STEP
 from conseq.batch import TaskBatch
 from conseq.config import ConfigError, TrainConfig, config_from_dict
-from conseq.envs import MAX_EPISODE_STEPS
 from conseq.noise import EpisodeNoise
 from conseq.replay import PopulationReplay
 from conseq.rundir import RunDir, RunDirError, RunFinished, atomic_write, git_commit, write_json, write_parquet
 from conseq.sac import PopulationSAC
 from conseq.sampler import BatchSampler
+from conseq.robot import ACTION_DIM, BROWNIAN_STEP
 from conseq.selection import Selection, SelectionContext, make_selector
+from conseq.tasks import MAX_EPISODE_STEPS
 
 class TrainingDiverged(RuntimeError):
     """A loss became NaN or infinite; the last good checkpoint is kept."""
@@ -63,13 +63,13 @@ class Trainer:
         self.env = TaskBatch(config.task, p, config.backend, config.task_options, config.backend_options)
         self.obs_dim = self.env.task.observation_dim
         self.env_rngs = [seeding.np_random(int(s))[0] for s in config.seeds]
-        self.sac = PopulationSAC(self.obs_dim, 3, list(config.seeds), config.sac, self.device)
+        self.sac = PopulationSAC(self.obs_dim, ACTION_DIM, list(config.seeds), config.sac, self.device)
         capacity = min(config.sac.replay_size, config.episodes * MAX_EPISODE_STEPS + MAX_EPISODE_STEPS)
-        self.replay = PopulationReplay(p, capacity, self.obs_dim, 3, self.device)
+        self.replay = PopulationReplay(p, capacity, self.obs_dim, ACTION_DIM, self.device)
         sac = config.sac
         self.sampler = BatchSampler(self.replay, self.env.task, sac.gamma, sac.n_step, sac.her_ratio,
                                     sac.bootstrap_at_goal, MAX_EPISODE_STEPS)
-        self.exploration = EpisodeNoise(sac.noise_beta, p, MAX_EPISODE_STEPS, 3)
+        self.exploration = EpisodeNoise(sac.noise_beta, p, MAX_EPISODE_STEPS, ACTION_DIM)
         self.selector = _make_selector(config)
         # Counters and per-episode accumulators, one entry per agent.
         self.step_count = 0
@@ -213,7 +213,7 @@ class Trainer:
         obs = self.env.observation()
         k = self.selector.num_draws
         if self.step_count < cfg.sac.warmup_steps:
-            candidates = torch.stack([torch.rand((k, 3), generator=g, device=g.device)
+            candidates = torch.stack([torch.rand((k, ACTION_DIM), generator=g, device=g.device)
                                       for g in self.sac.generators]) * 2 - 1
         else:
             first_noise = self.exploration.at(torch.from_numpy(self.elapsed)) if self.exploration.colored else None
@@ -305,7 +305,7 @@ def evaluate_policy(sac: PopulationSAC, config: TrainConfig, device: torch.devic
     for _ in range(MAX_EPISODE_STEPS):
         obs = torch.from_numpy(env.observation()).to(device).view(p, e, -1)
         mean, _ = sac.policy(obs)
-        reward, terminated, succ, info = env.step(torch.tanh(mean).reshape(p * e, 3).cpu().numpy().astype(np.float64))
+        reward, terminated, succ, info = env.step(torch.tanh(mean).reshape(p * e, ACTION_DIM).cpu().numpy().astype(np.float64))
         live = ~ended
         returns[live] += reward[live]
         final_distance[live] = info["distance"][live]

@@ -6,8 +6,8 @@ import numpy as np
 
 #: Rolling window [episodes] of the training success rate.
 SUCCESS_WINDOW = 100
-#: Step distance [m] below which a step is Brownian.
-BROWNIAN_STEP = 0.05
+#: Step distance [m] below which a step is Brownian (defined with the robot).
+from conseq.robot import BROWNIAN_STEP  # noqa: E402
 
 
 def rolling_success_rate(is_success: np.ndarray, window: int = SUCCESS_WINDOW) -> np.ndarray:

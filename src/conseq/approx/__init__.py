@@ -40,7 +40,8 @@ format), :mod:`~conseq.approx.mlp` and :mod:`~conseq.approx.learned` (the two ne
 """
 
 from conseq.approx.base import STATE_DIM, Approximator, FKApproximator, fk_next_position
-from conseq.approx.data import SPLITS, Transitions, collect_transitions
+from conseq.approx.collect import SPLITS, collect_transitions
+from conseq.approx.data import Transitions
 from conseq.approx.evaluation import DEF1_THRESHOLD, Evaluation, evaluate
 from conseq.approx.figures import density, save_error_figure, save_loss_figure
 from conseq.approx.learned import FEATURE_DIM, EnsembleMLP, LearnedApproximator

@@ -12,11 +12,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from conseq import robot
 from conseq.approx.base import Approximator, FKApproximator
 from conseq.approx.data import Transitions
 
 #: Definition 1 threshold [m] (eq 3.13): an action is non-Brownian if it moves the flange further.
-DEF1_THRESHOLD = 0.05
+DEF1_THRESHOLD = robot.BROWNIAN_STEP
 
 
 @dataclass

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from conseq.approx.base import Approximator
-from conseq.approx.data import collect_transitions
+from conseq.approx.collect import collect_transitions
 from conseq.approx.evaluation import evaluate
 from conseq.approx.figures import save_error_figure, save_loss_figure
 from conseq.approx.registry import make_approximator

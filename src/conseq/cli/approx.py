@@ -20,8 +20,11 @@ approx_app = typer.Typer(
     add_completion=False, no_args_is_help=True, help="State approximators: fit and evaluate (thesis 4.2)."
 )
 
-#: Models ``fit`` can train.
-FITTABLE = ("mlp", "learned")
+def _fittable() -> tuple[str, ...]:
+    """Models ``fit`` can train (the registry's trainable ones)."""
+    from conseq.approx import APPROXIMATORS
+
+    return tuple(name for name, cls in APPROXIMATORS.items() if cls.trainable)
 
 
 def register(app: typer.Typer) -> None:
@@ -60,9 +63,9 @@ def fit(
     """Collect transitions, train an approximator, save it with its loss curve and figure."""
     from conseq import approx
 
-    if model not in FITTABLE:
+    if model not in _fittable():
         extra = " (fk is exact: nothing to fit)" if model == "fk" else ""
-        raise typer.BadParameter(f"unknown model {model!r}{extra}; valid: {', '.join(FITTABLE)}", param_hint="--model")
+        raise typer.BadParameter(f"unknown model {model!r}{extra}; valid: {', '.join(_fittable())}", param_hint="--model")
     _check_task(task)
     if samples <= 0:
         raise typer.BadParameter("must be positive", param_hint="--samples")
