@@ -110,10 +110,25 @@ class Task(ABC):
     #: Observation columns of the final goal g1 (after theta 1-3 and flange xyz).
     goal_columns: slice = slice(6, 9)
 
+    #: The arrays that make an episode's resumable state (what :meth:`get_state` returns).
+    state_attributes: tuple[str, ...] = ("goal",)
+
     def __init__(self, num_envs: int, goal_relative: bool = False) -> None:
         self.num_envs = num_envs
         self.goal = np.zeros((num_envs, 3))
         self.goal_relative = bool(goal_relative)
+
+    def get_state(self) -> dict[str, np.ndarray]:
+        """Copies of the task's episode state: the arrays named by :attr:`state_attributes` (checkpointed)."""
+        return {k: np.array(getattr(self, k)) for k in self.state_attributes}
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        """Restore what :meth:`get_state` returned (KeyError naming a missing entry)."""
+        for k in self.state_attributes:
+            if k not in state:
+                raise KeyError(f"{type(self).__name__} state lacks {k!r}")
+        for k in self.state_attributes:
+            setattr(self, k, np.array(state[k]))
 
     @property
     @abstractmethod
@@ -250,6 +265,7 @@ class ViaPointTask(Task):
     """
 
     name = "via_point"
+    state_attributes = ("_points", "via_reached")
 
     def __init__(self, num_envs: int, phase_in_obs: bool = False, goal_relative: bool = False) -> None:
         # Via point and goal side by side, so one step scores both at once; ``goal`` and ``via``

@@ -11,13 +11,11 @@ optimisers, replay buffers, random states, environment state, logs) and resume b
 from __future__ import annotations
 
 import contextlib
-import math
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import torch
 from gymnasium.utils import seeding
 
@@ -26,10 +24,12 @@ from conseq.batch import TaskBatch
 from conseq.config import ConfigError, TrainConfig, config_from_dict
 from conseq.noise import EpisodeNoise
 from conseq.replay import PopulationReplay
-from conseq.rundir import RunDir, RunDirError, RunFinished, atomic_write, git_commit, write_json, write_parquet
+from conseq.episode_log import STATE_KEYS as EPISODE_LOG_KEYS
+from conseq.episode_log import EpisodeLog
+from conseq.rundir import RunDir, RunDirError, RunFinished, atomic_write, git_commit, write_json
 from conseq.sac import PopulationSAC
 from conseq.sampler import BatchSampler
-from conseq.robot import ACTION_DIM, BROWNIAN_STEP
+from conseq.robot import ACTION_DIM
 from conseq.selection import Selection, SelectionContext, make_selector
 from conseq.tasks import MAX_EPISODE_STEPS
 
@@ -75,12 +75,17 @@ class Trainer:
         self.step_count = 0
         self.episode = np.zeros(p, dtype=np.int64)
         self.elapsed = np.zeros(p, dtype=np.int64)
-        self.acc = {k: np.zeros(p) for k in ("return", "step_distance", "brownian", "draws", "unqualified", "pred_error")}
         self.done = np.zeros(p, dtype=bool)
         self.final_actor = {k: v.detach().clone() for k, v in self.sac.actor.state_dict().items()}
-        self.episode_rows: list[dict] = []
-        self.eval_rows: list[dict] = []
-        self.step_log: list[np.ndarray] = []
+        self.log = EpisodeLog(config.seeds, config.selection.name != "none", config.log_steps)
+
+    @property
+    def episode_rows(self) -> list[dict]:
+        return self.log.episode_rows
+
+    @property
+    def eval_rows(self) -> list[dict]:
+        return self.log.eval_rows
 
     def _autocast(self):
         """bfloat16 matrix products when the config asks for them (float32 otherwise)."""
@@ -98,12 +103,13 @@ class Trainer:
         self.exploration.restart(range(self.num_agents), self.sac.generators)
 
     def state_dict(self) -> dict:
+        """The checkpoint: exactly the entries of :data:`CHECKPOINT_KEYS`."""
         env_state = {
-            "backend": _arrays(self.env.backend),
-            "task": _arrays(self.env.task),
+            "backend": _tensors(self.env.backend.get_state()),
+            "task": _tensors(self.env.task.get_state()),
             "step_distance": torch.from_numpy(self.env.step_distance.copy()),
         }
-        return {
+        state = {
             "step_count": self.step_count,
             "sac": self.sac.state_dict(),
             "actor_optim": self.sac.actor_optim.state_dict(),
@@ -115,16 +121,18 @@ class Trainer:
             "replay": self.replay.state_dict(),
             "episode": torch.from_numpy(self.episode.copy()),
             "elapsed": torch.from_numpy(self.elapsed.copy()),
-            "acc": {k: torch.from_numpy(v.copy()) for k, v in self.acc.items()},
             "done": torch.from_numpy(self.done.copy()),
             "exploration": self.exploration.sequences.clone(),
             "final_actor": self.final_actor,
-            "episode_rows": _columns(self.episode_rows),
-            "eval_rows": _columns(self.eval_rows),
-            "step_log": torch.from_numpy(self._step_array()),
+            **self.log.state_dict(),
         }
+        assert tuple(state) == CHECKPOINT_KEYS, "CHECKPOINT_KEYS lists what a checkpoint holds"
+        return state
 
     def load_state_dict(self, state: dict) -> None:
+        missing = [k for k in CHECKPOINT_KEYS if k not in state and k not in _OPTIONAL_KEYS]
+        if missing:
+            raise KeyError(f"the checkpoint lacks {missing[0]!r}")
         self.step_count = int(state["step_count"])
         self.sac.load_state_dict(state["sac"])
         self.sac.actor_optim.load_state_dict(state["actor_optim"])
@@ -134,26 +142,17 @@ class Trainer:
             g.set_state(s)
         for r, s in zip(self.env_rngs, state["env_rng"]):
             r.bit_generator.state = s
-        _load_arrays(self.env.backend, state["env"]["backend"])
-        _load_arrays(self.env.task, state["env"]["task"])
+        self.env.backend.set_state(_arrays(state["env"]["backend"]))
+        self.env.task.set_state(_arrays(state["env"]["task"]))
         self.env.step_distance = state["env"]["step_distance"].numpy().copy()
         self.replay.load_state_dict(state["replay"])
         self.episode = state["episode"].numpy().copy()
         self.elapsed = state["elapsed"].numpy().copy()
-        self.acc = {k: v.numpy().copy() for k, v in state["acc"].items()}
         self.done = state["done"].numpy().copy()
         if "exploration" in state:
             self.exploration.sequences = state["exploration"].clone()
         self.final_actor = state["final_actor"]
-        self.episode_rows = _rows(state["episode_rows"])
-        self.eval_rows = _rows(state["eval_rows"])
-        self.step_log = [state["step_log"].numpy()] if len(state["step_log"]) else []
-
-    def _step_array(self) -> np.ndarray:
-        """The per-step log as one (steps, 5) array; joins the pieces once so saves don't repeat it."""
-        if len(self.step_log) > 1:
-            self.step_log = [np.concatenate(self.step_log)]
-        return self.step_log[0] if self.step_log else np.zeros((0, 5))
+        self.log.load_state_dict(state)
 
     def save(self, finished: bool = False) -> None:
         """Write the logs, then the checkpoint (each atomically)."""
@@ -167,16 +166,7 @@ class Trainer:
             self.run.set_status("finished", steps=self.step_count)
 
     def write_logs(self) -> None:
-        write_parquet(self.run.episodes, pd.DataFrame(self.episode_rows))
-        write_parquet(self.run.evals, pd.DataFrame(self.eval_rows))
-        if self.config.log_steps:
-            log = self._step_array()
-            steps = pd.DataFrame({
-                "agent": log[:, 0].astype(np.int16), "seed": np.asarray(self.config.seeds)[log[:, 0].astype(int)],
-                "episode": log[:, 1].astype(np.int32), "step": log[:, 2].astype(np.int16),
-                "step_distance": log[:, 3].astype(np.float32), "reward": log[:, 4].astype(np.float32),
-            })
-            write_parquet(self.run.steps, steps)
+        self.log.write(self.run)
 
     # ----- the loop -----------------------------------------------------------------------
     def run_until_done(self, progress: Callable[[Trainer, float], None] | None = None) -> None:
@@ -231,44 +221,19 @@ class Trainer:
                         torch.from_numpy(reward.astype(np.float32)), torch.from_numpy(next_obs),
                         torch.from_numpy(no_bootstrap.astype(np.float32)),
                         torch.from_numpy(ended.astype(np.float32)), torch.from_numpy(phase.astype(np.float32)))
-        self._accumulate(reward, info["step_distance"], chosen)
+        self._record(reward, info["step_distance"], chosen)
         if ended.any():
             self._end_episodes(np.flatnonzero(ended), success, info)
 
-    def _accumulate(self, reward: np.ndarray, step_distance: np.ndarray, chosen: Selection) -> None:
-        live = ~self.done
-        a = self.acc
-        a["return"] += reward
-        a["step_distance"] += step_distance
-        a["brownian"] += step_distance < BROWNIAN_STEP
-        a["draws"] += chosen.draws
-        a["unqualified"] += ~chosen.qualified
-        if chosen.predicted_pos is not None:
-            a["pred_error"] += np.linalg.norm(chosen.predicted_pos - self.env.ee_pos, axis=1)
-        if self.config.log_steps and live.any():
-            rows = np.flatnonzero(live)
-            self.step_log.append(np.stack([rows, self.episode[rows], self.elapsed[rows] - 1,
-                                           step_distance[rows], reward[rows]], axis=1))
+    def _record(self, reward: np.ndarray, step_distance: np.ndarray, chosen: Selection) -> None:
+        pred_error = None if chosen.predicted_pos is None else \
+            np.linalg.norm(chosen.predicted_pos - self.env.ee_pos, axis=1)
+        self.log.accumulate(reward, step_distance, chosen.draws, chosen.qualified, pred_error, ~self.done,
+                            self.episode, self.elapsed)
 
     def _end_episodes(self, rows: np.ndarray, success: np.ndarray, info: dict) -> None:
-        has_model = self.config.selection.name != "none"
-        for i in rows:
-            if self.done[i]:
-                continue
-            n = float(self.elapsed[i])
-            row = {
-                "agent": int(i), "seed": int(self.config.seeds[i]), "episode": int(self.episode[i]),
-                "env_steps": self.step_count, "return": float(self.acc["return"][i]), "length": int(n),
-                "is_success": bool(success[i]), "final_distance": float(info["distance"][i]),
-                "mean_step_distance": self.acc["step_distance"][i] / n,
-                "brownian_fraction": self.acc["brownian"][i] / n,
-            }
-            if has_model:
-                row.update(mean_draws=self.acc["draws"][i] / n, no_qualified_fraction=self.acc["unqualified"][i] / n,
-                           mean_prediction_error=self.acc["pred_error"][i] / n)
-            self.episode_rows.append(row)
-        for v in self.acc.values():
-            v[rows] = 0.0
+        self.log.end_episodes(rows, ~self.done, self.episode, self.elapsed, self.step_count, success,
+                              info["distance"])
         self.episode[rows] += 1
         self.elapsed[rows] = 0
         finished_now = rows[(self.episode[rows] >= self.config.episodes) & ~self.done[rows]]
@@ -286,10 +251,9 @@ class Trainer:
     @torch.no_grad()
     def _evaluate(self, agents: np.ndarray) -> None:
         """Deterministic episodes (policy mean) on fixed evaluation seeds for ``agents``."""
-        results = evaluate_policy(self.sac, self.config, self.device)
-        for i in agents:
-            self.eval_rows.append({"agent": int(i), "seed": int(self.config.seeds[i]), "episode": int(self.episode[i]),
-                                   "env_steps": self.step_count, **{k: float(v[i]) for k, v in results.items()}})
+        self.log.add_evaluation(agents, self.episode, self.step_count,
+                                evaluate_policy(self.sac, self.config, self.device))
+
 
 @torch.no_grad()
 def evaluate_policy(sac: PopulationSAC, config: TrainConfig, device: torch.device) -> dict[str, np.ndarray]:
@@ -317,33 +281,23 @@ def evaluate_policy(sac: PopulationSAC, config: TrainConfig, device: torch.devic
     return {"eval_success": success.reshape(shape).mean(1), "eval_return": returns.reshape(shape).mean(1),
             "eval_final_distance": final_distance.reshape(shape).mean(1)}
 
-def _arrays(obj) -> dict[str, torch.Tensor]:
-    """The numpy-array attributes of a backend or task, as tensors (its resumable state)."""
-    getter = getattr(obj, "get_state", None)
-    if getter is not None:
-        return getter()
-    return {k: torch.from_numpy(np.array(v)) for k, v in vars(obj).items() if isinstance(v, np.ndarray)}
-
-def _load_arrays(obj, state: dict[str, torch.Tensor]) -> None:
-    setter = getattr(obj, "set_state", None)
-    if setter is not None:
-        setter(state)
-        return
-    for k, v in state.items():
-        setattr(obj, k, v.numpy().copy())
-
-def _columns(rows: list[dict]) -> dict:
-    """Log rows as a dict of column lists (loadable with weights_only=True)."""
-    keys = list(rows[0]) if rows else []
-    return {"keys": keys, "values": [[_plain(r.get(k)) for r in rows] for k in keys]}
+def _tensors(arrays: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+    return {k: torch.from_numpy(np.array(v)) for k, v in arrays.items()}
 
 
-def _plain(value):
-    """A numpy scalar as the Python scalar it holds."""
-    return value.item() if isinstance(value, np.generic) else value
+def _arrays(tensors: dict[str, torch.Tensor]) -> dict[str, np.ndarray]:
+    return {k: v.numpy().copy() for k, v in tensors.items()}
 
-def _rows(columns: dict) -> list[dict]:
-    return [dict(zip(columns["keys"], values)) for values in zip(*columns["values"])]
+
+#: What a checkpoint holds, in order (as Stable-Baselines3 lists what it saves): counters, the
+#: learner (weights, optimisers, generators), the environments (backend and task state as their
+#: ``get_state`` says, generators), the replay buffers, the episode counters and exploration noise,
+#: the actors kept at each agent's end, and the logs (:data:`conseq.episode_log.STATE_KEYS`).
+CHECKPOINT_KEYS = ("step_count", "sac", "actor_optim", "critic_optim", "alpha_optim", "torch_rng", "env_rng", "env",
+                   "replay", "episode", "elapsed", "done", "exploration", "final_actor", *EPISODE_LOG_KEYS)
+#: Entries older checkpoints may lack.
+_OPTIONAL_KEYS = ("exploration",)
+
 
 def train(config: TrainConfig, out: Path, force: bool = False, progress=None) -> Trainer:
     """Start a run of ``config`` in ``out`` and train it to the end.
@@ -404,5 +358,4 @@ def resume(out: Path, progress=None) -> Trainer:
 
 def rolling_success(trainer: Trainer, window: int = 100) -> float:
     """Mean over agents of the success rate of their last ``window`` episodes (NaN before any)."""
-    rows = trainer.episode_rows[-window * trainer.num_agents:]
-    return float(np.mean([r["is_success"] for r in rows])) if rows else math.nan
+    return trainer.log.rolling_success(window)

@@ -24,6 +24,10 @@ class Backend(Protocol):
 
     def move_to(self, target: np.ndarray) -> None: ...
 
+    def get_state(self) -> dict[str, np.ndarray]: ...
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None: ...
+
 
 def _kinematic(num_envs: int, **options) -> Backend:
     from conseq.sim.kinematic import KinematicBackend

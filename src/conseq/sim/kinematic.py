@@ -11,6 +11,8 @@ class KinematicBackend:
     """Exact kinematics for ``num_envs`` arms; deterministic to the bit."""
 
     name = "kinematic"
+    #: The arrays that make the arms' resumable state (what :meth:`get_state` returns).
+    state_attributes: tuple[str, ...] = ("q", "ee_pos")
 
     def __init__(self, num_envs: int) -> None:
         self.q = np.zeros((num_envs, 3))
@@ -23,3 +25,15 @@ class KinematicBackend:
     def move_to(self, target: np.ndarray) -> None:
         self.q = target
         self.ee_pos = robot.flange_position(target)
+
+    def get_state(self) -> dict[str, np.ndarray]:
+        """Copies of the arms' state: the arrays named by :attr:`state_attributes` (checkpointed)."""
+        return {k: np.array(getattr(self, k)) for k in self.state_attributes}
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        """Restore what :meth:`get_state` returned (KeyError naming a missing entry)."""
+        for k in self.state_attributes:
+            if k not in state:
+                raise KeyError(f"{type(self).__name__} state lacks {k!r}")
+        for k in self.state_attributes:
+            setattr(self, k, np.array(state[k]))

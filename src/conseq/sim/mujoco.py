@@ -156,9 +156,24 @@ class MujocoBackend:
         self._renderer: _Offscreen | None = None
         self._render_data: mujoco.MjData | None = None
 
+    #: The arrays checkpointed by the trainer (the MjData are not: see docs/design.md, Checkpoints).
+    state_attributes: tuple[str, ...] = ("last_step_time", "q", "ee_pos")
+
     @property
     def num_envs(self) -> int:
         return len(self.data)
+
+    def get_state(self) -> dict[str, np.ndarray]:
+        """Copies of the arms' state: the arrays named by :attr:`state_attributes` (checkpointed)."""
+        return {k: np.array(getattr(self, k)) for k in self.state_attributes}
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        """Restore what :meth:`get_state` returned (KeyError naming a missing entry)."""
+        for k in self.state_attributes:
+            if k not in state:
+                raise KeyError(f"{type(self).__name__} state lacks {k!r}")
+        for k in self.state_attributes:
+            setattr(self, k, np.array(state[k]))
 
     def reset(self, rows: np.ndarray, q: np.ndarray) -> None:
         """Restore arms ``rows`` to rest at joints ``q`` (len(rows), 3) [rad], wrists at WRIST_POSE."""
