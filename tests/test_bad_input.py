@@ -227,3 +227,15 @@ def test_resume_of_a_finished_run_says_so_and_changes_nothing(inputs):
     assert result.exit_code == 0, result.output
     assert "holds a finished run (1 agents x 2 episodes); nothing to resume" in result.stdout
     assert _snapshot(inputs) == before
+
+
+@pytest.mark.parametrize("command", ["render", "demo"])
+def test_mujoco_rendering_without_gl_is_one_line(inputs, tmp_path, monkeypatch, command):
+    """Without a usable GL library (this machine without libosmesa6), ``--backend mujoco`` says
+    what to install, exit 2, nothing written (not a RenderingUnavailable traceback)."""
+    from conseq.sim.mujoco import rendering_unavailable
+
+    if rendering_unavailable() is None:
+        pytest.skip("this machine can render with MuJoCo")
+    test_bad_input_is_one_line_exit_2_and_writes_nothing(inputs, tmp_path, monkeypatch, command,
+                                                         ["--backend", "mujoco"], "MuJoCo rendering needs an OpenGL library")

@@ -25,6 +25,18 @@ def _check(seed: int, backend: str) -> None:
         raise ConfigError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
 
 
+def _check_rendering(backend: str) -> None:
+    """The MuJoCo backend renders through OpenGL: without a usable GL library, one error line
+    (what to install) before anything is written."""
+    if backend != "mujoco":
+        return
+    from conseq.sim.mujoco import rendering_unavailable
+
+    why = rendering_unavailable()
+    if why is not None:
+        raise ConfigError(why)
+
+
 def _load_policy(path: Path, agent_seed: int | None, task: str):
     """The trained policy at ``path`` (a run directory or its policy.pt), checked against ``task``."""
     from conseq.policy import TrainedPolicy
@@ -79,6 +91,7 @@ def register(app: typer.Typer) -> None:
         _check(seed, backend)
         if out.exists() and not out.is_dir():
             raise ConfigError(f"--out {str(out)!r} is a file; give a folder for the pictures")
+        _check_rendering(backend)
         for task, env_id in conseq.ENV_IDS.items():
             frames, summary = rollout_frames(env_id, seed, backend)
             path = save_frames(frames, out / f"{task}.png")
@@ -105,5 +118,6 @@ def register(app: typer.Typer) -> None:
         if out.is_dir():
             raise ConfigError(f"--out {str(out)!r} is a folder; give a file name ending in {' or '.join(FORMATS)}")
         act = _load_policy(policy, agent_seed, task) if policy is not None else None
+        _check_rendering(backend)
         frames, summary = rollout_frames(conseq.ENV_IDS[task], seed, backend, act)
         typer.echo(f"{summary['steps']} steps, success {summary['success']} -> {save_frames(frames, out)}")
