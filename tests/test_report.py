@@ -236,3 +236,23 @@ def test_cli_report(study, tmp_path):
     assert result.exit_code == 2 and "no study" in result.output
     with pytest.raises(StudyError):
         build_report(empty)
+
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda run: (run / "episodes.parquet").write_bytes((run / "episodes.parquet").read_bytes()[:100]),
+     "episodes.parquet' is not a readable log"),
+    (lambda run: (run / "evals.parquet").write_text("not parquet"), "evals.parquet' is not a readable log"),
+    (lambda run: (run / "config.json").write_text("{not json"), "config.json"),
+    (lambda run: (run / "config.json").write_text("[1, 2]"), "config.json' is not a run's config"),
+    (lambda run: (run / "status.json").write_text('{"state": "gone"}'), "status.json' is not a run status"),
+])
+def test_report_on_a_damaged_run_is_one_line_naming_the_file(study, tmp_path, damage, message):
+    shutil.copytree(study / "runs" / "reach__sac", tmp_path / "s" / "runs" / "reach__sac")
+    (tmp_path / "s" / "study.json").write_text(json.dumps({"runs": [
+        {"name": "reach__sac", "task": "reach", "variant": "sac"}]}))
+    damage(tmp_path / "s" / "runs" / "reach__sac")
+    result = CliRunner().invoke(app, ["report", str(tmp_path / "s"), "--out", str(tmp_path / "r"), "--reps", "50"])
+    lines = result.stderr.strip().splitlines()
+    assert result.exit_code == 2 and "Traceback" not in result.output, result.output
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], result.stderr
+    assert not (tmp_path / "r").exists()

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from conseq.rundir import RunDir
+from conseq.rundir import RunDir, RunDirError
 from conseq.tasks import TASKS
 
 
@@ -138,6 +138,15 @@ def load_approx(study_dir: Path) -> dict[str, ApproxData]:
     return out
 
 
+def _read_log(path: Path) -> pd.DataFrame:
+    """A run's parquet log; StudyError naming the file when it cannot be read."""
+    try:
+        return pd.read_parquet(path)
+    except Exception as exc:  # truncated or foreign files fail in pyarrow in several ways
+        first = str(exc).strip().splitlines()[0][:120] if str(exc).strip() else type(exc).__name__
+        raise StudyError(f"{str(path)!r} is not a readable log ({first})") from None
+
+
 def load_study(study_dir: Path) -> StudyData:
     """Read a study directory; raise :class:`StudyError` when it holds no study."""
     root = Path(study_dir)
@@ -159,16 +168,19 @@ def load_study(study_dir: Path) -> StudyData:
         if not run.episodes.exists():
             problems.append(f"run {name!r} has no episodes yet (not started)")
             continue
-        episodes = pd.read_parquet(run.episodes)
+        episodes = _read_log(run.episodes)
         if episodes.empty:
             problems.append(f"run {name!r} has no completed episodes yet")
             continue
-        config = run.read_config() if run.config.exists() else {}
-        status = run.status()
+        try:
+            config = run.read_config() if run.config.exists() else {}
+            status = run.status()
+        except RunDirError as exc:
+            raise StudyError(str(exc)) from None
         if status != "finished":
             problems.append(f"run {name!r} is {status or 'not started'}: its unfinished curves are cut "
                             "to the episodes every seed completed")
-        evals = pd.read_parquet(run.evals) if run.evals.exists() else None
+        evals = _read_log(run.evals) if run.evals.exists() else None
         if evals is not None and evals.empty:
             evals = None
         runs[(task, variant)] = RunData(str(name), task, variant, run.root, config, status, episodes, evals)
