@@ -63,7 +63,13 @@ def test_resume_after_sigkill_equals_uninterrupted(tmp_path):
     proc.wait()
     assert json.loads((killed / "status.json").read_text())["state"] == "running"
 
-    resume(killed)
+    saved_at = torch.load(killed / "checkpoint.pt", weights_only=True)["step_count"]
+    total = json.loads((whole / "status.json").read_text())["steps"]
+    assert 0 < saved_at < total
+    steps = []
+    resume(killed, progress=lambda trainer, _: steps.append(trainer.step_count))
+    # it went on from the checkpoint: only the steps after it ran (a restart would run them all)
+    assert steps[0] == saved_at + 1 and len(steps) == total - saved_at
     for name, frame in _frames(whole).items():
         pd.testing.assert_frame_equal(frame, _frames(killed)[name], check_exact=True, obj=name)
 
