@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 import conseq
+from conseq.robot import ACTION_DIM
 from conseq.sac import LOG_STD_MAX, LOG_STD_MIN, StackedMLP
 
 #: Selections a trained policy can apply at deployment.
@@ -59,7 +60,7 @@ class TrainedPolicy:
         #: The task and task options the policy was trained on (None / {} for runs from before they were saved).
         self.task: str | None = blob.get("task")
         self.task_options: dict = dict(blob.get("task_options", {}))
-        self.act_dim = int(blob.get("act_dim", 3))
+        self.act_dim = int(blob.get("act_dim", ACTION_DIM))
         sizes = (self.obs_dim, *blob["hidden"], 2 * self.act_dim)
         self.actor = StackedMLP(len(seeds), sizes, [torch.Generator() for _ in seeds])
         self.actor.load_state_dict(blob["actor"])

@@ -29,6 +29,8 @@ VIA_TOLERANCE = 0.2
 VIA_DISTANCE_RANGE = (0.2, 0.4)
 #: Step distance [m] above which an arrival counts as fast (eq 3.11).
 FAST_STEP_DISTANCE = 0.07
+#: Episode length [steps]: an episode is truncated after this many steps.
+MAX_EPISODE_STEPS = 50
 
 # The same thresholds as 0-d arrays: ufuncs take them faster than Python floats (hot path).
 _GOAL_TOL = np.array(GOAL_TOLERANCE)
@@ -36,21 +38,13 @@ _VIA_TOL = np.array(VIA_TOLERANCE)
 _FAST = np.array(FAST_STEP_DISTANCE)
 
 
-# Column by column rather than with reductions over the last axis: NumPy reduces a length-3 axis
-# row by row, which is slow for large batches.
-def _norm(diff: np.ndarray) -> np.ndarray:
-    x, y, z = diff[..., 0], diff[..., 1], diff[..., 2]
-    return np.sqrt(x * x + y * y + z * z)
+_norm = robot.norm3
+distance = robot.distance  # eq 3.4, defined with the robot so that selection needs no task
 
 
 def _max_norm(diff: np.ndarray) -> np.ndarray:
     diff = np.abs(diff)
     return np.maximum(np.maximum(diff[..., 0], diff[..., 1]), diff[..., 2])
-
-
-def distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Euclidean distance d [m] over the last axis (eq 3.4)."""
-    return _norm(a - b)
 
 
 def error(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -116,10 +110,25 @@ class Task(ABC):
     #: Observation columns of the final goal g1 (after theta 1-3 and flange xyz).
     goal_columns: slice = slice(6, 9)
 
+    #: The arrays that make an episode's resumable state (what :meth:`get_state` returns).
+    state_attributes: tuple[str, ...] = ("goal",)
+
     def __init__(self, num_envs: int, goal_relative: bool = False) -> None:
         self.num_envs = num_envs
         self.goal = np.zeros((num_envs, 3))
         self.goal_relative = bool(goal_relative)
+
+    def get_state(self) -> dict[str, np.ndarray]:
+        """Copies of the task's episode state: the arrays named by :attr:`state_attributes` (checkpointed)."""
+        return {k: np.array(getattr(self, k)) for k in self.state_attributes}
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        """Restore what :meth:`get_state` returned (KeyError naming a missing entry)."""
+        for k in self.state_attributes:
+            if k not in state:
+                raise KeyError(f"{type(self).__name__} state lacks {k!r}")
+        for k in self.state_attributes:
+            setattr(self, k, np.array(state[k]))
 
     @property
     @abstractmethod
@@ -256,6 +265,7 @@ class ViaPointTask(Task):
     """
 
     name = "via_point"
+    state_attributes = ("_points", "via_reached")
 
     def __init__(self, num_envs: int, phase_in_obs: bool = False, goal_relative: bool = False) -> None:
         # Via point and goal side by side, so one step scores both at once; ``goal`` and ``via``
