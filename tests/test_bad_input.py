@@ -73,6 +73,7 @@ CASES = [
     ("train", ["--config", "{d}/seeds.toml"], "config key 'seeds': expected a list of integers, got [0, 0.5]"),
     ("train", ["--config", "{d}/list.json"], "must hold a table of keys"),
     ("train", ["--config", "{d}/missing.toml"], "does not exist"),
+    ("train", ["--config", "strongest"], "config 'strongest' is neither a file nor a shipped config; shipped configs: strong"),
     ("train", ["--config", "{d}/broken.toml"], "does not parse"),
     ("train", ["--selection", "def1", "--approx", "mlp", "--approx-path", "{d}/broken.toml"], "broken.toml"),
     # train --resume: run directories are input too

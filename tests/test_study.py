@@ -53,7 +53,7 @@ def test_bad_presets_name_the_bad_value(change, message):
 
 
 def test_unknown_preset_name_lists_the_builtins():
-    with pytest.raises(ConfigError, match="built-in presets: paper, quick"):
+    with pytest.raises(ConfigError, match="built-in presets: ablation, paper, quick, strong"):
         load_preset("slow")
 
 
@@ -152,8 +152,8 @@ def test_unreachable_ray_address_is_a_clear_error(tmp_path):
 
 def test_each_variant_trains_what_its_name_says(tmp_path):
     """Each variant's run differs from plain SAC on the same task exactly where its name says."""
-    names = ["sac", "def1_fk", "def2_fk", "def1_learned", "sac_terminal", "sac_auto_alpha"]
-    assert set(V.names()) == set(names)
+    names = ["sac", "def1_fk", "def2_fk", "def1_learned", "sac_terminal", "sac_auto_alpha", "def1_decay"]
+    assert set(names) <= set(V.names())
     preset = parse_preset({**TINY, "tasks": ["reach"], "variants": names})
     configs = {j.variant: j.config for j in expand_grid(preset, tmp_path)}
     base = configs["sac"]
@@ -167,9 +167,39 @@ def test_each_variant_trains_what_its_name_says(tmp_path):
                                                         approx_path=learned)),
         "sac_terminal": replace(base, sac=replace(base.sac, bootstrap_at_goal=False)),
         "sac_auto_alpha": replace(base, sac=replace(base.sac, bootstrap_at_goal=False, auto_alpha=True)),
+        "def1_decay": replace(base, selection=replace(base.selection, name="def1", approx="fk",
+                                                      threshold_decay_episodes=300)),
     }
     for name in names:
         assert configs[name] == expected[name], name
+
+
+def test_recipe_variants_take_out_one_ingredient_of_the_strong_config(tmp_path):
+    """The ablation's variants differ from the strong recipe (the preset's config, resolved per
+    task) exactly in their own ingredient; every other variant registered is in a known group."""
+    recipe = V.in_group("recipe")
+    tiny = {**TINY, "episodes": {"reach": 3, "via_point": 2}}
+    preset = parse_preset({**tiny, "tasks": ["via_point"], "config": "strong", "variants": ["sac", *recipe]})
+    configs = {j.variant: j.config for j in expand_grid(preset, tmp_path)}
+    base = configs["sac"]
+    assert base.task_options == {"goal_relative": True, "phase_in_obs": True}
+    assert base.sac.her_ratio > 0 and base.sac.n_step > 1 and base.sac.auto_alpha and not base.sac.bootstrap_at_goal
+    expected = {
+        "no_her": {"sac": {"her_ratio": 0.0}}, "no_n_step": {"sac": {"n_step": 1}},
+        "no_layer_norm": {"sac": {"critic_layer_norm": False}}, "fixed_alpha": {"sac": {"auto_alpha": False}},
+        "bootstrap_goal": {"sac": {"bootstrap_at_goal": True}}, "plus_pink_noise": {"sac": {"noise_beta": 1.0}},
+        "plus_utd2": {"sac": {"updates_per_step": 2}},
+        "no_goal_relative": {"task_options": {"goal_relative": False, "phase_in_obs": True}},
+        "no_phase_flag": {"task_options": {"goal_relative": True, "phase_in_obs": False}},
+    }
+    assert set(recipe) == set(expected)
+    for name, change in expected.items():
+        want = replace(base, sac=replace(base.sac, **change.get("sac", {})),
+                       task_options=change.get("task_options", base.task_options))
+        assert configs[name] == want, name
+    reach = {j.variant for j in expand_grid(parse_preset({**tiny, "tasks": ["reach"], "config": "strong",
+                                                           "variants": ["sac", *recipe]}), tmp_path)}
+    assert "no_phase_flag" not in reach and "no_her" in reach
 
 
 def test_a_variant_registered_in_one_place_runs_in_a_preset_and_has_its_report_style(tmp_path):

@@ -62,6 +62,8 @@ class SelectionConfig:
     approx_path: str | None = None
     num_draws: int = 10
     threshold: float = BROWNIAN_STEP
+    #: def1 only: episodes over which the threshold falls linearly to 0 (0: constant, the thesis's).
+    threshold_decay_episodes: float = 0.0
     omega_start: float = 0.15
     omega_decay_episodes: float = 1000.0
 
@@ -111,6 +113,8 @@ class TrainConfig:
              "(conseq approx fit writes one)"),
             (sel.num_draws >= 1, f"selection.num_draws must be at least 1, got {sel.num_draws}"),
             (sel.threshold >= 0, f"selection.threshold must not be negative, got {sel.threshold}"),
+            (sel.threshold_decay_episodes >= 0,
+             f"selection.threshold_decay_episodes must not be negative, got {sel.threshold_decay_episodes}"),
             (0 <= sel.omega_start <= 1, f"selection.omega_start must be in [0, 1], got {sel.omega_start}"),
             (sel.omega_decay_episodes > 0,
              f"selection.omega_decay_episodes must be positive, got {sel.omega_decay_episodes}"),
@@ -375,6 +379,8 @@ def _config_path(name_or_path: str | Path) -> Path:
     shipped = resources.files("conseq") / SHIPPED_CONFIG_DIR / f"{name_or_path}.toml"
     if path.suffix == "" and shipped.is_file():
         return Path(str(shipped))
+    if path.suffix or len(path.parts) > 1:
+        raise ConfigError(f"config file {str(path)!r} does not exist (shipped configs: {', '.join(shipped_configs())})")
     raise ConfigError(f"config {str(name_or_path)!r} is neither a file nor a shipped config; "
                       f"shipped configs: {', '.join(shipped_configs())}")
 

@@ -94,19 +94,33 @@ class _RejectionSelector(ABC):
 
 
 class NonBrownianSelector(_RejectionSelector):
-    """``def1`` (eq 3.13): consequential when the predicted displacement exceeds ``threshold``."""
+    """``def1`` (eq 3.13): consequential when the predicted displacement exceeds ``threshold``.
+
+    With ``decay_episodes`` > 0 (this project's variant ``def1_decay``, not the thesis's) the
+    threshold falls linearly from ``threshold`` to 0 over that many episodes: selection filters
+    the Brownian moves of early training and then switches itself off (one draw per step), so
+    that it cannot cost anything late in training.
+    """
 
     name = "def1"
 
-    def __init__(self, approximator: Approximator, num_draws: int = 10, threshold: float = BROWNIAN_STEP) -> None:
+    def __init__(self, approximator: Approximator, num_draws: int = 10, threshold: float = BROWNIAN_STEP,
+                 decay_episodes: float = 0.0) -> None:
         super().__init__(approximator, num_draws)
+        if decay_episodes < 0:
+            raise ValueError(f"decay_episodes must not be negative, got {decay_episodes}")
         self.min_displacement = threshold
+        self.decay_episodes = decay_episodes
 
     def score(self, displacement, predicted, context):
         return displacement
 
     def threshold(self, context):
-        return np.full(len(context.episode), self.min_displacement)
+        episode = np.asarray(context.episode, dtype=np.float64)
+        if self.decay_episodes <= 0:
+            return np.full(len(episode), self.min_displacement)
+        threshold = self.min_displacement * np.maximum(1.0 - episode / self.decay_episodes, 0.0)
+        return np.where(threshold > 0, threshold, -np.inf)  # decayed: the first draw always qualifies
 
 
 def omega(episode: np.ndarray, start: float = 0.15, decay_episodes: float = 1000.0) -> np.ndarray:

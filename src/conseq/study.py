@@ -8,7 +8,6 @@ directory each, see :mod:`conseq.rundir`).
 
 from __future__ import annotations
 
-import copy
 import json
 import threading
 import time
@@ -22,7 +21,16 @@ from pathlib import Path
 from typing import Any
 
 from conseq import variants as V
-from conseq.config import MAX_SEED, ConfigError, TrainConfig, check_type, config_from_dict, parse_seeds
+from conseq.config import (
+    MAX_SEED,
+    ConfigError,
+    TrainConfig,
+    check_type,
+    config_from_dict,
+    merge_values,
+    parse_seeds,
+    read_config_file,
+)
 from conseq.rundir import RunDir, write_json
 from conseq.tasks import TASKS
 
@@ -31,7 +39,7 @@ from conseq.tasks import TASKS
 APPROX_MODELS = ("mlp",)
 #: ``reach_variants`` is the older spelling of variants that run on reach only (kept so that older
 #: presets and study directories still load; see :func:`upgrade_preset`).
-_PRESET_KEYS = {"name", "seeds", "tasks", "variants", "reach_variants", "episodes", "train", "approx"}
+_PRESET_KEYS = {"name", "seeds", "tasks", "variants", "reach_variants", "episodes", "config", "train", "approx"}
 _APPROX_KEYS = {"samples", "test_samples", "seed"}
 
 
@@ -55,6 +63,8 @@ class Preset:
     tasks: list[str]
     variants: list[str]
     episodes: dict[str, int]
+    #: A shipped config name (``strong``) or config file every run starts from, resolved per task.
+    config: str | None = None
     train: dict[str, Any] = field(default_factory=dict)
     approx: dict[str, Any] = field(default_factory=dict)
 
@@ -150,17 +160,10 @@ def parse_preset(raw: dict[str, Any]) -> Preset:
         low = 0 if key == "seed" else 1
         if not low <= value <= MAX_SEED:
             raise ConfigError(f"approx.{key} must be between {low} and {MAX_SEED}, got {value}")
-    preset = Preset(raw.get("name", "custom"), original, seeds, tasks, variants, episodes,
+    preset = Preset(raw.get("name", "custom"), original, seeds, tasks, variants, episodes, raw.get("config"),
                     dict(raw.get("train", {})), approx)
     expand_grid(preset, Path("."))  # builds every TrainConfig once: bad [train] keys fail here
     return preset
-
-
-def _merge(base: dict, extra: dict) -> dict:
-    out = copy.deepcopy(base)
-    for key, value in extra.items():
-        out[key] = _merge(out.get(key, {}), value) if isinstance(value, dict) else value
-    return out
 
 
 def approx_model_path(study_dir: Path, model: str) -> Path:
@@ -169,7 +172,8 @@ def approx_model_path(study_dir: Path, model: str) -> Path:
 
 def expand_grid(preset: Preset, study_dir: Path) -> list[Job]:
     """The study's runs: every task with every variant that runs on it (``Variant.tasks``), in the
-    preset's order; run ``<task>__<variant>``."""
+    preset's order; run ``<task>__<variant>``. A run's config is the preset's ``config`` (for its
+    task), then ``[train]``, then the variant's overrides."""
     jobs = []
     for task in preset.tasks:
         for name in preset.variants:
@@ -177,7 +181,8 @@ def expand_grid(preset: Preset, study_dir: Path) -> list[Job]:
             if not variant.runs_on(task):
                 continue
             path = str(approx_model_path(study_dir, variant.fit)) if variant.fit else None
-            values = _merge(preset.train, variant.config_overrides(approx_path=path))
+            base = read_config_file(preset.config, task) if preset.config else {}
+            values = merge_values(merge_values(base, preset.train), variant.config_overrides(approx_path=path))
             values.update(task=task, episodes=int(preset.episodes[task]), seeds=list(preset.seeds))
             jobs.append(Job(f"{task}__{name}", task, name, config_from_dict(values)))
     return jobs

@@ -48,7 +48,7 @@ def _make_selector(config: TrainConfig):
         approximator = make_approximator(sel.approx, path=sel.approx_path)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
-    options = {"threshold": sel.threshold} if sel.name == "def1" else \
+    options = {"threshold": sel.threshold, "decay_episodes": sel.threshold_decay_episodes} if sel.name == "def1" else \
         {"omega_start": sel.omega_start, "omega_decay_episodes": sel.omega_decay_episodes}
     return make_selector(sel.name, approximator, num_draws=sel.num_draws, **options)
 

@@ -20,8 +20,10 @@ from typing import Any, Mapping
 #: Report groups: ``baseline`` is the SAC every other variant is compared with; ``selection``
 #: variants compare consequential action selection with it (Table 4.2, Figures 4.6/4.7, D.1/D.2);
 #: ``target`` variants change SAC's TD target at the goal or its alpha (target-semantics table).
+#: ``recipe`` variants take one ingredient out of (or add one to) the strong recipe (the
+#: ``ablation`` preset; section "Solving the tasks").
 #: A variant in no group still runs, gets its label and colour, and appears in the runs table.
-GROUPS = ("baseline", "selection", "target")
+GROUPS = ("baseline", "selection", "target", "recipe")
 
 
 class UnknownVariant(ValueError):
@@ -132,3 +134,23 @@ register(Variant("sac_terminal", {"sac": {"bootstrap_at_goal": False}}, "SAC, go
                  tasks=("reach",), group="target"))
 register(Variant("sac_auto_alpha", {"sac": {"bootstrap_at_goal": False, "auto_alpha": True}}, "SAC, automatic α",
                  "#2ca02c", "-.", "P", tasks=("reach",), group="target"))
+# This project's selection variant (not the thesis's): definition 1 whose threshold falls to 0 by
+# episode 300, so that it filters the Brownian moves of early training and then switches off.
+register(Variant("def1_decay", {"selection": {"name": "def1", "approx": "fk", "threshold_decay_episodes": 300}},
+                 "def. 1, decaying (fk)", "#8c564b", ":", "X", group="selection"))
+
+# ----- the strong recipe's ablation (presets/ablation.toml runs them on top of configs/strong.toml)
+# Each takes one ingredient out of the recipe (or adds one the recipe does without).
+_RECIPE = [
+    ("no_her", {"sac": {"her_ratio": 0.0}}, "- hindsight goals", "#e377c2", None),
+    ("no_n_step", {"sac": {"n_step": 1}}, "- n-step (1-step targets)", "#7f7f7f", None),
+    ("no_layer_norm", {"sac": {"critic_layer_norm": False}}, "- critic layer norm", "#bcbd22", None),
+    ("no_goal_relative", {"task_options": {"goal_relative": False}}, "- goal-relative obs", "#aec7e8", None),
+    ("no_phase_flag", {"task_options": {"phase_in_obs": False}}, "- via phase flag", "#ffbb78", ("via_point",)),
+    ("fixed_alpha", {"sac": {"auto_alpha": False}}, "- automatic α (α = 0.2)", "#98df8a", None),
+    ("bootstrap_goal", {"sac": {"bootstrap_at_goal": True}}, "- terminal goal (bootstrap)", "#ff9896", None),
+    ("plus_pink_noise", {"sac": {"noise_beta": 1.0}}, "+ pink noise", "#c5b0d5", None),
+    ("plus_utd2", {"sac": {"updates_per_step": 2}}, "+ 2 updates per step", "#c49c94", None),
+]
+for _name, _overrides, _label, _color, _tasks in _RECIPE:
+    register(Variant(_name, _overrides, _label, _color, "--", None, tasks=_tasks, group="recipe"))
