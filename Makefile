@@ -30,6 +30,8 @@ system-deps: install-test
 	tools/system-deps $(BIN)/python
 
 test: install-test system-deps
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
 	$(BIN)/python -m pytest
 
 clean:

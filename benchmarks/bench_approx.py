@@ -76,7 +76,9 @@ def main() -> None:
 
     run("fk (exact)", approx.make_approximator("fk"), None)
     run("no movement", NoMovement(), None)
-    mlp_rows = [run(f"mlp (thesis) seed {s}", approx.make_approximator("mlp"), s) for s in range(args.mlp_seeds)]
+    mlp_rows = [
+        run(f"mlp (thesis) seed {s}", approx.make_approximator("mlp"), s) for s in range(args.mlp_seeds)
+    ]
     relu_rows = [
         run(f"mlp, ReLU on inputs, seed {s}", approx.make_approximator("mlp", input_relu=True), s)
         for s in range(min(args.mlp_seeds, 3))

@@ -92,7 +92,7 @@ def main() -> None:
                 continue
             try:
                 single_runs[env_id].append(single_env_rate(env_id, args.steps))
-            except Exception as exc:  # noqa: BLE001 - report Reacher's failure, don't stop
+            except Exception as exc:
                 if env_id != "Reacher-v5":
                     raise
                 reacher_error = f"{type(exc).__name__}: {exc}"

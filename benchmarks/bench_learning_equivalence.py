@@ -6,8 +6,8 @@ Both sides: thesis networks (512-256-64), alpha 0.2, gamma 0.99, tau 0.01, batch
 bootstraps through it as conseq does). Prints the rolling success rate (window 100) at the
 checkpoints with 95% bootstrap intervals over seeds, and whether the intervals overlap.
 
-    .venv/bin/python benchmarks/bench_learning_equivalence.py --seeds 5 --episodes 1500 --out out/equivalence \
-        [--precisions float32 bfloat16]
+    .venv/bin/python benchmarks/bench_learning_equivalence.py --seeds 5 --episodes 1500 \
+        --out out/equivalence [--precisions float32 bfloat16]
 
 Runs are kept in --out: a second call reuses finished runs (conseq runs also resume).
 """
@@ -57,9 +57,22 @@ def run_sb3(seed: int, episodes: int, out: str) -> str:
             return len(successes) < episodes
 
     env = GoalAsTruncation(gym.make("conseq/UR5eReach-v0"))
-    model = SAC("MlpPolicy", env, policy_kwargs={"net_arch": [512, 256, 64]}, learning_rate=3e-4,
-                buffer_size=1_000_000, batch_size=256, tau=0.01, gamma=0.99, ent_coef=0.2, learning_starts=1000,
-                train_freq=1, gradient_steps=1, seed=seed, device="cpu")
+    model = SAC(
+        "MlpPolicy",
+        env,
+        policy_kwargs={"net_arch": [512, 256, 64]},
+        learning_rate=3e-4,
+        buffer_size=1_000_000,
+        batch_size=256,
+        tau=0.01,
+        gamma=0.99,
+        ent_coef=0.2,
+        learning_starts=1000,
+        train_freq=1,
+        gradient_steps=1,
+        seed=seed,
+        device="cpu",
+    )
     model.learn(total_timesteps=episodes * 50, callback=StopAfterEpisodes())
     frame = pd.DataFrame({"seed": seed, "episode": np.arange(len(successes)), "is_success": successes})
     frame.to_parquet(path, index=False)
@@ -82,8 +95,15 @@ def run_conseq(seeds: int, episodes: int, out: str, precision: str = "float32") 
     if state == "running":
         resume(run_dir)
     else:
-        cfg = load_config(assignments=[f"episodes={episodes}", f'seeds="0-{seeds - 1}"', "log_steps=false",
-                                       "eval_every=250", f"precision={precision}"])
+        cfg = load_config(
+            assignments=[
+                f"episodes={episodes}",
+                f'seeds="0-{seeds - 1}"',
+                "log_steps=false",
+                "eval_every=250",
+                f"precision={precision}",
+            ]
+        )
         train(cfg, run_dir)
     return f"conseq {precision}: done"
 
@@ -92,22 +112,36 @@ def summarise(out: Path, seeds: int, episodes: int, precisions: list[str]) -> No
     from conseq.analysis.metrics import rolling_success_rate
     from conseq.analysis.stats import bootstrap_ci
 
-    sides = {"SB3": [pd.read_parquet(out / f"sb3_seed{s}.parquet").is_success.to_numpy() for s in range(seeds)]}
+    sides = {
+        "SB3": [pd.read_parquet(out / f"sb3_seed{s}.parquet").is_success.to_numpy() for s in range(seeds)]
+    }
     for precision in precisions:
         frame = pd.read_parquet(out / f"conseq_{precision}" / "episodes.parquet")
-        sides[f"conseq {precision}"] = [g.sort_values("episode").is_success.to_numpy() for _, g in frame.groupby("seed")]
-    print(f"rolling success rate (window 100), mean over {seeds} seeds [95% bootstrap interval]; "
-          "'overlap': the interval overlaps SB3's")
-    print(f"{'episode':>8}" + "".join(f"{name:>26}" for name in sides) + "".join(
-        f"{'overlap ' + name.split()[-1]:>18}" for name in list(sides)[1:]))
+        sides[f"conseq {precision}"] = [
+            g.sort_values("episode").is_success.to_numpy() for _, g in frame.groupby("seed")
+        ]
+    print(
+        f"rolling success rate (window 100), mean over {seeds} seeds [95% bootstrap interval]; "
+        "'overlap': the interval overlaps SB3's"
+    )
+    print(
+        f"{'episode':>8}"
+        + "".join(f"{name:>26}" for name in sides)
+        + "".join(f"{'overlap ' + name.split()[-1]:>18}" for name in list(sides)[1:])
+    )
     checkpoints = [c for c in CHECKPOINTS if c < episodes] + [episodes]
     for checkpoint in sorted(set(checkpoints)):
-        estimates = {name: bootstrap_ci([rolling_success_rate(x)[checkpoint - 1] for x in runs])
-                     for name, runs in sides.items()}
+        estimates = {
+            name: bootstrap_ci([rolling_success_rate(x)[checkpoint - 1] for x in runs])
+            for name, runs in sides.items()
+        }
         ref = estimates["SB3"]
         overlaps = [ref.low <= e.high and e.low <= ref.high for name, e in estimates.items() if name != "SB3"]
-        print(f"{checkpoint:>8}" + "".join(f"{e.format(100, 1, ' %'):>26}" for e in estimates.values())
-              + "".join(f"{str(o):>18}" for o in overlaps))
+        print(
+            f"{checkpoint:>8}"
+            + "".join(f"{e.format(100, 1, ' %'):>26}" for e in estimates.values())
+            + "".join(f"{o!s:>18}" for o in overlaps)
+        )
 
 
 def main() -> None:
@@ -116,8 +150,13 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=1500)
     parser.add_argument("--out", type=Path, default=Path("out/equivalence"))
     parser.add_argument("--workers", type=int, default=os.cpu_count())
-    parser.add_argument("--precisions", nargs="+", default=["float32"], choices=["float32", "bfloat16"],
-                        help="conseq sides to run (bfloat16: the faster update, checked here)")
+    parser.add_argument(
+        "--precisions",
+        nargs="+",
+        default=["float32"],
+        choices=["float32", "bfloat16"],
+        help="conseq sides to run (bfloat16: the faster update, checked here)",
+    )
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn")) as pool:

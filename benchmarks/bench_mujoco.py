@@ -100,7 +100,8 @@ def env_rate(steps: int, repeats: int, backend: str = "mujoco", **options) -> tu
 def _mm(x: np.ndarray) -> str:
     return (
         f"mean {1e3 * x.mean():6.2f}  median {1e3 * np.median(x):6.2f}  "
-        f"p95 {1e3 * np.percentile(x, 95):6.2f}  p99 {1e3 * np.percentile(x, 99):6.2f}  max {1e3 * x.max():6.2f} mm"
+        f"p95 {1e3 * np.percentile(x, 95):6.2f}  p99 {1e3 * np.percentile(x, 99):6.2f}  max "
+        f"{1e3 * x.max():6.2f} mm"
     )
 
 
@@ -113,8 +114,10 @@ def learned_vs_fk(samples: int, test_samples: int = 10000) -> None:
     test = collect_transitions("reach", test_samples, seed=0, split="test", backend="mujoco")
     learned = make_approximator("learned")
     learned.fit(train, seed=0)
-    print(f"(4) dynamic, period {CONTROL_PERIOD} s: {samples} training / {test_samples} test transitions "
-          f"({time.perf_counter() - start:.0f} s to collect and fit)")
+    print(
+        f"(4) dynamic, period {CONTROL_PERIOD} s: {samples} training / {test_samples} test transitions "
+        f"({time.perf_counter() - start:.0f} s to collect and fit)"
+    )
     for name, model in (("fk", FKApproximator()), ("learned", learned)):
         print(f"      {name:7s} approximator error: {_mm(evaluate(model, test).errors)}")
 
@@ -130,31 +133,36 @@ def main() -> None:
 
     print("Agreement with analytic FK")
     site = site_vs_fk(args.configs)
-    print(f"(1) flange site vs FK, {args.configs} configs: {_mm(site)}  [target max < 1 mm: "
-          f"{'met' if site.max() < 1e-3 else 'MISSED'}]")
+    print(
+        f"(1) flange site vs FK, {args.configs} configs: {_mm(site)}  [target max < 1 mm: "
+        f"{'met' if site.max() < 1e-3 else 'MISSED'}]"
+    )
     for contact in (False, True):
         s = step_errors(args.steps, mode="settle", floor_contact=contact)
         within = np.mean(s["fk"] < 5e-3)
-        print(f"(2) settle, floor contact {'on ' if contact else 'off'}, {args.steps} steps: {_mm(s['fk'])}; "
-              f"within 5 mm {100 * within:.2f}% [target 99%: {'met' if within >= 0.99 else 'MISSED'}]; "
-              f"steps touching the floor {100 * s['contact'].mean():.1f}%")
+        print(
+            f"(2) settle, floor contact {'on ' if contact else 'off'}, {args.steps} steps: {_mm(s['fk'])}; "
+            f"within 5 mm {100 * within:.2f}% [target 99%: {'met' if within >= 0.99 else 'MISSED'}]; "
+            f"steps touching the floor {100 * s['contact'].mean():.1f}%"
+        )
     for period in (CONTROL_PERIOD, 0.05):
         s = step_errors(args.steps, mode="dynamic", control_period=period)
         print(f"(3) dynamic, period {period} s, {args.steps} steps:")
         print(f"      fk  approximator error: {_mm(s['fk'])}")
         print(f"      lag model error:        {_mm(s['lag'])}")
-        print(f"      step distance: mean {s['travel'].mean():.3f} m, max {s['travel'].max():.3f} m, "
-              f"> 0.07 m on {100 * np.mean(s['travel'] > 0.07):.1f}% of steps")
+        print(
+            f"      step distance: mean {s['travel'].mean():.3f} m, max {s['travel'].max():.3f} m, "
+            f"> 0.07 m on {100 * np.mean(s['travel'] > 0.07):.1f}% of steps"
+        )
 
     learned_vs_fk(args.approx_samples)
 
-    print("\nSpeed, one environment through gymnasium.make (conseq/UR5eReach-v0), best of "
-          f"{args.repeats}")
+    print(f"\nSpeed, one environment through gymnasium.make (conseq/UR5eReach-v0), best of {args.repeats}")
     rows = [
-        ("dynamic 0.2 s (default)", dict(mode="dynamic"), 2000),
-        ("dynamic 0.2 s, floor contact", dict(mode="dynamic", floor_contact=True), None),
-        ("dynamic 0.05 s", dict(mode="dynamic", control_period=0.05), None),
-        ("settle", dict(mode="settle"), None),
+        ("dynamic 0.2 s (default)", {"mode": "dynamic"}, 2000),
+        ("dynamic 0.2 s, floor contact", {"mode": "dynamic", "floor_contact": True}, None),
+        ("dynamic 0.05 s", {"mode": "dynamic", "control_period": 0.05}, None),
+        ("settle", {"mode": "settle"}, None),
     ]
     print(f"  {'mode':34s} {'steps/s':>9s} {'per CPU s':>9s}  target")
     for label, options, target in rows:

@@ -10,6 +10,7 @@ ratio to SB3, and GFLOP/s achieved against this machine's measured float32 matmu
 from __future__ import annotations
 
 import argparse
+import itertools
 import tempfile
 import time
 
@@ -24,10 +25,12 @@ HIDDEN = (512, 256, 64)
 
 
 def mlp_macs(sizes) -> int:
-    return sum(a * b for a, b in zip(sizes[:-1], sizes[1:]))
+    return sum(a * b for a, b in itertools.pairwise(sizes))
 
 
-def update_flops(obs_dim: int, act_dim: int = 3, batch: int = 256, critic_weight_grads_for_actor: bool = False) -> float:
+def update_flops(
+    obs_dim: int, act_dim: int = 3, batch: int = 256, critic_weight_grads_for_actor: bool = False
+) -> float:
     """FLOPs of one SAC update: actor 2 forwards + 1 backward (4A), critics: target (2C), current
     forward+backward (6C), policy forward (2C) and backward (2C input-only, 4C with weight grads)."""
     a = mlp_macs((obs_dim, *HIDDEN, 2 * act_dim))
@@ -51,9 +54,22 @@ def bench_sb3(steps: int, warmup: int) -> float:
     from stable_baselines3 import SAC
 
     env = gym.make("conseq/UR5eReach-v0")
-    model = SAC("MlpPolicy", env, policy_kwargs={"net_arch": list(HIDDEN)}, learning_rate=3e-4, buffer_size=100_000,
-                batch_size=256, tau=0.01, gamma=0.99, ent_coef=0.2, learning_starts=warmup, train_freq=1,
-                gradient_steps=1, seed=0, device="cpu")
+    model = SAC(
+        "MlpPolicy",
+        env,
+        policy_kwargs={"net_arch": list(HIDDEN)},
+        learning_rate=3e-4,
+        buffer_size=100_000,
+        batch_size=256,
+        tau=0.01,
+        gamma=0.99,
+        ent_coef=0.2,
+        learning_starts=warmup,
+        train_freq=1,
+        gradient_steps=1,
+        seed=0,
+        device="cpu",
+    )
     model.learn(total_timesteps=warmup + 20)  # warm-up, then a few updates to settle
     start = time.perf_counter()
     model.learn(total_timesteps=steps, reset_num_timesteps=False)
@@ -61,9 +77,19 @@ def bench_sb3(steps: int, warmup: int) -> float:
 
 
 def bench_conseq(population: int, steps: int, warmup: int, precision: str, selection: str = "none") -> float:
-    cfg = load_config(assignments=["episodes=100000", f'seeds="0-{population - 1}"', f"sac.warmup_steps={warmup}",
-                                   f"precision={precision}", "eval_episodes=0", "log_steps=false",
-                                   f"selection.name={selection}", "selection.approx=fk", "selection.num_draws=10"])
+    cfg = load_config(
+        assignments=[
+            "episodes=100000",
+            f'seeds="0-{population - 1}"',
+            f"sac.warmup_steps={warmup}",
+            f"precision={precision}",
+            "eval_episodes=0",
+            "log_steps=false",
+            f"selection.name={selection}",
+            "selection.approx=fk",
+            "selection.num_draws=10",
+        ]
+    )
     with tempfile.TemporaryDirectory() as tmp:
         trainer = Trainer(cfg, tmp)
         trainer.start()
@@ -84,9 +110,19 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     torch.set_flush_denormal(True)  # both sides; without it SB3 and conseq slow down alike
     peak = matmul_peak()
-    rows = [("SB3 SAC (1 agent)", bench_sb3(args.steps, args.warmup), update_flops(9, critic_weight_grads_for_actor=True))]
-    for p, precision, selection in ((1, "float32", "none"), (8, "float32", "none"), (8, "float32", "def1"),
-                                    (8, "bfloat16", "none")):
+    rows = [
+        (
+            "SB3 SAC (1 agent)",
+            bench_sb3(args.steps, args.warmup),
+            update_flops(9, critic_weight_grads_for_actor=True),
+        )
+    ]
+    for p, precision, selection in (
+        (1, "float32", "none"),
+        (8, "float32", "none"),
+        (8, "float32", "def1"),
+        (8, "bfloat16", "none"),
+    ):
         label = f"conseq P={p} {precision}" + (" def1/fk K=10" if selection != "none" else "")
         rows.append((label, bench_conseq(p, args.steps, args.warmup, precision, selection), update_flops(9)))
     base = rows[0][1]

@@ -27,7 +27,11 @@ from conseq.policy import TrainedPolicy
 from conseq.rundir import RunDir
 
 #: name -> TrainedPolicy keyword arguments.
-MODES = {"deterministic": {}, "stochastic": {"stochastic": True}, "deterministic + def1": {"selection": "def1"}}
+MODES = {
+    "deterministic": {},
+    "stochastic": {"stochastic": True},
+    "deterministic + def1": {"selection": "def1"},
+}
 
 
 def evaluate_run(run: Path, episodes: int, eval_seed: int, seed: int) -> dict:
@@ -38,21 +42,33 @@ def evaluate_run(run: Path, episodes: int, eval_seed: int, seed: int) -> dict:
         per_seed, timed_out, stalled = {}, [], []
         for agent_seed in config["seeds"]:
             policy = TrainedPolicy(run, agent_seed, noise_seed=seed, **options)
-            r = rollout(policy.act, config["task"], episodes, eval_seed, config.get("task_options", {}),
-                        config["backend"], config.get("backend_options", {}))
+            r = rollout(
+                policy.act,
+                config["task"],
+                episodes,
+                eval_seed,
+                config.get("task_options", {}),
+                config["backend"],
+                config.get("backend_options", {}),
+            )
             per_seed[int(agent_seed)] = r.success_rate
             timed_out.append(r.timed_out)
             stalled.append(r.stalled)
         timed_out, stalled = np.concatenate(timed_out), np.concatenate(stalled)
-        out["modes"][mode] = {"success": float(np.mean(list(per_seed.values()))), "per_seed": per_seed,
-                              "timed_out": float(timed_out.mean()),
-                              "stalled_of_timed_out": float(stalled.sum() / max(timed_out.sum(), 1))}
+        out["modes"][mode] = {
+            "success": float(np.mean(list(per_seed.values()))),
+            "per_seed": per_seed,
+            "timed_out": float(timed_out.mean()),
+            "stalled_of_timed_out": float(stalled.sum() / max(timed_out.sum(), 1)),
+        }
     return out
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("runs", type=Path, nargs="+", help="finished run directories (policy.pt and config.json)")
+    parser.add_argument(
+        "runs", type=Path, nargs="+", help="finished run directories (policy.pt and config.json)"
+    )
     parser.add_argument("--episodes", type=int, default=200, help="episodes per agent")
     parser.add_argument("--eval-seed", type=int, default=2_000_000)
     parser.add_argument("--seed", type=int, default=0, help="seed of the policy noise")
@@ -63,12 +79,16 @@ def main() -> None:
     for run in args.runs:
         result = evaluate_run(run, args.episodes, args.eval_seed, args.seed)
         results.append(result)
-        print(f"{run}: task {result['task']}, {len(result['modes']['deterministic']['per_seed'])} agents "
-              f"x {args.episodes} episodes")
+        print(
+            f"{run}: task {result['task']}, {len(result['modes']['deterministic']['per_seed'])} agents "
+            f"x {args.episodes} episodes"
+        )
         for mode, r in result["modes"].items():
             per_seed = " ".join(f"{s:.3f}" for s in r["per_seed"].values())
-            print(f"{mode:>22}: success {r['success']:.3f} (per seed {per_seed}); "
-                  f"timed out {r['timed_out']:.3f}, of which stalled {r['stalled_of_timed_out']:.3f}")
+            print(
+                f"{mode:>22}: success {r['success']:.3f} (per seed {per_seed}); "
+                f"timed out {r['timed_out']:.3f}, of which stalled {r['stalled_of_timed_out']:.3f}"
+            )
     if args.json is not None:
         args.json.write_text(json.dumps(results, indent=2) + "\n")
 

@@ -71,10 +71,16 @@ def test_thesis_mlp_architecture():
     assert [(m.in_features, m.out_features) for m in linears] == [(9, 50), (50, 25), (25, 5), (5, 3)]
     kinds = [type(m).__name__ for m in layers]
     assert kinds == [
-        "Linear", "ReLU",  # hidden 1, no dropout
-        "Linear", "ReLU", "Dropout",  # hidden 2
-        "Linear", "ReLU", "Dropout",  # hidden 3
-        "Linear", "ReLU",  # output through a ReLU (the flaw: no negative coordinates)
+        "Linear",
+        "ReLU",  # hidden 1, no dropout
+        "Linear",
+        "ReLU",
+        "Dropout",  # hidden 2
+        "Linear",
+        "ReLU",
+        "Dropout",  # hidden 3
+        "Linear",
+        "ReLU",  # output through a ReLU (the flaw: no negative coordinates)
     ]
     assert all(m.p == pytest.approx(0.1) for m in layers if isinstance(m, nn.Dropout))
     assert (model.lr, model.batch_size, model.batches) == (1e-3, 256, 400)
@@ -153,19 +159,19 @@ def test_bad_name_and_bad_files(tmp_path):
     blob = torch.load(path, weights_only=True)
     blob["config"]["hidden"] = 32
     torch.save(blob, tmp_path / "wrong_shape.pt")
-    with pytest.raises(ValueError, match="wrong_shape.pt.*do not fit"):
+    with pytest.raises(ValueError, match=r"wrong_shape\.pt.*do not fit"):
         approx.load_approximator(tmp_path / "wrong_shape.pt")
     # A file of the other kind.
-    with pytest.raises(ValueError, match=r"small.pt: holds a 'learned' model, not 'mlp'"):
+    with pytest.raises(ValueError, match=r"small\.pt: holds a 'learned' model, not 'mlp'"):
         approx.make_approximator("mlp", path=path)
     # Not an approximator file at all.
     torch.save({"weight": torch.zeros(3)}, tmp_path / "other.pt")
-    with pytest.raises(ValueError, match="other.pt: not a conseq approximator file"):
+    with pytest.raises(ValueError, match=r"other\.pt: not a conseq approximator file"):
         approx.load_approximator(tmp_path / "other.pt")
     (tmp_path / "junk.pt").write_text("not torch")
-    with pytest.raises(ValueError, match="junk.pt: not a loadable torch file"):
+    with pytest.raises(ValueError, match=r"junk\.pt: not a loadable torch file"):
         approx.load_approximator(tmp_path / "junk.pt")
-    with pytest.raises(ValueError, match="missing.pt: no such model file"):
+    with pytest.raises(ValueError, match=r"missing\.pt: no such model file"):
         approx.load_approximator(tmp_path / "missing.pt")
 
 
@@ -196,7 +202,8 @@ def test_cli_fit_eval_and_bad_model(tmp_path):
     for name in ("model.pt", "loss.csv", "loss.png", "fit.json"):
         assert (out / name).is_file()
     res = runner.invoke(
-        app, ["approx", "eval", "--model-path", str(out / "model.pt"), "--test-samples", "500", "--out", str(out)]
+        app,
+        ["approx", "eval", "--model-path", str(out / "model.pt"), "--test-samples", "500", "--out", str(out)],
     )
     assert res.exit_code == 0, res.output
     assert "mean" in res.output and "agreement" in res.output

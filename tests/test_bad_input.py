@@ -63,23 +63,39 @@ CASES = [
     ("train", ["--set", "task=3"], "config key 'task': expected a string, got 3"),
     ("train", ["--set", "task_options=[1]"], "config key 'task_options': expected a table, got [1]"),
     ("train", ["--set", "task_options.speed=1"], "unknown config key 'task_options.speed' for task 'reach'"),
-    ("train", ["--set", "selection.approx_path=3"], "'selection.approx_path': expected a string or null, got 3"),
+    (
+        "train",
+        ["--set", "selection.approx_path=3"],
+        "'selection.approx_path': expected a string or null, got 3",
+    ),
     ("train", ["--set", "selection.omega_start=2"], "selection.omega_start must be in [0, 1]"),
     ("train", ["--set", "sac.learning=3"], "unknown config key 'sac.learning'"),
     ("train", ["--set", "episodes"], "must look like key=value"),
     ("train", ["--seeds", "1-x"], "malformed seeds '1-x'"),
     ("train", ["--episodes", "0"], "episodes must be positive"),
     ("train", ["--task", "fly"], "unknown task 'fly'"),
-    ("train", ["--config", "{d}/seeds.toml"], "config key 'seeds': expected a list of integers, got [0, 0.5]"),
+    (
+        "train",
+        ["--config", "{d}/seeds.toml"],
+        "config key 'seeds': expected a list of integers, got [0, 0.5]",
+    ),
     ("train", ["--config", "{d}/list.json"], "must hold a table of keys"),
     ("train", ["--config", "{d}/missing.toml"], "does not exist"),
-    ("train", ["--config", "strongest"], "config 'strongest' is neither a file nor a shipped config; shipped configs: strong"),
+    (
+        "train",
+        ["--config", "strongest"],
+        "config 'strongest' is neither a file nor a shipped config; shipped configs: strong",
+    ),
     ("train", ["--config", "{d}/broken.toml"], "does not parse"),
     ("train", ["--selection", "def1", "--approx", "mlp", "--approx-path", "{d}/broken.toml"], "broken.toml"),
     # train --resume: run directories are input too
     ("train", ["--out", None, "--resume", "{d}/truncated"], "checkpoint.pt' cannot be read: truncated"),
     ("train", ["--out", None, "--resume", "{d}/garbage_config"], "config.json' is not valid JSON"),
-    ("train", ["--out", None, "--resume", "{d}/foreign_config"], "config.json' is not a training run's config: unknown config key"),
+    (
+        "train",
+        ["--out", None, "--resume", "{d}/foreign_config"],
+        "config.json' is not a training run's config: unknown config key",
+    ),
     ("train", ["--out", None, "--resume", "{d}/mismatch"], "checkpoint.pt' does not fit"),
     ("train", ["--out", None, "--resume", "{d}/bad_status"], "status.json' is not a run status"),
     ("train", ["--out", None, "--resume", "{d}/empty"], "holds no run to resume (no config.json)"),
@@ -97,9 +113,21 @@ CASES = [
     ("approx eval", ["--model-path", "{d}/run/policy.pt", "--model", None], "not a conseq approximator file"),
     ("approx eval", ["--model-path", "{d}/broken.toml", "--model", None], "not a loadable torch file"),
     # study: presets are config too
-    ("study", ["--preset", "{d}/seeds_preset.toml"], "config key 'seeds': expected a list of integers, got [0, 0.5]"),
-    ("study", ["--preset", "{d}/episodes_preset.toml"], "config key 'episodes.reach': expected an integer, got 'many'"),
-    ("study", ["--preset", "{d}/train_preset.toml"], "config key 'sac.lr': expected a finite number, got 'fast'"),
+    (
+        "study",
+        ["--preset", "{d}/seeds_preset.toml"],
+        "config key 'seeds': expected a list of integers, got [0, 0.5]",
+    ),
+    (
+        "study",
+        ["--preset", "{d}/episodes_preset.toml"],
+        "config key 'episodes.reach': expected an integer, got 'many'",
+    ),
+    (
+        "study",
+        ["--preset", "{d}/train_preset.toml"],
+        "config key 'sac.lr': expected a finite number, got 'fast'",
+    ),
     ("study", ["--preset", "{d}/approx_preset.toml"], "config key 'approx.samples': expected an integer"),
     ("study", ["--preset", "{d}/broken.toml"], "does not parse"),
     ("study", ["--preset", "slow"], "unknown preset 'slow'"),
@@ -126,7 +154,16 @@ CASES = [
     ("demo", ["--out", "{d}/seeds.toml"], "is a file"),
 ]
 
-TINY = ["--episodes", "2", "--set", "sac.hidden=[8]", "--set", "sac.warmup_steps=50", "--set", "eval_episodes=0"]
+TINY = [
+    "--episodes",
+    "2",
+    "--set",
+    "sac.hidden=[8]",
+    "--set",
+    "sac.warmup_steps=50",
+    "--set",
+    "eval_episodes=0",
+]
 
 
 def _toml(path: Path, text: str) -> None:
@@ -170,13 +207,15 @@ def inputs(tmp_path_factory) -> Path:
     _toml(d / "seeds_preset.toml", preset.replace('"0-1"', "[0, 0.5]") + "[episodes]\nreach = 2\n")
     _toml(d / "episodes_preset.toml", preset + '[episodes]\nreach = "many"\n')
     _toml(d / "train_preset.toml", preset + '[episodes]\nreach = 2\n[train.sac]\nlr = "fast"\n')
-    _toml(d / "approx_preset.toml", preset + '[episodes]\nreach = 2\n[approx]\nsamples = 1.5\n')
+    _toml(d / "approx_preset.toml", preset + "[episodes]\nreach = 2\n[approx]\nsamples = 1.5\n")
     return d
 
 
 def _snapshot(root: Path) -> dict[str, tuple[int, int]]:
-    return {str(p.relative_to(root)): (p.stat().st_size, p.stat().st_mtime_ns) if p.is_file() else (-1, 0)
-            for p in sorted(root.rglob("*"))}
+    return {
+        str(p.relative_to(root)): (p.stat().st_size, p.stat().st_mtime_ns) if p.is_file() else (-1, 0)
+        for p in sorted(root.rglob("*"))
+    }
 
 
 def _argv(command: str, extra: list, d: Path, out: Path) -> list[str]:
@@ -188,20 +227,26 @@ def _argv(command: str, extra: list, d: Path, out: Path) -> list[str]:
         i = extra.index(None)
         name = extra[i - 1]
         j = argv.index(name)
-        del argv[j:j + 2]
-        del extra[i - 1:i + 1]
+        del argv[j : j + 2]
+        del extra[i - 1 : i + 1]
     if command == "report" and extra and extra[0] != "INT" and not extra[0].startswith("-"):
         argv[1] = extra.pop(0)
     argv += [int_option if a == "INT" else a for a in extra]
     return [a.format(d=d, out=out) for a in argv]
 
 
-SWEEP = [pytest.param(cmd, extra, msg, id=f"{cmd}:{' '.join(extra)}") for cmd in COMMANDS for extra, msg in GENERIC]
-SWEEP += [pytest.param(cmd, extra, msg, id=f"{cmd}:{' '.join(str(a) for a in extra)}") for cmd, extra, msg in CASES]
+SWEEP = [
+    pytest.param(cmd, extra, msg, id=f"{cmd}:{' '.join(extra)}") for cmd in COMMANDS for extra, msg in GENERIC
+]
+SWEEP += [
+    pytest.param(cmd, extra, msg, id=f"{cmd}:{' '.join(str(a) for a in extra)}") for cmd, extra, msg in CASES
+]
 
 
 @pytest.mark.parametrize("command, extra, message", SWEEP)
-def test_bad_input_is_one_line_exit_2_and_writes_nothing(inputs, tmp_path, monkeypatch, command, extra, message):
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(
+    inputs, tmp_path, monkeypatch, command, extra, message
+):
     monkeypatch.chdir(tmp_path)  # default output folders (out/...) would appear here
     out = inputs / "new"
     before, cwd_before = _snapshot(inputs), _snapshot(tmp_path)
@@ -243,5 +288,11 @@ def test_mujoco_rendering_without_gl_is_one_line(inputs, tmp_path, monkeypatch, 
 
     if rendering_unavailable() is None:
         pytest.skip("this machine can render with MuJoCo")
-    test_bad_input_is_one_line_exit_2_and_writes_nothing(inputs, tmp_path, monkeypatch, command,
-                                                         ["--backend", "mujoco"], "MuJoCo rendering needs an OpenGL library")
+    test_bad_input_is_one_line_exit_2_and_writes_nothing(
+        inputs,
+        tmp_path,
+        monkeypatch,
+        command,
+        ["--backend", "mujoco"],
+        "MuJoCo rendering needs an OpenGL library",
+    )

@@ -27,25 +27,34 @@ KEYS = dict(_leaves(TrainConfig))
 #: conftest flushes denormals to zero (torch.set_flush_denormal), so no subnormal floats.
 FLOATS = st.floats(allow_subnormal=False)
 FLOATS_NO_NAN = st.floats(allow_nan=False, allow_infinity=False, allow_subnormal=False)
-JSON = st.recursive(st.none() | st.booleans() | st.integers() | FLOATS | st.text(max_size=8),
-                    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=4), inner, max_size=2),
-                    max_leaves=6)
+JSON = st.recursive(
+    st.none() | st.booleans() | st.integers() | FLOATS | st.text(max_size=8),
+    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=4), inner, max_size=2),
+    max_leaves=6,
+)
 #: Values that are of the wrong type for each kind of annotation.
 WRONG = {
     int: st.booleans() | FLOATS | st.text() | st.lists(st.integers(), max_size=2) | st.none(),
-    float: st.booleans() | st.text() | st.lists(FLOATS, max_size=2) | st.none()
+    float: st.booleans()
+    | st.text()
+    | st.lists(FLOATS, max_size=2)
+    | st.none()
     | st.sampled_from([float("nan"), float("inf"), -float("inf")]),
     str: st.booleans() | st.integers() | FLOATS | st.lists(st.text(), max_size=2),
     bool: st.integers() | FLOATS | st.text() | st.none(),
     dict: st.booleans() | st.integers() | st.text() | st.lists(st.integers(), max_size=2) | st.none(),
-    tuple[int, ...]: st.booleans() | st.integers() | FLOATS
-    | st.lists(st.booleans() | FLOATS_NO_NAN.filter(lambda x: x != int(x)) | st.text(), min_size=1, max_size=3),
+    tuple[int, ...]: st.booleans()
+    | st.integers()
+    | FLOATS
+    | st.lists(
+        st.booleans() | FLOATS_NO_NAN.filter(lambda x: x != int(x)) | st.text(), min_size=1, max_size=3
+    ),
     str | None: st.booleans() | st.integers() | FLOATS | st.lists(st.text(), max_size=2),
 }
 
 
 def test_every_key_has_a_wrong_value_strategy():
-    assert {hint for hint in KEYS.values()} <= set(WRONG)
+    assert set(KEYS.values()) <= set(WRONG)
 
 
 @settings(max_examples=300, deadline=None)
@@ -69,14 +78,17 @@ def test_any_value_from_a_set_is_accepted_or_one_config_error(key, value):
     assert config_from_dict(json.loads(json.dumps(config.to_dict()))) == config
 
 
-@pytest.mark.parametrize("assignment, field, expected", [
-    ("sac.lr=1", ("sac", "lr"), 1.0),  # an integer for a float field
-    ("sac.hidden=[64, 32]", ("sac", "hidden"), (64, 32)),  # a list for a tuple field
-    ('seeds="0-2"', ("seeds",), (0, 1, 2)),
-    ("seeds=0,3", ("seeds",), (0, 3)),
-    ('task_options={"phase_in_obs": true}', ("task_options",), {"phase_in_obs": True}),
-    ("selection.approx_path=null", ("selection", "approx_path"), None),
-])
+@pytest.mark.parametrize(
+    "assignment, field, expected",
+    [
+        ("sac.lr=1", ("sac", "lr"), 1.0),  # an integer for a float field
+        ("sac.hidden=[64, 32]", ("sac", "hidden"), (64, 32)),  # a list for a tuple field
+        ('seeds="0-2"', ("seeds",), (0, 1, 2)),
+        ("seeds=0,3", ("seeds",), (0, 3)),
+        ('task_options={"phase_in_obs": true}', ("task_options",), {"phase_in_obs": True}),
+        ("selection.approx_path=null", ("selection", "approx_path"), None),
+    ],
+)
 def test_values_in_their_declared_forms(assignment, field, expected):
     extra = ["task=via_point"] if "task_options" in assignment else []
     value = load_config(assignments=[*extra, assignment])

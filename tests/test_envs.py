@@ -20,7 +20,9 @@ TASK_INFO = {"reach": set(), "via_point": {"via_reached"}, "velocity": {"velocit
 
 
 # ---------------------------------------------------------------- API checkers
-@pytest.mark.parametrize(("task", "options"), [(t, {}) for t in DIMS] + [("via_point", {"phase_in_obs": True})])
+@pytest.mark.parametrize(
+    ("task", "options"), [(t, {}) for t in DIMS] + [("via_point", {"phase_in_obs": True})]
+)
 def test_checkers(task, options):
     from gymnasium.utils.env_checker import check_env as gym_check_env
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
@@ -48,7 +50,9 @@ def test_reset_and_step_contents(task, env_id):
     b = env.unwrapped.batch
     np.testing.assert_array_equal(obs[:3], b.q[0].astype(np.float32))
     np.testing.assert_array_equal(obs[3:6], b.ee_pos[0].astype(np.float32))
-    np.testing.assert_array_equal(obs[6:9] if task != "velocity" else obs[7:10], b.task.goal[0].astype(np.float32))
+    np.testing.assert_array_equal(
+        obs[6:9] if task != "velocity" else obs[7:10], b.task.goal[0].astype(np.float32)
+    )
     assert info["step_distance"] == 0.0 and info["is_success"] is False
     np.testing.assert_array_equal(info["ee_pos"], b.ee_pos[0])
     q0 = b.q[0].copy()
@@ -183,7 +187,10 @@ def test_vector_equals_single_next_step(task, env_id):
 def test_vector_equals_single_same_step(task, env_id):
     seed = 7
     vec = gym.make_vec(
-        env_id, num_envs=N_VEC, vectorization_mode="vector_entry_point", autoreset_mode=AutoresetMode.SAME_STEP
+        env_id,
+        num_envs=N_VEC,
+        vectorization_mode="vector_entry_point",
+        autoreset_mode=AutoresetMode.SAME_STEP,
     )
     assert vec.metadata["autoreset_mode"] is AutoresetMode.SAME_STEP
     envs, _ = _single_envs(env_id, seed)
@@ -209,7 +216,9 @@ def test_vector_equals_single_same_step(task, env_id):
                 _assert_same_info({k: v[i] for k, v in info["final_info"].items()}, inf)
                 o, inf = env.reset()
             assert np.array_equal(obs[i], o)
-            _assert_same_info({k: v[i] for k, v in info.items() if not k.startswith(("final", "_final"))}, inf)
+            _assert_same_info(
+                {k: v[i] for k, v in info.items() if not k.startswith(("final", "_final"))}, inf
+            )
         via = info.get("via_reached", via)
     assert ended_seen >= N_VEC
 
@@ -247,7 +256,7 @@ def test_observations_and_infos_are_copies():
     state = (env.batch.q.copy(), env.batch.ee_pos.copy(), env.batch.task.goal.copy())
     obs[:] = 0.0
     info["ee_pos"][:] = 0.0
-    obs2, *_ , info2 = env.step(np.zeros(3, np.float32))
+    obs2, *_, info2 = env.step(np.zeros(3, np.float32))
     for before, now in zip(state, (env.batch.q, env.batch.ee_pos, env.batch.task.goal), strict=True):
         np.testing.assert_array_equal(before, now)
     assert not np.shares_memory(obs2, env.batch.q) and not np.shares_memory(info2["ee_pos"], env.batch.ee_pos)

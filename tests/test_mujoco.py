@@ -187,7 +187,9 @@ def test_render_frames(task, gl):
         assert image.std() > 20  # not blank
     assert not np.array_equal(first, frame)  # the arm moved
     # the goal marker (green) is drawn
-    green = (frame[..., 1].astype(int) - frame[..., 0] > 60) & (frame[..., 1].astype(int) - frame[..., 2] > 60)
+    green = (frame[..., 1].astype(int) - frame[..., 0] > 60) & (
+        frame[..., 1].astype(int) - frame[..., 2] > 60
+    )
     assert green.sum() > 20
 
 

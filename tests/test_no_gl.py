@@ -17,7 +17,7 @@ import pytest
 
 import conseq
 
-_CHILD = r'''
+_CHILD = r"""
 import ctypes
 
 _open = ctypes.CDLL.__init__
@@ -56,17 +56,23 @@ else:
     raise AssertionError("render() without OSMesa did not raise RenderingUnavailable")
 assert "\n" not in message and "libosmesa6" in message and "MUJOCO_GL" in message, message
 print("physics ok without OSMesa;", message)
-'''
+"""
 
 
 @pytest.mark.parametrize("mujoco_gl", [None, "osmesa"], ids=["MUJOCO_GL unset", "MUJOCO_GL=osmesa"])
 def test_physics_without_osmesa(mujoco_gl):
-    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "MUJOCO_GL", "PYOPENGL_PLATFORM")}
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("DISPLAY", "WAYLAND_DISPLAY", "MUJOCO_GL", "PYOPENGL_PLATFORM")
+    }
     if mujoco_gl is not None:
         env["MUJOCO_GL"] = mujoco_gl
     src = str(Path(conseq.__file__).resolve().parents[1])  # the conseq this test imports
     env["PYTHONPATH"] = os.pathsep.join([src, *filter(None, [env.get("PYTHONPATH")])])
     env["OMP_NUM_THREADS"] = "1"
-    result = subprocess.run([sys.executable, "-c", _CHILD], env=env, capture_output=True, text=True, timeout=120)
+    result = subprocess.run(
+        [sys.executable, "-c", _CHILD], env=env, capture_output=True, text=True, timeout=120
+    )
     assert result.returncode == 0, result.stderr[-3000:]
     assert "physics ok without OSMesa" in result.stdout

@@ -36,7 +36,7 @@ def test_planner_solves_seeded_episodes_of_the_real_env(task):
     for i in range(6):
         env.reset(seed=SEED + i)
         actions = result.actions[i, : result.steps[i]]
-        assert not np.isnan(actions).any() and np.isnan(result.actions[i, result.steps[i]:]).all()
+        assert not np.isnan(actions).any() and np.isnan(result.actions[i, result.steps[i] :]).all()
         for t, a in enumerate(actions):
             _, _, terminated, truncated, info = env.step(a.astype(np.float32))
             if t < len(actions) - 1:

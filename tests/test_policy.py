@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -19,13 +21,25 @@ def _write_policy(path, task="via_point", task_options=None, hidden=(8,), scale=
     obs_dim = TaskBatch(task, 1, task_options=options).observation().shape[1]
     sizes = (obs_dim, *hidden, 6)
     weights = {}
-    for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:])):
-        weights[f"weights.{i}"] = torch.randn(2, fan_in, fan_out, generator=torch.Generator().manual_seed(i)) * scale
+    for i, (fan_in, fan_out) in enumerate(itertools.pairwise(sizes)):
+        weights[f"weights.{i}"] = (
+            torch.randn(2, fan_in, fan_out, generator=torch.Generator().manual_seed(i)) * scale
+        )
         weights[f"biases.{i}"] = torch.zeros(2, 1, fan_out)
     if bias is not None:
         weights[f"biases.{len(sizes) - 2}"][:] = torch.tensor(bias, dtype=torch.float32)
-    torch.save({"actor": weights, "obs_dim": obs_dim, "act_dim": 3, "hidden": list(hidden), "seeds": [0, 1],
-                "task": task, "task_options": options}, path)
+    torch.save(
+        {
+            "actor": weights,
+            "obs_dim": obs_dim,
+            "act_dim": 3,
+            "hidden": list(hidden),
+            "seeds": [0, 1],
+            "task": task,
+            "task_options": options,
+        },
+        path,
+    )
     return path
 
 

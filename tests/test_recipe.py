@@ -63,7 +63,7 @@ def test_relabeled_transitions_match_stepping_the_environment(task, goal_relativ
             checked += 1
             if done[0]:
                 break
-        assert term[t] or task == "via_point" and not phases[t] or task == "velocity"
+        assert term[t] or (task == "via_point" and not phases[t]) or task == "velocity"
     assert checked > 50
 
 
@@ -104,8 +104,15 @@ def _replay_with(rewards, ended, obs_dim=9):
     replay = PopulationReplay(1, 64, obs_dim, 3)
     for i, (r, e) in enumerate(zip(rewards, ended)):
         next_obs = torch.full((1, obs_dim), float(i))
-        replay.add(torch.zeros(1, obs_dim), torch.zeros(1, 3), torch.tensor([r]), next_obs, torch.tensor([0.0]),
-                   torch.tensor([float(e)]), torch.tensor([0.0]))
+        replay.add(
+            torch.zeros(1, obs_dim),
+            torch.zeros(1, 3),
+            torch.tensor([r]),
+            next_obs,
+            torch.tensor([0.0]),
+            torch.tensor([float(e)]),
+            torch.tensor([0.0]),
+        )
     return replay
 
 
@@ -122,7 +129,9 @@ def test_n_step_targets_sum_the_right_rewards():
     np.testing.assert_allclose(batch["discount"][0].numpy(), [0.125, 0.25, 0.5, 0.125, 0.25, 0.5])
     np.testing.assert_allclose(batch["next_obs"][0, :, 0].numpy(), [2, 2, 2, 5, 5, 5])
     one_step = BatchSampler(replay, tasks.ReachTask(1), gamma=0.5, n_step=1)
-    assert one_step.plain and torch.equal(one_step.sample(6, [torch.Generator()])["reward"], torch.tensor([rewards]))
+    assert one_step.plain and torch.equal(
+        one_step.sample(6, [torch.Generator()])["reward"], torch.tensor([rewards])
+    )
 
 
 def test_hindsight_goals_come_from_the_same_episode_and_later():
@@ -136,7 +145,7 @@ def test_hindsight_goals_come_from_the_same_episode_and_later():
     goals = batch["obs"][0, :, 6].numpy()
     for start, stop in [(0, 2), (1, 2), (2, 2), (3, 5), (4, 5), (5, 5)]:
         chosen = set(goals[index[0].numpy() == start].tolist())
-        assert chosen == set(float(j) for j in range(start, stop + 1))
+        assert chosen == {float(j) for j in range(start, stop + 1)}
     # a hindsight goal at the step's own achieved position scores the goal reward
     own = goals == index[0].numpy()
     assert (batch["reward"][0].numpy()[own] == 1.0).all()
@@ -168,8 +177,18 @@ def test_critic_layer_norm_changes_the_critic():
 
 
 def _tiny(tmp_path, *extra):
-    cfg = load_config(assignments=["episodes=6", "seeds=[0]", "sac.hidden=[16,16]", "sac.batch_size=16",
-                                   "sac.warmup_steps=20", "eval_episodes=0", "log_steps=false", *extra])
+    cfg = load_config(
+        assignments=[
+            "episodes=6",
+            "seeds=[0]",
+            "sac.hidden=[16,16]",
+            "sac.batch_size=16",
+            "sac.warmup_steps=20",
+            "eval_episodes=0",
+            "log_steps=false",
+            *extra,
+        ]
+    )
     return Trainer(cfg, tmp_path / "run")
 
 

@@ -64,7 +64,9 @@ def test_bootstrap_curve_band():
 
 def test_iqm_of_known_arrays():
     assert S.iqm(np.arange(8)) == pytest.approx(3.5)  # mean of 2, 3, 4, 5
-    assert S.iqm(np.array([0.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 100.0])) == pytest.approx(1.0)  # outliers trimmed
+    assert S.iqm(np.array([0.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 100.0])) == pytest.approx(
+        1.0
+    )  # outliers trimmed
     assert S.iqm(np.arange(12).reshape(4, 3)) == pytest.approx(5.5)  # over all runs and tasks
     e = S.iqm_ci(np.arange(20.0), reps=300)
     assert e.value == pytest.approx(9.5) and e.low < 9.5 < e.high
@@ -101,20 +103,40 @@ def test_rolling_mean():
 
 # ----- a tiny real study -----------------------------------------------------------------------
 
-VARIANTS = {"sac": [], "def1_fk": ["selection.name=def1", "selection.approx=fk"],
-            "def2_fk": ["selection.name=def2", "selection.approx=fk"],
-            "sac_terminal": ["sac.bootstrap_at_goal=false"],
-            "sac_auto_alpha": ["sac.bootstrap_at_goal=false", "sac.auto_alpha=true"]}
+VARIANTS = {
+    "sac": [],
+    "def1_fk": ["selection.name=def1", "selection.approx=fk"],
+    "def2_fk": ["selection.name=def2", "selection.approx=fk"],
+    "sac_terminal": ["sac.bootstrap_at_goal=false"],
+    "sac_auto_alpha": ["sac.bootstrap_at_goal=false", "sac.auto_alpha=true"],
+}
 GRID = [("reach", v) for v in VARIANTS] + [("via_point", "sac"), ("velocity", "sac")]
 
-FIGURES = ["fig_4_1_step_distance.png", "fig_4_2_step_distance_density.png", "fig_4_3_approx_loss.png",
-           "fig_4_4_approx_error.png", "fig_4_5_sac_success.png", "fig_4_6_def1_vs_sac.png",
-           "fig_4_7_def1_minus_sac.png", "fig_D_1_def2_vs_sac.png", "fig_D_2_def2_minus_sac.png",
-           "fig_target_semantics.png", "fig_brownian_fraction.png", "fig_eval_success.png",
-           "fig_selection_draws.png"]
-TABLES = ["This study next to the thesis", "Table 4.1", "Table 4.2",
-          "Interquartile mean and probability of improvement", "Target semantics",
-          "Brownian fraction early vs late", "Selection statistics", "Runs"]
+FIGURES = [
+    "fig_4_1_step_distance.png",
+    "fig_4_2_step_distance_density.png",
+    "fig_4_3_approx_loss.png",
+    "fig_4_4_approx_error.png",
+    "fig_4_5_sac_success.png",
+    "fig_4_6_def1_vs_sac.png",
+    "fig_4_7_def1_minus_sac.png",
+    "fig_D_1_def2_vs_sac.png",
+    "fig_D_2_def2_minus_sac.png",
+    "fig_target_semantics.png",
+    "fig_brownian_fraction.png",
+    "fig_eval_success.png",
+    "fig_selection_draws.png",
+]
+TABLES = [
+    "This study next to the thesis",
+    "Table 4.1",
+    "Table 4.2",
+    "Interquartile mean and probability of improvement",
+    "Target semantics",
+    "Brownian fraction early vs late",
+    "Selection statistics",
+    "Runs",
+]
 
 
 @pytest.fixture(scope="session")
@@ -123,9 +145,19 @@ def study(tmp_path_factory):
     runs = []
     for task, variant in GRID:
         name = f"{task}__{variant}"
-        cfg = load_config(assignments=[f"task={task}", "episodes=8", "seeds=0-1", "sac.hidden=[16]",
-                                       "sac.warmup_steps=100", "sac.batch_size=32", "eval_every=4",
-                                       "eval_episodes=2", *VARIANTS[variant]])
+        cfg = load_config(
+            assignments=[
+                f"task={task}",
+                "episodes=8",
+                "seeds=0-1",
+                "sac.hidden=[16]",
+                "sac.warmup_steps=100",
+                "sac.batch_size=32",
+                "eval_every=4",
+                "eval_episodes=2",
+                *VARIANTS[variant],
+            ]
+        )
         train(cfg, root / "runs" / name)
         runs.append({"name": name, "task": task, "variant": variant})
     (root / "study.json").write_text(json.dumps({"runs": runs}))
@@ -134,7 +166,8 @@ def study(tmp_path_factory):
     mlp = root / "approx" / "mlp"
     mlp.mkdir(parents=True)
     pd.DataFrame({"batch": np.arange(1, 401), "loss": 0.1 * np.exp(-np.arange(400) / 100) + 0.01}).to_csv(
-        mlp / "loss.csv", index=False)
+        mlp / "loss.csv", index=False
+    )
     pd.DataFrame({"error_m": rng.gamma(4.0, 0.014, size=2000)}).to_parquet(mlp / "errors.parquet")
     return root
 
@@ -157,8 +190,15 @@ def test_report_has_every_figure_and_table(report):
     page = (out / "index.html").read_text()
     for name in FIGURES:
         assert f'src="figures/{name}"' in page
-    for key in ("table-4-1", "table-4-2", "table-iqm", "table-thesis", "table-target", "table-brownian",
-                "table-selection"):
+    for key in (
+        "table-4-1",
+        "table-4-2",
+        "table-iqm",
+        "table-thesis",
+        "table-target",
+        "table-brownian",
+        "table-selection",
+    ):
         assert f'id="{key}"' in page
     # Thesis numbers appear beside the study's.
     assert "1000" in text and "1250" in text and "0.0564 m" in text and "97%" in text
@@ -193,10 +233,17 @@ def test_report_without_approximator_outputs_skips_4_3_and_4_4(study, tmp_path):
     (tmp_path / "runs").mkdir()
     for name in ("reach__sac", "reach__def1_fk"):
         (tmp_path / "runs" / name).symlink_to(study / "runs" / name)
-    (tmp_path / "study.json").write_text(json.dumps({"runs": [
-        {"name": "reach__sac", "task": "reach", "variant": "sac"},
-        {"name": "reach__def1_fk", "task": "reach", "variant": "def1_fk"},
-        {"name": "reach__def2_fk", "task": "reach", "variant": "def2_fk"}]}))  # listed but not started
+    (tmp_path / "study.json").write_text(
+        json.dumps(
+            {
+                "runs": [
+                    {"name": "reach__sac", "task": "reach", "variant": "sac"},
+                    {"name": "reach__def1_fk", "task": "reach", "variant": "def1_fk"},
+                    {"name": "reach__def2_fk", "task": "reach", "variant": "def2_fk"},
+                ]
+            }
+        )
+    )  # listed but not started
     path = build_report(tmp_path, reps=50)
     figures = report_contents(path)["figures"]
     assert "fig_4_3_approx_loss.png" not in figures and "fig_4_4_approx_error.png" not in figures
@@ -212,9 +259,16 @@ def test_unfinished_runs_are_not_compared_at_another_length(study, tmp_path):
     episodes = pd.read_parquet(unfinished / "episodes.parquet")
     episodes[episodes.episode < 5].to_parquet(unfinished / "episodes.parquet")
     (unfinished / "status.json").write_text(json.dumps({"state": "running"}))
-    (tmp_path / "study.json").write_text(json.dumps({"runs": [
-        {"name": "reach__sac", "task": "reach", "variant": "sac"},
-        {"name": "reach__def1_fk", "task": "reach", "variant": "def1_fk"}]}))
+    (tmp_path / "study.json").write_text(
+        json.dumps(
+            {
+                "runs": [
+                    {"name": "reach__sac", "task": "reach", "variant": "sac"},
+                    {"name": "reach__def1_fk", "task": "reach", "variant": "def1_fk"},
+                ]
+            }
+        )
+    )
     path = build_report(tmp_path, reps=50)
     summary = pd.read_csv(path.parent / "summary.csv")
     def1 = set(summary[(summary.table == "4.2") & (summary.variant == "def1_fk")].metric)
@@ -238,20 +292,34 @@ def test_cli_report(study, tmp_path):
         build_report(empty)
 
 
-@pytest.mark.parametrize("damage, message", [
-    (lambda run: (run / "episodes.parquet").write_bytes((run / "episodes.parquet").read_bytes()[:100]),
-     "episodes.parquet' is not a readable log"),
-    (lambda run: (run / "evals.parquet").write_text("not parquet"), "evals.parquet' is not a readable log"),
-    (lambda run: (run / "config.json").write_text("{not json"), "config.json"),
-    (lambda run: (run / "config.json").write_text("[1, 2]"), "config.json' is not a run's config"),
-    (lambda run: (run / "status.json").write_text('{"state": "gone"}'), "status.json' is not a run status"),
-])
+@pytest.mark.parametrize(
+    "damage, message",
+    [
+        (
+            lambda run: (run / "episodes.parquet").write_bytes((run / "episodes.parquet").read_bytes()[:100]),
+            "episodes.parquet' is not a readable log",
+        ),
+        (
+            lambda run: (run / "evals.parquet").write_text("not parquet"),
+            "evals.parquet' is not a readable log",
+        ),
+        (lambda run: (run / "config.json").write_text("{not json"), "config.json"),
+        (lambda run: (run / "config.json").write_text("[1, 2]"), "config.json' is not a run's config"),
+        (
+            lambda run: (run / "status.json").write_text('{"state": "gone"}'),
+            "status.json' is not a run status",
+        ),
+    ],
+)
 def test_report_on_a_damaged_run_is_one_line_naming_the_file(study, tmp_path, damage, message):
     shutil.copytree(study / "runs" / "reach__sac", tmp_path / "s" / "runs" / "reach__sac")
-    (tmp_path / "s" / "study.json").write_text(json.dumps({"runs": [
-        {"name": "reach__sac", "task": "reach", "variant": "sac"}]}))
+    (tmp_path / "s" / "study.json").write_text(
+        json.dumps({"runs": [{"name": "reach__sac", "task": "reach", "variant": "sac"}]})
+    )
     damage(tmp_path / "s" / "runs" / "reach__sac")
-    result = CliRunner().invoke(app, ["report", str(tmp_path / "s"), "--out", str(tmp_path / "r"), "--reps", "50"])
+    result = CliRunner().invoke(
+        app, ["report", str(tmp_path / "s"), "--out", str(tmp_path / "r"), "--reps", "50"]
+    )
     lines = result.stderr.strip().splitlines()
     assert result.exit_code == 2 and "Traceback" not in result.output, result.output
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], result.stderr

@@ -35,9 +35,13 @@ def test_q_zero_stretches_along_x():
 def test_closed_form_equals_dh_chain_on_random_joints():
     rng = np.random.default_rng(0)
     q = rng.uniform(-2 * np.pi, 2 * np.pi, size=(5000, 3))
-    np.testing.assert_allclose(robot.flange_position(q), robot.frame_positions(q)[..., 6, :], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        robot.flange_position(q), robot.frame_positions(q)[..., 6, :], rtol=0, atol=1e-12
+    )
     q3 = q.reshape(50, 100, 3)  # any leading shape
-    np.testing.assert_allclose(robot.flange_position(q3), robot.frame_positions(q3)[..., 6, :], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        robot.flange_position(q3), robot.frame_positions(q3)[..., 6, :], rtol=0, atol=1e-12
+    )
 
 
 def test_flange_position_row_is_batch_independent():

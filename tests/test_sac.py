@@ -66,7 +66,9 @@ def test_log_prob_matches_torch_distributions():
     mean, log_std = sac.policy(obs)
     u = mean + log_std.exp() * noise
     normal = torch.distributions.Normal(mean, log_std.exp())
-    expected = normal.log_prob(u).sum(-1, keepdim=True) - torch.log(1 - torch.tanh(u) ** 2 + 1e-6).sum(-1, keepdim=True)
+    expected = normal.log_prob(u).sum(-1, keepdim=True) - torch.log(1 - torch.tanh(u) ** 2 + 1e-6).sum(
+        -1, keepdim=True
+    )
     assert torch.allclose(action, torch.tanh(u))
     assert torch.allclose(log_prob, expected, atol=1e-5)
 
@@ -108,7 +110,9 @@ def test_critic_learns_a_constant_reward():
 
 
 def test_auto_alpha_moves_towards_target_entropy():
-    sac = PopulationSAC(5, 3, [0], SACConfig(hidden=(16,), batch_size=32, auto_alpha=True, target_entropy=-30.0))
+    sac = PopulationSAC(
+        5, 3, [0], SACConfig(hidden=(16,), batch_size=32, auto_alpha=True, target_entropy=-30.0)
+    )
     start = sac.alpha.item()
     for i in range(50):
         sac.update(_batch(1, b=32, seed=i))

@@ -9,8 +9,14 @@ from conseq.approx import FKApproximator
 from conseq.batch import TaskBatch
 from conseq.cli import app
 from conseq.config import load_config
-from conseq.selection import (GoalAwareSelector, NonBrownianSelector, PlainSelector, SelectionContext,
-                              make_selector, omega)
+from conseq.selection import (
+    GoalAwareSelector,
+    NonBrownianSelector,
+    PlainSelector,
+    SelectionContext,
+    make_selector,
+    omega,
+)
 from conseq.train import Trainer
 
 
@@ -23,16 +29,19 @@ class Linear:
 
 def _context(p, target=None, episode=0):
     obs = np.zeros((p, 9))
-    return SelectionContext(obs, obs[:, 3:6].copy(), np.zeros((p, 3)) if target is None else target,
-                            np.full(p, episode))
+    return SelectionContext(
+        obs, obs[:, 3:6].copy(), np.zeros((p, 3)) if target is None else target, np.full(p, episode)
+    )
 
 
 def test_def1_takes_the_first_consequential_draw():
-    candidates = np.array([
-        [[0.1, 0, 0], [0.6, 0, 0], [0.9, 0, 0]],    # displacements 0.01, 0.06, 0.09 m
-        [[0.1, 0, 0], [0.3, 0, 0], [0.2, 0, 0]],    # none above 0.05 m
-        [[0.5, 0, 0], [0.9, 0, 0], [0.1, 0, 0]],    # 0.05 exactly is not above the threshold
-    ])
+    candidates = np.array(
+        [
+            [[0.1, 0, 0], [0.6, 0, 0], [0.9, 0, 0]],  # displacements 0.01, 0.06, 0.09 m
+            [[0.1, 0, 0], [0.3, 0, 0], [0.2, 0, 0]],  # none above 0.05 m
+            [[0.5, 0, 0], [0.9, 0, 0], [0.1, 0, 0]],  # 0.05 exactly is not above the threshold
+        ]
+    )
     chosen = NonBrownianSelector(Linear(), num_draws=3).select(candidates, _context(3))
     np.testing.assert_array_equal(chosen.action, [[0.6, 0, 0], [0.3, 0, 0], [0.9, 0, 0]])
     np.testing.assert_array_equal(chosen.draws, [2, 3, 2])
@@ -76,9 +85,17 @@ def test_with_fk_the_executed_action_is_non_brownian_whenever_a_draw_was():
     for _ in range(20):
         obs = env.observation()
         candidates = rng.uniform(-1, 1, (64, 10, 3)) * rng.uniform(0, 0.5, (64, 1, 1))  # often small moves
-        any_consequential = (np.linalg.norm(FKApproximator().predict(
-            np.broadcast_to(obs[:, None], (64, 10, 9)), candidates) - env.ee_pos[:, None], axis=-1) > 0.05).any(1)
-        chosen = selector.select(candidates, SelectionContext(obs, env.ee_pos.copy(), env.task.target, np.zeros(64)))
+        any_consequential = (
+            np.linalg.norm(
+                FKApproximator().predict(np.broadcast_to(obs[:, None], (64, 10, 9)), candidates)
+                - env.ee_pos[:, None],
+                axis=-1,
+            )
+            > 0.05
+        ).any(1)
+        chosen = selector.select(
+            candidates, SelectionContext(obs, env.ee_pos.copy(), env.task.target, np.zeros(64))
+        )
         _, _, _, info = env.step(chosen.action)
         assert np.all(info["step_distance"][any_consequential] > 0.05 - 1e-6)
         np.testing.assert_array_equal(chosen.qualified, any_consequential)
@@ -90,21 +107,41 @@ def test_with_fk_the_executed_action_is_non_brownian_whenever_a_draw_was():
 def test_selection_is_independent_per_agent():
     rng = np.random.default_rng(2)
     candidates = rng.uniform(-1, 1, (5, 10, 3)) * 0.4
-    context = SelectionContext(rng.uniform(-1, 1, (5, 9)), rng.uniform(-1, 1, (5, 3)), rng.uniform(0, 1, (5, 3)),
-                               np.array([0, 100, 400, 900, 2000]))
+    context = SelectionContext(
+        rng.uniform(-1, 1, (5, 9)),
+        rng.uniform(-1, 1, (5, 3)),
+        rng.uniform(0, 1, (5, 3)),
+        np.array([0, 100, 400, 900, 2000]),
+    )
     context.obs[:, 3:6] = context.ee_pos
     for selector in (NonBrownianSelector(Linear()), GoalAwareSelector(Linear())):
         together = selector.select(candidates, context)
         for i in range(5):
-            alone = selector.select(candidates[i:i + 1], SelectionContext(
-                context.obs[i:i + 1], context.ee_pos[i:i + 1], context.target[i:i + 1], context.episode[i:i + 1]))
+            alone = selector.select(
+                candidates[i : i + 1],
+                SelectionContext(
+                    context.obs[i : i + 1],
+                    context.ee_pos[i : i + 1],
+                    context.target[i : i + 1],
+                    context.episode[i : i + 1],
+                ),
+            )
             np.testing.assert_array_equal(alone.action[0], together.action[i])
             assert alone.draws[0] == together.draws[i]
 
 
 def test_training_logs_selection_statistics_counted_correctly(tmp_path):
-    cfg = load_config(assignments=["episodes=6", 'seeds="0-1"', "sac.hidden=[16]", "sac.warmup_steps=2000",
-                                   "selection.name=def1", "selection.approx=fk", "eval_episodes=0"])
+    cfg = load_config(
+        assignments=[
+            "episodes=6",
+            'seeds="0-1"',
+            "sac.hidden=[16]",
+            "sac.warmup_steps=2000",
+            "selection.name=def1",
+            "selection.approx=fk",
+            "eval_episodes=0",
+        ]
+    )
     trainer = Trainer(cfg, tmp_path / "run")
     trainer.start()
     seen = {0: [], 1: []}
@@ -122,8 +159,9 @@ def test_training_logs_selection_statistics_counted_correctly(tmp_path):
     episodes = pd.read_parquet(tmp_path / "run" / "episodes.parquet")
     for agent, records in seen.items():
         log = pd.DataFrame(records, columns=["episode", "draws", "qualified"])
-        expected = log.groupby("episode").agg(mean_draws=("draws", "mean"),
-                                              unqualified=("qualified", lambda q: 1 - q.mean()))
+        expected = log.groupby("episode").agg(
+            mean_draws=("draws", "mean"), unqualified=("qualified", lambda q: 1 - q.mean())
+        )
         mine = episodes[episodes.agent == agent].set_index("episode")
         np.testing.assert_allclose(mine.mean_draws, expected.mean_draws)
         np.testing.assert_allclose(mine.no_qualified_fraction, expected.unqualified)
@@ -140,8 +178,20 @@ def test_make_selector_errors():
 
 
 def test_bad_approx_name_on_the_command_line(tmp_path):
-    result = CliRunner().invoke(app, ["train", "--out", str(tmp_path / "run"), "--selection", "def1",
-                                      "--approx", "oracle", "--episodes", "1"])
+    result = CliRunner().invoke(
+        app,
+        [
+            "train",
+            "--out",
+            str(tmp_path / "run"),
+            "--selection",
+            "def1",
+            "--approx",
+            "oracle",
+            "--episodes",
+            "1",
+        ],
+    )
     assert result.exit_code == 2
     assert "oracle" in result.output and "fk" in result.output
     assert not (tmp_path / "run").exists()

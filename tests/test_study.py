@@ -10,16 +10,24 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
+from conseq import variants as V
 from conseq.cli import app
 from conseq.config import ConfigError
-from conseq.train import train
-from conseq import variants as V
 from conseq.study import every, expand_grid, load_preset, parse_preset, progress_line, run_study
+from conseq.train import train
 
 TINY = {
-    "name": "tiny", "seeds": "0-1", "tasks": ["reach", "velocity"], "variants": ["sac", "def1_fk", "sac_terminal"],
+    "name": "tiny",
+    "seeds": "0-1",
+    "tasks": ["reach", "velocity"],
+    "variants": ["sac", "def1_fk", "sac_terminal"],
     "episodes": {"reach": 3, "velocity": 2},
-    "train": {"eval_episodes": 1, "eval_every": 2, "log_steps": False, "sac": {"hidden": [8], "warmup_steps": 60, "batch_size": 16}},
+    "train": {
+        "eval_episodes": 1,
+        "eval_every": 2,
+        "log_steps": False,
+        "sac": {"hidden": [8], "warmup_steps": 60, "batch_size": 16},
+    },
 }
 
 
@@ -37,16 +45,21 @@ def test_builtin_presets_expand_to_the_thesis_grid(tmp_path):
     assert paper["reach__sac_terminal"].sac.bootstrap_at_goal is False
     assert paper["reach__sac_auto_alpha"].sac.auto_alpha is True
     assert paper["via_point__def2_fk"].selection.name == "def2"
-    assert paper["reach__def1_learned"].selection.approx_path == str(tmp_path / "approx" / "learned" / "model.pt")
+    assert paper["reach__def1_learned"].selection.approx_path == str(
+        tmp_path / "approx" / "learned" / "model.pt"
+    )
 
 
-@pytest.mark.parametrize("change, message", [
-    ({"colour": "red"}, "unknown preset key 'colour'"),
-    ({"tasks": ["reach", "swim"]}, "unknown task 'swim'"),
-    ({"variants": ["sac", "def7"]}, "unknown variant 'def7'"),
-    ({"episodes": {"reach": 3}}, "needs a count for task 'velocity'"),
-    ({"train": {"sac": {"lr_typo": 1}}}, "unknown config key 'sac.lr_typo'"),
-])
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"colour": "red"}, "unknown preset key 'colour'"),
+        ({"tasks": ["reach", "swim"]}, "unknown task 'swim'"),
+        ({"variants": ["sac", "def7"]}, "unknown variant 'def7'"),
+        ({"episodes": {"reach": 3}}, "needs a count for task 'velocity'"),
+        ({"train": {"sac": {"lr_typo": 1}}}, "unknown config key 'sac.lr_typo'"),
+    ],
+)
 def test_bad_presets_name_the_bad_value(change, message):
     with pytest.raises(ConfigError, match=message):
         parse_preset({**TINY, **change})
@@ -104,7 +117,9 @@ def test_study_runs_resumes_and_skips_finished(tmp_path):
     assert (run / "config.json").stat().st_ino == config_file.st_ino
     assert (run / "config.json").stat().st_mtime_ns == config_file.st_mtime_ns
     for name, frame in whole.items():
-        pd.testing.assert_frame_equal(frame, pd.read_parquet(run / f"{name}.parquet"), check_exact=True, obj=name)
+        pd.testing.assert_frame_equal(
+            frame, pd.read_parquet(run / f"{name}.parquet"), check_exact=True, obj=name
+        )
 
 
 def test_every_calls_periodically_until_the_block_ends():
@@ -120,8 +135,13 @@ def test_every_calls_periodically_until_the_block_ends():
 
 
 def test_output_directory_holding_another_study_is_refused(tmp_path):
-    run_study(parse_preset({**TINY, "tasks": ["reach"], "variants": ["sac"]}),
-              tmp_path / "s", workers=1, log=lambda _: None, report=False)
+    run_study(
+        parse_preset({**TINY, "tasks": ["reach"], "variants": ["sac"]}),
+        tmp_path / "s",
+        workers=1,
+        log=lambda _: None,
+        report=False,
+    )
     before = (tmp_path / "s" / "study.json").read_text()
     result = CliRunner().invoke(app, ["study", "--preset", "quick", "--out", str(tmp_path / "s")])
     assert result.exit_code == 2 and "holds another study" in result.output
@@ -133,19 +153,33 @@ def test_ray_executor_on_a_local_instance(tmp_path):
     preset = parse_preset({**TINY, "tasks": ["reach"], "variants": ["def1_fk"]})
     logs = []
     try:
-        run_study(preset, tmp_path / "s", executor="ray", log=logs.append, report=False,
-                  progress_every_s=0)
+        run_study(preset, tmp_path / "s", executor="ray", log=logs.append, report=False, progress_every_s=0)
     finally:
         ray.shutdown()
     assert [line.split()[0] for line in logs] == ["trained"]
-    assert json.loads((tmp_path / "s" / "runs" / "reach__def1_fk" / "status.json").read_text())["state"] == "finished"
+    assert (
+        json.loads((tmp_path / "s" / "runs" / "reach__def1_fk" / "status.json").read_text())["state"]
+        == "finished"
+    )
     assert len(pd.read_parquet(tmp_path / "s" / "runs" / "reach__def1_fk" / "episodes.parquet")) == 2 * 3
 
 
 def test_unreachable_ray_address_is_a_clear_error(tmp_path):
     pytest.importorskip("ray")
-    result = CliRunner().invoke(app, ["study", "--preset", "quick", "--executor", "ray", "--address",
-                                      "127.0.0.1:1", "--out", str(tmp_path / "s")])
+    result = CliRunner().invoke(
+        app,
+        [
+            "study",
+            "--preset",
+            "quick",
+            "--executor",
+            "ray",
+            "--address",
+            "127.0.0.1:1",
+            "--out",
+            str(tmp_path / "s"),
+        ],
+    )
     assert result.exit_code == 2 and "cannot reach Ray at '127.0.0.1:1'" in result.output
     assert not (tmp_path / "s" / "study.json").exists()
 
@@ -157,18 +191,22 @@ def test_each_variant_trains_what_its_name_says(tmp_path):
     preset = parse_preset({**TINY, "tasks": ["reach"], "variants": names})
     configs = {j.variant: j.config for j in expand_grid(preset, tmp_path)}
     base = configs["sac"]
-    assert base.selection.name == "none" and base.sac.bootstrap_at_goal is True and base.sac.auto_alpha is False
+    assert (
+        base.selection.name == "none" and base.sac.bootstrap_at_goal is True and base.sac.auto_alpha is False
+    )
     learned = str(tmp_path / "approx" / "learned" / "model.pt")
     expected = {
         "sac": base,
         "def1_fk": replace(base, selection=replace(base.selection, name="def1", approx="fk")),
         "def2_fk": replace(base, selection=replace(base.selection, name="def2", approx="fk")),
-        "def1_learned": replace(base, selection=replace(base.selection, name="def1", approx="learned",
-                                                        approx_path=learned)),
+        "def1_learned": replace(
+            base, selection=replace(base.selection, name="def1", approx="learned", approx_path=learned)
+        ),
         "sac_terminal": replace(base, sac=replace(base.sac, bootstrap_at_goal=False)),
         "sac_auto_alpha": replace(base, sac=replace(base.sac, bootstrap_at_goal=False, auto_alpha=True)),
-        "def1_decay": replace(base, selection=replace(base.selection, name="def1", approx="fk",
-                                                      threshold_decay_episodes=300)),
+        "def1_decay": replace(
+            base, selection=replace(base.selection, name="def1", approx="fk", threshold_decay_episodes=300)
+        ),
     }
     for name in names:
         assert configs[name] == expected[name], name
@@ -183,22 +221,38 @@ def test_recipe_variants_take_out_one_ingredient_of_the_strong_config(tmp_path):
     configs = {j.variant: j.config for j in expand_grid(preset, tmp_path)}
     base = configs["sac"]
     assert base.task_options == {"goal_relative": True, "phase_in_obs": True}
-    assert base.sac.her_ratio > 0 and base.sac.n_step > 1 and base.sac.auto_alpha and not base.sac.bootstrap_at_goal
+    assert (
+        base.sac.her_ratio > 0
+        and base.sac.n_step > 1
+        and base.sac.auto_alpha
+        and not base.sac.bootstrap_at_goal
+    )
     expected = {
-        "no_her": {"sac": {"her_ratio": 0.0}}, "no_n_step": {"sac": {"n_step": 1}},
-        "no_layer_norm": {"sac": {"critic_layer_norm": False}}, "fixed_alpha": {"sac": {"auto_alpha": False}},
-        "bootstrap_goal": {"sac": {"bootstrap_at_goal": True}}, "plus_pink_noise": {"sac": {"noise_beta": 1.0}},
+        "no_her": {"sac": {"her_ratio": 0.0}},
+        "no_n_step": {"sac": {"n_step": 1}},
+        "no_layer_norm": {"sac": {"critic_layer_norm": False}},
+        "fixed_alpha": {"sac": {"auto_alpha": False}},
+        "bootstrap_goal": {"sac": {"bootstrap_at_goal": True}},
+        "plus_pink_noise": {"sac": {"noise_beta": 1.0}},
         "plus_utd2": {"sac": {"updates_per_step": 2}},
         "no_goal_relative": {"task_options": {"goal_relative": False, "phase_in_obs": True}},
         "no_phase_flag": {"task_options": {"goal_relative": True, "phase_in_obs": False}},
     }
     assert set(recipe) == set(expected)
     for name, change in expected.items():
-        want = replace(base, sac=replace(base.sac, **change.get("sac", {})),
-                       task_options=change.get("task_options", base.task_options))
+        want = replace(
+            base,
+            sac=replace(base.sac, **change.get("sac", {})),
+            task_options=change.get("task_options", base.task_options),
+        )
         assert configs[name] == want, name
-    reach = {j.variant for j in expand_grid(parse_preset({**tiny, "tasks": ["reach"], "config": "strong",
-                                                           "variants": ["sac", *recipe]}), tmp_path)}
+    reach = {
+        j.variant
+        for j in expand_grid(
+            parse_preset({**tiny, "tasks": ["reach"], "config": "strong", "variants": ["sac", *recipe]}),
+            tmp_path,
+        )
+    }
     assert "no_phase_flag" not in reach and "no_her" in reach
 
 
@@ -211,8 +265,17 @@ def test_a_variant_registered_in_one_place_runs_in_a_preset_and_has_its_report_s
     from conseq.analysis.plots import variant_curve
     from conseq.analysis.reportparts import selection_variants, variant_label
 
-    record = V.Variant("slow_def1", {"sac": {"lr": 1e-4}, "selection": {"name": "def1", "num_draws": 4}},
-                       "def. 1, slow", "#123456", ":", "x", fit="learned", tasks=("reach",), group="selection")
+    record = V.Variant(
+        "slow_def1",
+        {"sac": {"lr": 1e-4}, "selection": {"name": "def1", "num_draws": 4}},
+        "def. 1, slow",
+        "#123456",
+        ":",
+        "x",
+        fit="learned",
+        tasks=("reach",),
+        group="selection",
+    )
     V.register(record)
     try:
         with pytest.raises(ValueError, match="already registered"):
@@ -221,19 +284,28 @@ def test_a_variant_registered_in_one_place_runs_in_a_preset_and_has_its_report_s
         jobs = {j.name: j for j in expand_grid(preset, tmp_path)}
         assert set(jobs) == {"reach__sac", "reach__slow_def1", "velocity__sac"}
         cfg = jobs["reach__slow_def1"].config
-        assert cfg.sac.lr == 1e-4 and cfg.sac.hidden == (8,)  # the variant's overrides over the preset's [train]
+        assert cfg.sac.lr == 1e-4 and cfg.sac.hidden == (
+            8,
+        )  # the variant's overrides over the preset's [train]
         assert (cfg.selection.name, cfg.selection.num_draws, cfg.selection.approx) == ("def1", 4, "learned")
         assert cfg.selection.approx_path == str(tmp_path / "approx" / "learned" / "model.pt")
         assert preset.needs_fit() and preset.approx_models() == ("mlp", "learned")
         assert variant_label("slow_def1") == "def. 1, slow" and "slow_def1" in selection_variants()
         x = np.arange(3.0)
         curve = variant_curve("slow_def1", x, S.Band(x, x, x, 2), markers=True)
-        assert (curve.label, curve.color, curve.linestyle, curve.marker) == ("def. 1, slow", "#123456", ":", "x")
+        assert (curve.label, curve.color, curve.linestyle, curve.marker) == (
+            "def. 1, slow",
+            "#123456",
+            ":",
+            "x",
+        )
     finally:
         V.unregister("slow_def1")
     with pytest.raises(ConfigError, match="unknown variant 'slow_def1'; valid variants: sac, def1_fk"):
         parse_preset({**TINY, "variants": ["slow_def1"]})
-    assert variant_label("slow_def1") == "slow_def1"  # an old study's run of a removed variant still gets a label
+    assert (
+        variant_label("slow_def1") == "slow_def1"
+    )  # an old study's run of a removed variant still gets a label
 
 
 def test_older_presets_with_reach_variants_mean_the_same_grid(tmp_path):

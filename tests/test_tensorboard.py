@@ -12,8 +12,16 @@ from conseq.cli import app
 from conseq.config import load_config
 from conseq.train import resume, train
 
-TINY = ["episodes=30", 'seeds="0-1"', "sac.hidden=[32,32]", "sac.batch_size=64", "sac.warmup_steps=100",
-        "checkpoint_every=150", "eval_every=10", "eval_episodes=3"]
+TINY = [
+    "episodes=30",
+    'seeds="0-1"',
+    "sac.hidden=[32,32]",
+    "sac.batch_size=64",
+    "sac.warmup_steps=100",
+    "checkpoint_every=150",
+    "eval_every=10",
+    "eval_episodes=3",
+]
 
 
 def _scalars(seed_dir) -> dict[str, list[tuple[int, float]]]:
@@ -34,15 +42,29 @@ def test_event_files_hold_the_logged_curves(tmp_path):
     evals = pd.read_parquet(run / "evals.parquet")
     for seed in (0, 1):
         scalars = _scalars(run / "tb" / f"seed_{seed}")
-        assert {"rollout/success_rate", "rollout/ep_rew_mean", "rollout/ep_len_mean",
-                "rollout/brownian_fraction", "rollout/draws_per_step", "time/episodes", "train/critic_loss",
-                "train/actor_loss", "train/ent_coef", "eval/success_rate", "eval/mean_reward",
-                "eval/final_distance"} <= set(scalars)
+        assert {
+            "rollout/success_rate",
+            "rollout/ep_rew_mean",
+            "rollout/ep_len_mean",
+            "rollout/brownian_fraction",
+            "rollout/draws_per_step",
+            "time/episodes",
+            "train/critic_loss",
+            "train/actor_loss",
+            "train/ent_coef",
+            "eval/success_rate",
+            "eval/mean_reward",
+            "eval/final_distance",
+        } <= set(scalars)
         mine = episodes[episodes.seed == seed]
         # one point per episode, at its env step, equal to the rolling mean over episodes.parquet
-        for column, tag in [("is_success", "rollout/success_rate"), ("return", "rollout/ep_rew_mean"),
-                            ("length", "rollout/ep_len_mean"), ("mean_draws", "rollout/draws_per_step"),
-                            ("brownian_fraction", "rollout/brownian_fraction")]:
+        for column, tag in [
+            ("is_success", "rollout/success_rate"),
+            ("return", "rollout/ep_rew_mean"),
+            ("length", "rollout/ep_len_mean"),
+            ("mean_draws", "rollout/draws_per_step"),
+            ("brownian_fraction", "rollout/brownian_fraction"),
+        ]:
             steps, values = zip(*scalars[tag])
             assert list(steps) == mine.env_steps.tolist()
             np.testing.assert_allclose(values, _rolling(mine[column]), rtol=1e-6, err_msg=tag)
@@ -65,7 +87,7 @@ def test_resumed_run_writes_what_an_uninterrupted_one_does(tmp_path):
 
     def kill_after_checkpoint(trainer, seconds):
         if trainer.step_count == 330:  # past the checkpoint at 300: these events must be hidden
-            trainer.board.close()      # as if the files had reached the disk before the kill
+            trainer.board.close()  # as if the files had reached the disk before the kill
             raise Killed
 
     cut = tmp_path / "cut"
@@ -83,8 +105,22 @@ def test_resumed_run_writes_what_an_uninterrupted_one_does(tmp_path):
 
 def test_no_tensorboard_writes_none(tmp_path):
     out = tmp_path / "run"
-    args = ["train", "--out", str(out), "--no-tensorboard", "--episodes", "2", "--seeds", "0",
-            "--set", "sac.warmup_steps=1000", "--set", "eval_episodes=0", "--set", "log_steps=false"]
+    args = [
+        "train",
+        "--out",
+        str(out),
+        "--no-tensorboard",
+        "--episodes",
+        "2",
+        "--seeds",
+        "0",
+        "--set",
+        "sac.warmup_steps=1000",
+        "--set",
+        "eval_episodes=0",
+        "--set",
+        "log_steps=false",
+    ]
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
     assert (out / "episodes.parquet").exists() and not (out / "tb").exists()
@@ -94,8 +130,13 @@ def test_no_tensorboard_writes_none(tmp_path):
 def test_study_runs_write_event_files_unless_the_preset_says_not(tmp_path):
     from conseq.study import expand_grid, parse_preset, run_job
 
-    raw = {"seeds": "0-1", "tasks": ["reach"], "variants": ["sac", "def1_fk"], "episodes": {"reach": 2},
-           "train": {"eval_episodes": 0, "log_steps": False, "sac": {"warmup_steps": 1000}}}
+    raw = {
+        "seeds": "0-1",
+        "tasks": ["reach"],
+        "variants": ["sac", "def1_fk"],
+        "episodes": {"reach": 2},
+        "train": {"eval_episodes": 0, "log_steps": False, "sac": {"warmup_steps": 1000}},
+    }
     jobs = expand_grid(parse_preset(raw), tmp_path)
     assert all(job.config.tensorboard for job in jobs)
     assert run_job(jobs[1].config.to_dict(), str(tmp_path / "runs" / jobs[1].name)) == "trained"

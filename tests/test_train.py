@@ -16,8 +16,16 @@ from conseq.cli import app
 from conseq.config import ConfigError, load_config
 from conseq.train import TrainingDiverged, resume, train
 
-TINY = ["episodes=30", 'seeds="0-1"', "sac.hidden=[32,32]", "sac.batch_size=64", "sac.warmup_steps=100",
-        "checkpoint_every=150", "eval_every=10", "eval_episodes=3"]
+TINY = [
+    "episodes=30",
+    'seeds="0-1"',
+    "sac.hidden=[32,32]",
+    "sac.batch_size=64",
+    "sac.warmup_steps=100",
+    "checkpoint_every=150",
+    "eval_every=10",
+    "eval_episodes=3",
+]
 
 
 def _frames(run):
@@ -32,7 +40,14 @@ def test_run_directory_contents(tmp_path):
     frames = _frames(run)
     episodes = frames["episodes"]
     assert sorted(episodes.groupby("seed").size().tolist()) == [30, 30]
-    assert {"return", "length", "is_success", "final_distance", "mean_step_distance", "brownian_fraction"} <= set(episodes)
+    assert {
+        "return",
+        "length",
+        "is_success",
+        "final_distance",
+        "mean_step_distance",
+        "brownian_fraction",
+    } <= set(episodes)
     steps = frames["steps"]
     assert len(steps) == episodes["length"].sum()
     # per-episode means agree with the per-step log
@@ -82,14 +97,25 @@ def test_reach_shows_learning(tmp_path):
     first 30, and the deterministic policy must end at least 40% closer to the goal than at the
     first evaluation. Measured when written: first 0.12, last 0.7-0.9; distance 0.44 -> 0.15 m.
     """
-    cfg = load_config(assignments=["episodes=120", 'seeds="0-1"', "sac.hidden=[64,64]", "sac.warmup_steps=500",
-                                   "eval_every=20", "eval_episodes=20", "log_steps=false"])
+    cfg = load_config(
+        assignments=[
+            "episodes=120",
+            'seeds="0-1"',
+            "sac.hidden=[64,64]",
+            "sac.warmup_steps=500",
+            "eval_every=20",
+            "eval_episodes=20",
+            "log_steps=false",
+        ]
+    )
     train(cfg, tmp_path / "learn")
     episodes = pd.read_parquet(tmp_path / "learn" / "episodes.parquet")
     first = episodes[episodes.episode < 30].is_success.mean()
     last = episodes[episodes.episode >= 90].is_success.mean()
     assert last >= 0.45 and last >= first + 0.25, (first, last)
-    evals = pd.read_parquet(tmp_path / "learn" / "evals.parquet").groupby("episode").eval_final_distance.mean()
+    evals = (
+        pd.read_parquet(tmp_path / "learn" / "evals.parquet").groupby("episode").eval_final_distance.mean()
+    )
     assert evals.iloc[-1] <= 0.6 * evals.iloc[0], evals
 
 
@@ -187,8 +213,12 @@ def test_config_file_that_does_not_parse(tmp_path):
 def test_trained_policy_loads_and_renders(tmp_path):
     from conseq.policy import TrainedPolicy
 
-    trainer = train(load_config(assignments=TINY[:2] + ["episodes=3", "sac.hidden=[16]", "sac.warmup_steps=50",
-                                                        "eval_episodes=0"]), tmp_path / "run")
+    trainer = train(
+        load_config(
+            assignments=TINY[:2] + ["episodes=3", "sac.hidden=[16]", "sac.warmup_steps=50", "eval_episodes=0"]
+        ),
+        tmp_path / "run",
+    )
     obs = trainer.env.observation()
     trainer.sac.actor.load_state_dict(trainer.final_actor)  # each agent as it was when it finished
     for agent, seed in enumerate((0, 1)):
@@ -197,8 +227,10 @@ def test_trained_policy_loads_and_renders(tmp_path):
         np.testing.assert_allclose(policy(obs[agent]), torch.tanh(mean[agent, 0]).detach().numpy(), atol=1e-6)
     with pytest.raises(ValueError, match="seed 9 is not in"):
         TrainedPolicy(tmp_path / "run", 9)
-    result = CliRunner().invoke(app, ["render", "--task", "reach", "--policy", str(tmp_path / "run"),
-                                      "--out", str(tmp_path / "roll.png")])
+    result = CliRunner().invoke(
+        app,
+        ["render", "--task", "reach", "--policy", str(tmp_path / "run"), "--out", str(tmp_path / "roll.png")],
+    )
     assert result.exit_code == 0, result.output
     assert (tmp_path / "roll.png").stat().st_size > 10_000
 

@@ -99,8 +99,12 @@ class TaskBatch:
     def observation(self) -> np.ndarray:
         """Observations (N, dim) float32: theta 1-3, flange xyz, then the task's part."""
         ee_pos = self.backend.ee_pos
-        parts = [self.backend.q, ee_pos, *self.task.observation_parts(self.step_distance),
-                 *self.task.relative_parts(ee_pos)]
+        parts = [
+            self.backend.q,
+            ee_pos,
+            *self.task.observation_parts(self.step_distance),
+            *self.task.relative_parts(ee_pos),
+        ]
         return np.concatenate(parts, axis=1, dtype=np.float32)
 
     def observation_bounds(self) -> tuple[np.ndarray, np.ndarray]:

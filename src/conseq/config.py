@@ -21,10 +21,9 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from conseq.sac import SACConfig
-
 from conseq.approx.registry import APPROXIMATORS
 from conseq.robot import BROWNIAN_STEP
+from conseq.sac import SACConfig
 from conseq.selection import SELECTORS
 from conseq.sim import BACKENDS
 from conseq.tasks import TASKS
@@ -99,32 +98,49 @@ class TrainConfig:
             (self.backend in BACKENDS, f"unknown backend {self.backend!r}; valid: {', '.join(BACKENDS)}"),
             (self.episodes > 0, f"episodes must be positive, got {self.episodes}"),
             (len(self.seeds) > 0, "seeds must name at least one seed"),
-            (all(0 <= s <= MAX_SEED for s in self.seeds),
-             f"seeds must be between 0 and {MAX_SEED}, got {list(self.seeds)}"),
+            (
+                all(0 <= s <= MAX_SEED for s in self.seeds),
+                f"seeds must be between 0 and {MAX_SEED}, got {list(self.seeds)}",
+            ),
             (len(set(self.seeds)) == len(self.seeds), f"seeds must be distinct, got {list(self.seeds)}"),
             (self.device in ("cpu", "cuda"), f"unknown device {self.device!r}; valid: cpu, cuda"),
-            (self.precision in ("float32", "bfloat16"),
-             f"unknown precision {self.precision!r}; valid: float32, bfloat16"),
+            (
+                self.precision in ("float32", "bfloat16"),
+                f"unknown precision {self.precision!r}; valid: float32, bfloat16",
+            ),
             (sel.name in SELECTORS, f"unknown selection {sel.name!r}; valid: {', '.join(SELECTORS)}"),
-            (sel.approx in APPROXIMATORS,
-             f"unknown approximator {sel.approx!r}; valid: {', '.join(APPROXIMATORS)}"),
-            (sel.name == "none" or sel.approx == "fk" or sel.approx_path,
-             f"approximator {sel.approx!r} must be fitted first: give selection.approx_path "
-             "(conseq approx fit writes one)"),
+            (
+                sel.approx in APPROXIMATORS,
+                f"unknown approximator {sel.approx!r}; valid: {', '.join(APPROXIMATORS)}",
+            ),
+            (
+                sel.name == "none" or sel.approx == "fk" or sel.approx_path,
+                f"approximator {sel.approx!r} must be fitted first: give selection.approx_path "
+                "(conseq approx fit writes one)",
+            ),
             (sel.num_draws >= 1, f"selection.num_draws must be at least 1, got {sel.num_draws}"),
             (sel.threshold >= 0, f"selection.threshold must not be negative, got {sel.threshold}"),
-            (sel.threshold_decay_episodes >= 0,
-             f"selection.threshold_decay_episodes must not be negative, got {sel.threshold_decay_episodes}"),
+            (
+                sel.threshold_decay_episodes >= 0,
+                "selection.threshold_decay_episodes must not be negative, got "
+                f"{sel.threshold_decay_episodes}",
+            ),
             (0 <= sel.omega_start <= 1, f"selection.omega_start must be in [0, 1], got {sel.omega_start}"),
-            (sel.omega_decay_episodes > 0,
-             f"selection.omega_decay_episodes must be positive, got {sel.omega_decay_episodes}"),
+            (
+                sel.omega_decay_episodes > 0,
+                f"selection.omega_decay_episodes must be positive, got {sel.omega_decay_episodes}",
+            ),
             (self.eval_every > 0, f"eval_every must be positive, got {self.eval_every}"),
             (self.eval_episodes >= 0, f"eval_episodes must not be negative, got {self.eval_episodes}"),
-            (0 <= self.eval_seed <= MAX_SEED - 10**6,
-             f"eval_seed must be between 0 and {MAX_SEED - 10**6}, got {self.eval_seed}"),
+            (
+                0 <= self.eval_seed <= MAX_SEED - 10**6,
+                f"eval_seed must be between 0 and {MAX_SEED - 10**6}, got {self.eval_seed}",
+            ),
             (self.checkpoint_every > 0, f"checkpoint_every must be positive, got {self.checkpoint_every}"),
-            (len(sac.hidden) > 0 and all(h > 0 for h in sac.hidden),
-             f"sac.hidden must list at least one positive layer width, got {list(sac.hidden)}"),
+            (
+                len(sac.hidden) > 0 and all(h > 0 for h in sac.hidden),
+                f"sac.hidden must list at least one positive layer width, got {list(sac.hidden)}",
+            ),
             (sac.lr > 0, f"sac.lr must be positive, got {sac.lr}"),
             (sac.batch_size > 0, f"sac.batch_size must be positive, got {sac.batch_size}"),
             (0 < sac.gamma <= 1, f"sac.gamma must be in (0, 1], got {sac.gamma}"),
@@ -141,7 +157,9 @@ class TrainConfig:
             import torch
 
             if not torch.cuda.is_available():
-                raise ConfigError("device 'cuda' was asked for, but torch sees no CUDA device here; use --device cpu")
+                raise ConfigError(
+                    "device 'cuda' was asked for, but torch sees no CUDA device here; use --device cpu"
+                )
         return self
 
     def to_dict(self) -> dict[str, Any]:
@@ -160,21 +178,30 @@ def describe(hint: Any) -> str:
     if origin in (typing.Union, types.UnionType):
         return " or ".join("null" if a is type(None) else describe(a) for a in args)
     if origin in (tuple, list):
-        if len(args) == 2 and args[1] is Ellipsis or origin is list and args:
+        if (len(args) == 2 and args[1] is Ellipsis) or (origin is list and args):
             return f"a list of {_plural(args[0])}"
         return f"a list of {len(args)} values" if args else "a list"
     if origin is dict or hint is dict:
         return "a table"
     if dataclasses.is_dataclass(hint):
         return "a table"
-    return {bool: "true or false", int: "an integer", float: "a finite number", str: "a string",
-            Any: "any value"}.get(hint, getattr(hint, "__name__", str(hint)))
+    return {
+        bool: "true or false",
+        int: "an integer",
+        float: "a finite number",
+        str: "a string",
+        Any: "any value",
+    }.get(hint, getattr(hint, "__name__", str(hint)))
 
 
 def _plural(hint: Any) -> str:
     word = describe(hint)
-    return {"an integer": "integers", "a finite number": "finite numbers", "a string": "strings",
-            "true or false": "booleans"}.get(word, word)
+    return {
+        "an integer": "integers",
+        "a finite number": "finite numbers",
+        "a string": "strings",
+        "true or false": "booleans",
+    }.get(word, word)
 
 
 def check_type(value: Any, hint: Any, key: str) -> Any:
@@ -204,7 +231,9 @@ def check_type(value: Any, hint: Any, key: str) -> Any:
         raise bad()
     if dataclasses.is_dataclass(hint):
         if not isinstance(value, dict):
-            raise ConfigError(f"config key {key!r}: expected a table of {hint.__name__} keys, got {_show(value)}")
+            raise ConfigError(
+                f"config key {key!r}: expected a table of {hint.__name__} keys, got {_show(value)}"
+            )
         return build(hint, value, key + ".")
     if origin in (tuple, list):
         if not isinstance(value, (list, tuple)):
@@ -212,7 +241,11 @@ def check_type(value: Any, hint: Any, key: str) -> Any:
         if origin is tuple and not (len(args) == 2 and args[1] is Ellipsis):
             if args and len(value) != len(args):
                 raise bad()
-            items = [check_type(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args))] if args else value
+            items = (
+                [check_type(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args))]
+                if args
+                else value
+            )
         else:
             element = args[0] if args else Any
             try:
@@ -224,7 +257,9 @@ def check_type(value: Any, hint: Any, key: str) -> Any:
         if not isinstance(value, dict):
             raise bad()
         if len(args) == 2:
-            return {check_type(k, args[0], key): check_type(v, args[1], f"{key}.{k}") for k, v in value.items()}
+            return {
+                check_type(k, args[0], key): check_type(v, args[1], f"{key}.{k}") for k, v in value.items()
+            }
         return dict(value)
     if hint is bool:
         if not isinstance(value, bool):
@@ -275,8 +310,11 @@ def _check_options(factory, options: dict, key: str, what: str) -> None:
         hints = typing.get_type_hints(factory.__init__ if isinstance(factory, type) else factory)
     except (TypeError, ValueError, NameError):
         return
-    params = {n: p for n, p in signature.parameters.items()
-              if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.default is not p.empty}
+    params = {
+        n: p
+        for n, p in signature.parameters.items()
+        if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.default is not p.empty
+    }
     if any(p.kind is p.VAR_KEYWORD for p in signature.parameters.values()):
         return
     for name, value in options.items():
@@ -295,8 +333,9 @@ def _coerce(text: str) -> Any:
         return text
 
 
-def load_config(path: Path | None = None, overrides: dict[str, Any] | None = None,
-                assignments: list[str] | None = None) -> TrainConfig:
+def load_config(
+    path: Path | None = None, overrides: dict[str, Any] | None = None, assignments: list[str] | None = None
+) -> TrainConfig:
     """A validated TrainConfig from an optional TOML/JSON file or shipped config name (see
     :func:`read_config_file`), then ``overrides`` (already typed, dotted keys like 'sac.lr'),
     then ``assignments`` ('sac.lr=1e-3' strings)."""
@@ -345,8 +384,10 @@ def read_config_file(name_or_path: str | Path, task: str | None = None) -> dict[
         raise ConfigError(f"config file {str(path)!r}: per_task must hold one table per task")
     for name in per_task:
         if name not in TASKS:
-            raise ConfigError(f"config file {str(path)!r}: unknown task {name!r} in per_task; "
-                              f"valid tasks: {', '.join(TASKS)}")
+            raise ConfigError(
+                f"config file {str(path)!r}: unknown task {name!r} in per_task; "
+                f"valid tasks: {', '.join(TASKS)}"
+            )
     if task is None:
         task = values.get("task", TrainConfig.task)
     return merge_values(values, per_task.get(task, {}))
@@ -356,8 +397,11 @@ def merge_values(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
     """``base`` with ``extra`` merged in, table by table (neither is changed)."""
     out = copy.deepcopy(base)
     for key, value in extra.items():
-        out[key] = merge_values(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) \
+        out[key] = (
+            merge_values(out[key], value)
+            if isinstance(value, dict) and isinstance(out.get(key), dict)
             else copy.deepcopy(value)
+        )
     return out
 
 
@@ -380,9 +424,13 @@ def _config_path(name_or_path: str | Path) -> Path:
     if path.suffix == "" and shipped.is_file():
         return Path(str(shipped))
     if path.suffix or len(path.parts) > 1:
-        raise ConfigError(f"config file {str(path)!r} does not exist (shipped configs: {', '.join(shipped_configs())})")
-    raise ConfigError(f"config {str(name_or_path)!r} is neither a file nor a shipped config; "
-                      f"shipped configs: {', '.join(shipped_configs())}")
+        raise ConfigError(
+            f"config file {str(path)!r} does not exist (shipped configs: {', '.join(shipped_configs())})"
+        )
+    raise ConfigError(
+        f"config {str(name_or_path)!r} is neither a file nor a shipped config; "
+        f"shipped configs: {', '.join(shipped_configs())}"
+    )
 
 
 def config_from_dict(values: dict[str, Any]) -> TrainConfig:

@@ -20,7 +20,7 @@ Version history: v0, first release (kinematic and MuJoCo backends).
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -31,6 +31,7 @@ from gymnasium.vector.utils import batch_space
 from conseq.batch import TaskBatch, check_action
 from conseq.robot import ACTION_DIM
 from conseq.tasks import MAX_EPISODE_STEPS, distance_error
+
 _ROW0 = np.array([0])
 
 
@@ -72,7 +73,7 @@ class UR5eTaskEnv(gym.Env):
         **task_options: task keyword arguments (``phase_in_obs`` for the via-point task).
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(
         self,

@@ -41,9 +41,17 @@ class EpisodeLog:
         self.step_log: list[np.ndarray] = []
 
     # ----- recording ----------------------------------------------------------------------
-    def accumulate(self, reward: np.ndarray, step_distance: np.ndarray, draws: np.ndarray, qualified: np.ndarray,
-                   prediction_error: np.ndarray | None, live: np.ndarray, episode: np.ndarray,
-                   elapsed: np.ndarray) -> None:
+    def accumulate(
+        self,
+        reward: np.ndarray,
+        step_distance: np.ndarray,
+        draws: np.ndarray,
+        qualified: np.ndarray,
+        prediction_error: np.ndarray | None,
+        live: np.ndarray,
+        episode: np.ndarray,
+        elapsed: np.ndarray,
+    ) -> None:
         """Add one step of every agent; the step log keeps the ``live`` agents' rows (step
         ``elapsed - 1`` of episode ``episode``)."""
         a = self.acc
@@ -56,11 +64,20 @@ class EpisodeLog:
             a["pred_error"] += prediction_error
         if self.log_steps and live.any():
             rows = np.flatnonzero(live)
-            self.step_log.append(np.stack([rows, episode[rows], elapsed[rows] - 1,
-                                           step_distance[rows], reward[rows]], axis=1))
+            self.step_log.append(
+                np.stack([rows, episode[rows], elapsed[rows] - 1, step_distance[rows], reward[rows]], axis=1)
+            )
 
-    def end_episodes(self, rows: np.ndarray, logged: np.ndarray, episode: np.ndarray, length: np.ndarray,
-                     env_steps: int, success: np.ndarray, final_distance: np.ndarray) -> None:
+    def end_episodes(
+        self,
+        rows: np.ndarray,
+        logged: np.ndarray,
+        episode: np.ndarray,
+        length: np.ndarray,
+        env_steps: int,
+        success: np.ndarray,
+        final_distance: np.ndarray,
+    ) -> None:
         """Episodes of agents ``rows`` ended: a row for each of those in ``logged`` (agents not yet
         done), then their accumulators restart."""
         for i in rows:
@@ -68,29 +85,45 @@ class EpisodeLog:
                 continue
             n = float(length[i])
             row = {
-                "agent": int(i), "seed": self.seeds[i], "episode": int(episode[i]),
-                "env_steps": env_steps, "return": float(self.acc["return"][i]), "length": int(n),
-                "is_success": bool(success[i]), "final_distance": float(final_distance[i]),
+                "agent": int(i),
+                "seed": self.seeds[i],
+                "episode": int(episode[i]),
+                "env_steps": env_steps,
+                "return": float(self.acc["return"][i]),
+                "length": int(n),
+                "is_success": bool(success[i]),
+                "final_distance": float(final_distance[i]),
                 "mean_step_distance": self.acc["step_distance"][i] / n,
                 "brownian_fraction": self.acc["brownian"][i] / n,
             }
             if self.with_selection:
-                row.update(mean_draws=self.acc["draws"][i] / n, no_qualified_fraction=self.acc["unqualified"][i] / n,
-                           mean_prediction_error=self.acc["pred_error"][i] / n)
+                row.update(
+                    mean_draws=self.acc["draws"][i] / n,
+                    no_qualified_fraction=self.acc["unqualified"][i] / n,
+                    mean_prediction_error=self.acc["pred_error"][i] / n,
+                )
             self.episode_rows.append(row)
         for v in self.acc.values():
             v[rows] = 0.0
 
-    def add_evaluation(self, agents: np.ndarray, episode: np.ndarray, env_steps: int,
-                       results: dict[str, np.ndarray]) -> None:
+    def add_evaluation(
+        self, agents: np.ndarray, episode: np.ndarray, env_steps: int, results: dict[str, np.ndarray]
+    ) -> None:
         """Rows for ``agents`` from per-agent evaluation ``results`` (P,) each."""
         for i in agents:
-            self.eval_rows.append({"agent": int(i), "seed": self.seeds[i], "episode": int(episode[i]),
-                                   "env_steps": env_steps, **{k: float(v[i]) for k, v in results.items()}})
+            self.eval_rows.append(
+                {
+                    "agent": int(i),
+                    "seed": self.seeds[i],
+                    "episode": int(episode[i]),
+                    "env_steps": env_steps,
+                    **{k: float(v[i]) for k, v in results.items()},
+                }
+            )
 
     def rolling_success(self, window: int = 100) -> float:
         """Mean over agents of the success rate of their last ``window`` episodes (NaN before any)."""
-        rows = self.episode_rows[-window * len(self.seeds):]
+        rows = self.episode_rows[-window * len(self.seeds) :]
         return float(np.mean([r["is_success"] for r in rows])) if rows else math.nan
 
     # ----- files --------------------------------------------------------------------------
@@ -106,11 +139,16 @@ class EpisodeLog:
         write_parquet(run.evals, pd.DataFrame(self.eval_rows))
         if self.log_steps:
             log = self.step_array()
-            steps = pd.DataFrame({
-                "agent": log[:, 0].astype(np.int16), "seed": np.asarray(self.seeds)[log[:, 0].astype(int)],
-                "episode": log[:, 1].astype(np.int32), "step": log[:, 2].astype(np.int16),
-                "step_distance": log[:, 3].astype(np.float32), "reward": log[:, 4].astype(np.float32),
-            })
+            steps = pd.DataFrame(
+                {
+                    "agent": log[:, 0].astype(np.int16),
+                    "seed": np.asarray(self.seeds)[log[:, 0].astype(int)],
+                    "episode": log[:, 1].astype(np.int32),
+                    "step": log[:, 2].astype(np.int16),
+                    "step_distance": log[:, 3].astype(np.float32),
+                    "reward": log[:, 4].astype(np.float32),
+                }
+            )
             write_parquet(run.steps, steps)
 
     # ----- checkpoints --------------------------------------------------------------------

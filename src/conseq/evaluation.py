@@ -38,9 +38,16 @@ class Rollout:
         return float(self.success.mean())
 
 
-def rollout(act: Callable[[np.ndarray], np.ndarray], task: str, episodes: int, seed: int,
-            task_options: dict | None = None, backend: str = "kinematic", backend_options: dict | None = None,
-            stall_distance: float = STALL_DISTANCE) -> Rollout:
+def rollout(
+    act: Callable[[np.ndarray], np.ndarray],
+    task: str,
+    episodes: int,
+    seed: int,
+    task_options: dict | None = None,
+    backend: str = "kinematic",
+    backend_options: dict | None = None,
+    stall_distance: float = STALL_DISTANCE,
+) -> Rollout:
     """Run ``episodes`` episodes (seeded ``seed + i``) of ``task`` with ``act``."""
     env = TaskBatch(task, episodes, backend, task_options, backend_options)
     env.reset(np.arange(episodes), [seeding.np_random(seed + i)[0] for i in range(episodes)])

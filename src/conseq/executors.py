@@ -33,10 +33,13 @@ class LocalExecutor:
     def __init__(self, workers: int | None = None) -> None:
         self.workers = workers or os.cpu_count() or 1
 
-    def map(self, fn: Callable, arguments: Sequence[tuple], labels: Sequence[str]) -> Iterator[tuple[str, object]]:
+    def map(
+        self, fn: Callable, arguments: Sequence[tuple], labels: Sequence[str]
+    ) -> Iterator[tuple[str, object]]:
         context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=min(self.workers, len(arguments)) or 1, mp_context=context,
-                                 initializer=_init_worker) as pool:
+        with ProcessPoolExecutor(
+            max_workers=min(self.workers, len(arguments)) or 1, mp_context=context, initializer=_init_worker
+        ) as pool:
             pending = {pool.submit(fn, *args): label for args, label in zip(arguments, labels)}
             while pending:
                 done, _ = wait(pending, return_when=FIRST_COMPLETED)
@@ -57,12 +60,18 @@ class RayExecutor:
             _check_reachable(address)
         if not ray.is_initialized():
             try:
-                ray.init(address=address, include_dashboard=False, log_to_driver=False,
-                         **({} if address else {"num_cpus": os.cpu_count()}))
+                ray.init(
+                    address=address,
+                    include_dashboard=False,
+                    log_to_driver=False,
+                    **({} if address else {"num_cpus": os.cpu_count()}),
+                )
             except (ConnectionError, RuntimeError, ValueError) as exc:
                 raise ConfigError(f"cannot reach Ray at {address!r}: {exc}") from None
 
-    def map(self, fn: Callable, arguments: Sequence[tuple], labels: Sequence[str]) -> Iterator[tuple[str, object]]:
+    def map(
+        self, fn: Callable, arguments: Sequence[tuple], labels: Sequence[str]
+    ) -> Iterator[tuple[str, object]]:
         remote = self.ray.remote(num_cpus=1)(_call)
         pending = {remote.remote(fn, args): label for args, label in zip(arguments, labels)}
         while pending:

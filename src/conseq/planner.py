@@ -184,8 +184,9 @@ class _Planner:
         missing = np.flatnonzero(~found)
         if missing.size:
             box = np.linspace(-0.3, 0.3, 7)
-            offsets = np.broadcast_to(np.array(list(itertools.product(box, repeat=3)))[:, None, :],
-                                      (len(box) ** 3, len(finals), 3))
+            offsets = np.broadcast_to(
+                np.array(list(itertools.product(box, repeat=3)))[:, None, :], (len(box) ** 3, len(finals), 3)
+            )
             for i in missing:  # one episode at a time: 343 x F candidates per branch
                 pre_i, ok_i = self._pre_candidates(np.array([i]), offsets, move)
                 chosen[i], found[i] = (x[0] for x in self._nearest(start[[i]], pre_i, ok_i, keep))
@@ -205,8 +206,12 @@ class _Planner:
             valid &= np.all((qq >= robot.JOINT_LOW) & (qq <= robot.JOINT_HIGH), axis=-1)
         p_land, p_pre = robot.flange_position(land), robot.flange_position(pre)
         g = goal[:, None]
-        ok = (valid & (error(p_land, g) < GOAL_TOLERANCE - 0.005) & (error(p_pre, g) >= GOAL_TOLERANCE + 0.005)
-              & (distance(p_land, p_pre) > FAST_STEP_DISTANCE + 0.005))
+        ok = (
+            valid
+            & (error(p_land, g) < GOAL_TOLERANCE - 0.005)
+            & (error(p_pre, g) >= GOAL_TOLERANCE + 0.005)
+            & (distance(p_land, p_pre) > FAST_STEP_DISTANCE + 0.005)
+        )
         return pre, ok
 
     @staticmethod
@@ -220,8 +225,14 @@ class _Planner:
         return np.where(chosen_ok[..., None], chosen, 1e3), ok.any(axis=1)
 
     # -- scoring ---------------------------------------------------------------------------
-    def _evaluate(self, rows: np.ndarray, p_prev: np.ndarray, q: np.ndarray, via_reached: np.ndarray | None,
-                  cost: bool = True):
+    def _evaluate(
+        self,
+        rows: np.ndarray,
+        p_prev: np.ndarray,
+        q: np.ndarray,
+        via_reached: np.ndarray | None,
+        cost: bool = True,
+    ):
         """Simulate one step from flange positions p_prev to joints q (R, C, 3) for episodes
         ``rows``; returns (success, lost, via_reached_after, cost_to_go or None), each (R, C)."""
         p = robot.flange_position(q)
@@ -229,7 +240,12 @@ class _Planner:
         if self.name == "reach":
             reward = reach_reward(error(p, goal), distance(p, goal))
             success = reward == 1.0
-            return success, np.zeros_like(success), None, _steps(q, self.goal_q[rows][:, None]) if cost else None
+            return (
+                success,
+                np.zeros_like(success),
+                None,
+                _steps(q, self.goal_q[rows][:, None]) if cost else None,
+            )
         if self.name == "velocity":
             v = distance(p, p_prev)
             reward = velocity_reward(error(p, goal), distance(p, goal), v)
@@ -254,7 +270,9 @@ class _Planner:
         if self.name == "velocity":
             targets = self.pre_q[rows]
         elif self.name == "via_point":
-            targets = np.where(self.task.via_reached[rows][:, None, None], self.goal_q[rows], self.via_q[rows])
+            targets = np.where(
+                self.task.via_reached[rows][:, None, None], self.goal_q[rows], self.via_q[rows]
+            )
         else:
             targets = self.goal_q[rows]
         nearest = np.abs(q0[:, None] - targets).max(axis=-1).argmin(axis=1)
@@ -291,8 +309,15 @@ class _Planner:
 LOOKAHEAD = {"reach": 1, "via_point": 1, "velocity": 2}
 
 
-def solve(task: str, episodes: int, seed: int = 0, grid: int = 7, lookahead: int | None = None,
-          pre_points: int = 16, chunk: int = 250) -> PlanResult:
+def solve(
+    task: str,
+    episodes: int,
+    seed: int = 0,
+    grid: int = 7,
+    lookahead: int | None = None,
+    pre_points: int = 16,
+    chunk: int = 250,
+) -> PlanResult:
     """Run the planner on ``episodes`` episodes of ``task`` (episode i seeded ``seed + i``).
 
     ``grid``: actions per joint in the search (grid^3 candidates per step); ``lookahead``: search

@@ -40,10 +40,19 @@ class TrainedPolicy:
     :meth:`make_env` builds it (``gym.make(env_id, **task_options)``).
     """
 
-    def __init__(self, path: str | Path, seed: int | None = None, selection: str = "none",
-                 num_draws: int = 10, noise_seed: int = 0, stochastic: bool = False) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        seed: int | None = None,
+        selection: str = "none",
+        num_draws: int = 10,
+        noise_seed: int = 0,
+        stochastic: bool = False,
+    ) -> None:
         if selection not in DEPLOYMENT_SELECTIONS:
-            raise ValueError(f"unknown deployment selection {selection!r}; valid: {', '.join(DEPLOYMENT_SELECTIONS)}")
+            raise ValueError(
+                f"unknown deployment selection {selection!r}; valid: {', '.join(DEPLOYMENT_SELECTIONS)}"
+            )
         if num_draws < 1:
             raise ValueError(f"num_draws must be at least 1, got {num_draws}")
         path = Path(path)
@@ -57,7 +66,8 @@ class TrainedPolicy:
             raise ValueError(f"seed {seed} is not in {str(path)!r}; its seeds: {seeds}")
         self.agent = seeds.index(seed) if seed is not None else 0
         self.obs_dim = int(blob["obs_dim"])
-        #: The task and task options the policy was trained on (None / {} for runs from before they were saved).
+        #: The task and task options the policy was trained on (None / {} for runs from before
+        #: they were saved).
         self.task: str | None = blob.get("task")
         self.task_options: dict = dict(blob.get("task_options", {}))
         self.act_dim = int(blob.get("act_dim", ACTION_DIM))
@@ -85,9 +95,11 @@ class TrainedPolicy:
         if obs.shape[-1] != self.obs_dim:
             options = ", ".join(f"{k}={v!r}" for k, v in self.task_options.items()) or "none"
             raise ValueError(
-                f"observation has {obs.shape[-1]} values, but this policy takes {self.obs_dim}: it was trained "
+                f"observation has {obs.shape[-1]} values, but this policy takes {self.obs_dim}: it "
+                "was trained "
                 f"on task {self.task!r} with task options {options}; make the environment with those options "
-                f"(gym.make(env_id, **policy.task_options), or policy.make_env())")
+                f"(gym.make(env_id, **policy.task_options), or policy.make_env())"
+            )
 
     @torch.no_grad()
     def act(self, obs: np.ndarray) -> np.ndarray:
@@ -101,7 +113,7 @@ class TrainedPolicy:
         x[self.agent] = torch.from_numpy(obs)
         out = self.actor(x)[self.agent]
         mean = out[:, : self.act_dim]
-        std = out[:, self.act_dim:].clamp(LOG_STD_MIN, LOG_STD_MAX).exp()
+        std = out[:, self.act_dim :].clamp(LOG_STD_MIN, LOG_STD_MAX).exp()
         if self.stochastic:
             mean = mean + std * torch.randn(mean.shape, generator=self.noise)
         if self._selector is None:

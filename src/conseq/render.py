@@ -8,10 +8,10 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from conseq import robot  # noqa: E402
+from conseq import robot
 
 _MARKER_STYLE = {
     "goal": {"color": "tab:green", "marker": "*", "s": 220},
@@ -50,7 +50,9 @@ def draw_scene(
     for name, point in markers.items():
         style = _MARKER_STYLE.get(name, {"color": "k", "marker": "x", "s": 80})
         ax.scatter(*point, label=name, depthshade=False, **style)
-    ax.set(xlim=(-0.4, 0.9), ylim=(-0.4, 0.9), zlim=(0.0, 1.1), xlabel="x [m]", ylabel="y [m]", zlabel="z [m]")
+    ax.set(
+        xlim=(-0.4, 0.9), ylim=(-0.4, 0.9), zlim=(0.0, 1.1), xlabel="x [m]", ylabel="y [m]", zlabel="z [m]"
+    )
     ax.set_box_aspect((1.3, 1.3, 1.1), zoom=0.88)
     ax.view_init(elev=22, azim=-50)
     ax.legend(loc="upper left", fontsize=8)

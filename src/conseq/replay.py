@@ -19,14 +19,24 @@ class PopulationReplay:
     with its own generator.
     """
 
-    def __init__(self, num_agents: int, capacity: int, obs_dim: int, act_dim: int,
-                 device: str | torch.device = "cpu") -> None:
+    def __init__(
+        self, num_agents: int, capacity: int, obs_dim: int, act_dim: int, device: str | torch.device = "cpu"
+    ) -> None:
         self.capacity = capacity
         self.num_agents = num_agents
         self.device = torch.device(device)
-        shapes = {"obs": (obs_dim,), "action": (act_dim,), "reward": (), "next_obs": (obs_dim,), "done": (),
-                  "ended": (), "phase": ()}
-        self.data = {k: torch.zeros(num_agents, capacity, *shape, device=self.device) for k, shape in shapes.items()}
+        shapes = {
+            "obs": (obs_dim,),
+            "action": (act_dim,),
+            "reward": (),
+            "next_obs": (obs_dim,),
+            "done": (),
+            "ended": (),
+            "phase": (),
+        }
+        self.data = {
+            k: torch.zeros(num_agents, capacity, *shape, device=self.device) for k, shape in shapes.items()
+        }
         #: Slot of the last transition of each slot's episode (-1 while the episode runs).
         self.episode_end = torch.full((num_agents, capacity), -1, dtype=torch.long, device=self.device)
         #: Slot where each agent's current episode began.
@@ -34,8 +44,16 @@ class PopulationReplay:
         self.position = 0
         self.size = 0
 
-    def add(self, obs: Tensor, action: Tensor, reward: Tensor, next_obs: Tensor, done: Tensor,
-            ended: Tensor | None = None, phase: Tensor | None = None) -> None:
+    def add(
+        self,
+        obs: Tensor,
+        action: Tensor,
+        reward: Tensor,
+        next_obs: Tensor,
+        done: Tensor,
+        ended: Tensor | None = None,
+        phase: Tensor | None = None,
+    ) -> None:
         """Store one transition per agent: obs (P, o), action (P, a), reward (P,), next_obs, done,
         and optionally ended (P,) and phase (P,) (0 when not given)."""
         for name, value in zip(_FIELDS, (obs, action, reward, next_obs, done, ended, phase)):
@@ -47,7 +65,9 @@ class PopulationReplay:
         if ended is not None and bool(ended.any()):
             for agent in torch.nonzero(ended).flatten().tolist():
                 start = int(self.episode_start[agent])
-                slots = torch.arange(start, start + (self.position - start) % self.capacity + 1) % self.capacity
+                slots = (
+                    torch.arange(start, start + (self.position - start) % self.capacity + 1) % self.capacity
+                )
                 self.episode_end[agent, slots.to(self.device)] = self.position
                 self.episode_start[agent] = (self.position + 1) % self.capacity
         self.position = (self.position + 1) % self.capacity
@@ -55,8 +75,9 @@ class PopulationReplay:
 
     def sample_index(self, batch_size: int, generators: list[torch.Generator]) -> Tensor:
         """Slot indices (P, batch_size), each agent's uniform over what is stored."""
-        return torch.stack([torch.randint(self.size, (batch_size,), generator=g, device=g.device)
-                            for g in generators]).to(self.device)
+        return torch.stack(
+            [torch.randint(self.size, (batch_size,), generator=g, device=g.device) for g in generators]
+        ).to(self.device)
 
     def newer(self, index: Tensor) -> Tensor:
         """How many transitions were stored after slot ``index`` (same shape)."""
@@ -79,9 +100,13 @@ class PopulationReplay:
         return self.gather(self.sample_index(batch_size, generators), _FIELDS[:5])
 
     def state_dict(self) -> dict:
-        return {"data": {k: v[:, : self.size].clone() for k, v in self.data.items()},
-                "episode_end": self.episode_end[:, : self.size].clone(),
-                "episode_start": self.episode_start.clone(), "position": self.position, "size": self.size}
+        return {
+            "data": {k: v[:, : self.size].clone() for k, v in self.data.items()},
+            "episode_end": self.episode_end[:, : self.size].clone(),
+            "episode_start": self.episode_start.clone(),
+            "position": self.position,
+            "size": self.size,
+        }
 
     def load_state_dict(self, state: dict) -> None:
         self.position, self.size = int(state["position"]), int(state["size"])

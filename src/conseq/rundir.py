@@ -20,7 +20,6 @@ from pathlib import Path
 
 import pandas as pd
 
-
 #: The states ``status.json`` may hold.
 STATES = ("running", "finished")
 
@@ -71,8 +70,9 @@ def write_parquet(path: Path, frame: pd.DataFrame) -> None:
 def git_commit() -> str | None:
     """The commit of the source tree this package runs from, if it is a git checkout."""
     try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent,
-                             capture_output=True, text=True, timeout=5)
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True, text=True, timeout=5
+        )
     except (OSError, subprocess.SubprocessError):
         return None
     return out.stdout.strip() or None if out.returncode == 0 else None
@@ -100,8 +100,10 @@ class RunDir:
         data = self._read_json(self.status_file)
         state = data.get("state") if isinstance(data, dict) else None
         if state not in STATES:
-            raise RunDirError(f"{str(self.status_file)!r} is not a run status (expected a state of "
-                              f"{' or '.join(STATES)}, got {str(data)[:60]})")
+            raise RunDirError(
+                f"{str(self.status_file)!r} is not a run status (expected a state of "
+                f"{' or '.join(STATES)}, got {str(data)[:60]})"
+            )
         return state
 
     def set_status(self, state: str, **extra) -> None:
@@ -113,8 +115,10 @@ class RunDir:
             raise RunDirError(f"{str(self.root)!r} holds no run (no config.json)")
         data = self._read_json(self.config)
         if not isinstance(data, dict):
-            raise RunDirError(f"{str(self.config)!r} is not a run's config (expected a JSON table, got "
-                              f"{type(data).__name__})")
+            raise RunDirError(
+                f"{str(self.config)!r} is not a run's config (expected a JSON table, got "
+                f"{type(data).__name__})"
+            )
         return data
 
     def load_checkpoint(self) -> dict:
@@ -124,8 +128,10 @@ class RunDir:
         try:
             state = torch.load(self.checkpoint, weights_only=True, map_location="cpu")
         except Exception as exc:  # a damaged zip, an unpickling error, a foreign file: several types
-            raise RunDirError(f"{str(self.checkpoint)!r} cannot be read: truncated, or not a torch file ("
-                              f"{_first_line(exc)})") from None
+            raise RunDirError(
+                f"{str(self.checkpoint)!r} cannot be read: truncated, or not a torch file ("
+                f"{_first_line(exc)})"
+            ) from None
         if not isinstance(state, dict) or "step_count" not in state:
             raise RunDirError(f"{str(self.checkpoint)!r} is not a conseq training checkpoint")
         return state

@@ -10,6 +10,7 @@ operations (critic step, then actor step against the updated critics, then Polya
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -48,8 +49,9 @@ class SACConfig:
     noise_beta: float = 0.0
 
 
-def td_target(reward: Tensor, done: Tensor, next_q: Tensor, next_log_prob: Tensor, alpha: Tensor,
-              gamma: float | Tensor) -> Tensor:
+def td_target(
+    reward: Tensor, done: Tensor, next_q: Tensor, next_log_prob: Tensor, alpha: Tensor, gamma: float | Tensor
+) -> Tensor:
     """Eqs 2.4-2.5: r + gamma (1 - done) (min Q_target(s', a') - alpha log pi(a'|s')), shape (P, B).
 
     ``gamma`` is a number, or a (P, B) tensor of per-transition discounts (n-step returns)."""
@@ -70,13 +72,14 @@ def policy_loss(alpha: Tensor, log_prob: Tensor, q_pi: Tensor) -> Tensor:
 class StackedMLP(torch.nn.Module):
     """G independent ReLU MLPs stored as stacked weights; input (G, B, in) -> (G, B, out)."""
 
-    def __init__(self, groups: int, sizes: tuple[int, ...], generators: list[torch.Generator],
-                 layer_norm: bool = False) -> None:
+    def __init__(
+        self, groups: int, sizes: tuple[int, ...], generators: list[torch.Generator], layer_norm: bool = False
+    ) -> None:
         super().__init__()
         self.layer_norm = layer_norm
         self.weights = torch.nn.ParameterList()
         self.biases = torch.nn.ParameterList()
-        for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
+        for fan_in, fan_out in itertools.pairwise(sizes):
             bound = 1.0 / math.sqrt(fan_in)  # torch.nn.Linear's default initialisation
             w = torch.empty(groups, fan_in, fan_out)
             b = torch.empty(groups, 1, fan_out)
@@ -107,8 +110,14 @@ class PopulationSAC(torch.nn.Module):
     an agent's numbers do not depend on which other agents share the population.
     """
 
-    def __init__(self, obs_dim: int, act_dim: int, seeds: list[int], config: SACConfig = SACConfig(),
-                 device: str | torch.device = "cpu") -> None:
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        seeds: list[int],
+        config: SACConfig = SACConfig(),
+        device: str | torch.device = "cpu",
+    ) -> None:
         super().__init__()
         self.config = config
         self.num_agents = len(seeds)
@@ -117,8 +126,11 @@ class PopulationSAC(torch.nn.Module):
         # Weights are initialised on the CPU (the same numbers on any device); the random stream
         # of the training steps continues there on the CPU, and restarts from the seed on a GPU.
         init_generators = [torch.Generator().manual_seed(int(s)) for s in seeds]
-        self.generators = init_generators if device.type == "cpu" else \
-            [torch.Generator(device=device).manual_seed(int(s)) for s in seeds]
+        self.generators = (
+            init_generators
+            if device.type == "cpu"
+            else [torch.Generator(device=device).manual_seed(int(s)) for s in seeds]
+        )
         p, h = self.num_agents, config.hidden
         # Actor trunk ends in one layer producing mean and log-std (the two heads on hidden 3).
         self.actor = StackedMLP(p, (obs_dim, *h, 2 * act_dim), init_generators)
@@ -144,7 +156,9 @@ class PopulationSAC(torch.nn.Module):
 
     def noise(self, shape_per_agent: tuple[int, ...]) -> Tensor:
         """Standard normal noise (P, *shape) drawn from each agent's own generator."""
-        return torch.stack([torch.randn(shape_per_agent, generator=g, device=g.device) for g in self.generators])
+        return torch.stack(
+            [torch.randn(shape_per_agent, generator=g, device=g.device) for g in self.generators]
+        )
 
     def sample_actions(self, obs: Tensor, noise: Tensor) -> tuple[Tensor, Tensor]:
         """Reparameterised tanh-Gaussian actions and their log-probabilities (P, B, 1)."""
@@ -157,8 +171,9 @@ class PopulationSAC(torch.nn.Module):
         return action, log_prob
 
     @torch.no_grad()
-    def act(self, obs: Tensor, num_draws: int = 1, deterministic: bool = False,
-            first_noise: Tensor | None = None) -> Tensor:
+    def act(
+        self, obs: Tensor, num_draws: int = 1, deterministic: bool = False, first_noise: Tensor | None = None
+    ) -> Tensor:
         """Actions (P, K, act_dim) for one observation per agent (P, obs_dim): K policy draws
         (or the tanh of the mean, repeated, when ``deterministic``). ``first_noise`` (P, act_dim),
         if given, replaces the standard normal noise of the first draw (colored exploration)."""
@@ -208,7 +223,9 @@ class PopulationSAC(torch.nn.Module):
             next_action, next_log_prob = self.sample_actions(batch["next_obs"], self.noise((b, self.act_dim)))
             next_q = self._twin_q(self.critic_target, batch["next_obs"], next_action).min(dim=1).values
             discount = batch.get("discount", cfg.gamma)
-            target = td_target(batch["reward"], batch["done"], next_q, next_log_prob[..., 0], alpha[:, :, 0], discount)
+            target = td_target(
+                batch["reward"], batch["done"], next_q, next_log_prob[..., 0], alpha[:, :, 0], discount
+            )
 
         critic_loss = twin_critic_loss(self._twin_q(self.critic, obs, action), target)
         self.critic_optim.zero_grad(set_to_none=True)
@@ -224,4 +241,8 @@ class PopulationSAC(torch.nn.Module):
         with torch.no_grad():
             for target_p, p in zip(self.critic_target.parameters(), self.critic.parameters()):
                 target_p.lerp_(p, cfg.tau)
-        return {"critic_loss": critic_loss.detach(), "actor_loss": actor_loss.detach(), "alpha_loss": alpha_loss}
+        return {
+            "critic_loss": critic_loss.detach(),
+            "actor_loss": actor_loss.detach(),
+            "alpha_loss": alpha_loss,
+        }

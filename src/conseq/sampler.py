@@ -38,8 +38,15 @@ class BatchSampler:
             still bootstraps (the stored transitions already carry the flag for their own goal).
     """
 
-    def __init__(self, replay: PopulationReplay, task: Task, gamma: float, n_step: int = 1,
-                 her_ratio: float = 0.0, bootstrap_at_goal: bool = True) -> None:
+    def __init__(
+        self,
+        replay: PopulationReplay,
+        task: Task,
+        gamma: float,
+        n_step: int = 1,
+        her_ratio: float = 0.0,
+        bootstrap_at_goal: bool = True,
+    ) -> None:
         self.replay, self.task = replay, task
         self.gamma, self.n_step, self.her_ratio = gamma, n_step, her_ratio
         self.bootstrap_at_goal = bootstrap_at_goal
@@ -64,20 +71,27 @@ class BatchSampler:
         alive = (first["ended"] == 0) & (newer >= 1)
         for k in range(1, self.n_step):
             step = self._step(index + k, relabel, goal)
-            reward = torch.where(alive, reward + self.gamma ** k * step["reward"], reward)
+            reward = torch.where(alive, reward + self.gamma**k * step["reward"], reward)
             done = torch.where(alive, step["done"], done)
             next_obs = torch.where(alive[..., None], step["next_obs"], next_obs)
             discount = torch.where(alive, torch.full_like(discount, self.gamma ** (k + 1)), discount)
             alive = alive & (step["ended"] == 0) & (newer >= k + 1)
-        return {"obs": first["obs"], "action": first["action"], "reward": reward, "next_obs": next_obs,
-                "done": done, "discount": discount}
+        return {
+            "obs": first["obs"],
+            "action": first["action"],
+            "reward": reward,
+            "next_obs": next_obs,
+            "done": done,
+            "discount": discount,
+        }
 
-    def _hindsight_goals(self, index: Tensor, generators: list[torch.Generator]
-                         ) -> tuple[Tensor, Tensor]:
+    def _hindsight_goals(self, index: Tensor, generators: list[torch.Generator]) -> tuple[Tensor, Tensor]:
         """Which entries get a hindsight goal (P, B) and the goal for each (P, B, 3): the flange
         position after a uniformly drawn step from this one to the end of its episode (so far)."""
         b = index.shape[1]
-        draws = torch.stack([torch.rand((2, b), generator=g, device=g.device) for g in generators]).to(index.device)
+        draws = torch.stack([torch.rand((2, b), generator=g, device=g.device) for g in generators]).to(
+            index.device
+        )
         relabel = draws[:, 0] < self.her_ratio
         length = self.replay.steps_left(index)
         future = index + (draws[:, 1] * length).long().clamp_max(length - 1)
@@ -91,8 +105,11 @@ class BatchSampler:
             return step
         rows = relabel.cpu().numpy()
         obs, next_obs, reward, terminated = self.task.relabel(
-            step["obs"].cpu().numpy()[rows], step["next_obs"].cpu().numpy()[rows],
-            step["phase"].cpu().numpy()[rows], goal.cpu().numpy()[rows].astype(np.float64))
+            step["obs"].cpu().numpy()[rows],
+            step["next_obs"].cpu().numpy()[rows],
+            step["phase"].cpu().numpy()[rows],
+            goal.cpu().numpy()[rows].astype(np.float64),
+        )
         device = index.device
         where = torch.from_numpy(rows).to(device)
         step["obs"][where] = torch.from_numpy(obs).to(device)

@@ -35,8 +35,16 @@ class ConsequentialSAC(SAC):
         *args, **kwargs: as for ``stable_baselines3.SAC``.
     """
 
-    def __init__(self, *args: Any, selection: str = "def1", approx: str = "fk", approx_path: str | None = None,
-                 num_draws: int = 10, selection_options: dict | None = None, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        *args: Any,
+        selection: str = "def1",
+        approx: str = "fk",
+        approx_path: str | None = None,
+        num_draws: int = 10,
+        selection_options: dict | None = None,
+        **kwargs: Any,
+    ) -> None:
         super().__init__(*args, **kwargs)
         approximator = None if selection == "none" else make_approximator(approx, path=approx_path)
         options = {} if selection == "none" else {"num_draws": num_draws, **(selection_options or {})}
@@ -51,8 +59,9 @@ class ConsequentialSAC(SAC):
             actions = self.actor(obs, deterministic=False)
         return actions.cpu().numpy().reshape(n_envs, k, -1)
 
-    def _sample_action(self, learning_starts: int, action_noise: ActionNoise | None = None,
-                       n_envs: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    def _sample_action(
+        self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
         warmup = self.num_timesteps < learning_starts
         candidates = self._candidates(self.selector.num_draws, n_envs, warmup).astype(np.float64)
         if warmup:

@@ -104,8 +104,13 @@ class NonBrownianSelector(_RejectionSelector):
 
     name = "def1"
 
-    def __init__(self, approximator: Approximator, num_draws: int = 10, threshold: float = BROWNIAN_STEP,
-                 decay_episodes: float = 0.0) -> None:
+    def __init__(
+        self,
+        approximator: Approximator,
+        num_draws: int = 10,
+        threshold: float = BROWNIAN_STEP,
+        decay_episodes: float = 0.0,
+    ) -> None:
         super().__init__(approximator, num_draws)
         if decay_episodes < 0:
             raise ValueError(f"decay_episodes must not be negative, got {decay_episodes}")

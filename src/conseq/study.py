@@ -39,7 +39,17 @@ from conseq.tasks import TASKS
 APPROX_MODELS = ("mlp",)
 #: ``reach_variants`` is the older spelling of variants that run on reach only (kept so that older
 #: presets and study directories still load; see :func:`upgrade_preset`).
-_PRESET_KEYS = {"name", "seeds", "tasks", "variants", "reach_variants", "episodes", "config", "train", "approx"}
+_PRESET_KEYS = {
+    "name",
+    "seeds",
+    "tasks",
+    "variants",
+    "reach_variants",
+    "episodes",
+    "config",
+    "train",
+    "approx",
+}
 _APPROX_KEYS = {"samples", "test_samples", "seed"}
 
 
@@ -89,10 +99,15 @@ def load_preset(name_or_path: str | Path) -> Preset:
     else:
         builtin = resources.files("conseq") / "presets" / f"{name_or_path}.toml"
         if not builtin.is_file():
-            names = sorted(p.name.removesuffix(".toml") for p in (resources.files("conseq") / "presets").iterdir()
-                           if p.name.endswith(".toml"))
-            raise ConfigError(f"unknown preset {str(name_or_path)!r}; built-in presets: {', '.join(names)}, "
-                              "or a path to a .toml file")
+            names = sorted(
+                p.name.removesuffix(".toml")
+                for p in (resources.files("conseq") / "presets").iterdir()
+                if p.name.endswith(".toml")
+            )
+            raise ConfigError(
+                f"unknown preset {str(name_or_path)!r}; built-in presets: {', '.join(names)}, "
+                "or a path to a .toml file"
+            )
         text = builtin.read_text()
     try:
         raw = tomllib.loads(text)
@@ -115,9 +130,13 @@ def upgrade_preset(raw: dict[str, Any]) -> dict[str, Any]:
         except V.UnknownVariant as exc:
             raise ConfigError(f"{exc} (in reach_variants)") from None
         if variant.tasks != ("reach",):
-            raise ConfigError(f"reach_variants lists {name!r}, which does not run on reach only; "
-                              "list it under variants (each variant declares its tasks)")
-    out["variants"] = list(raw.get("variants", ["sac"])) + [v for v in extra if v not in raw.get("variants", [])]
+            raise ConfigError(
+                f"reach_variants lists {name!r}, which does not run on reach only; "
+                "list it under variants (each variant declares its tasks)"
+            )
+    out["variants"] = list(raw.get("variants", ["sac"])) + [
+        v for v in extra if v not in raw.get("variants", [])
+    ]
     return out
 
 
@@ -126,7 +145,9 @@ def parse_preset(raw: dict[str, Any]) -> Preset:
     original = raw
     unknown = set(raw) - _PRESET_KEYS
     if unknown:
-        raise ConfigError(f"unknown preset key {sorted(unknown)[0]!r}; valid keys: {', '.join(sorted(_PRESET_KEYS))}")
+        raise ConfigError(
+            f"unknown preset key {sorted(unknown)[0]!r}; valid keys: {', '.join(sorted(_PRESET_KEYS))}"
+        )
     hints = typing.get_type_hints(Preset)
     for key, value in raw.items():  # types from Preset's annotations; seeds may also be "0-4"
         if not (key == "seeds" and isinstance(value, str)):
@@ -154,14 +175,25 @@ def parse_preset(raw: dict[str, Any]) -> Preset:
     approx = dict(raw.get("approx", {}))
     bad = set(approx) - _APPROX_KEYS
     if bad:
-        raise ConfigError(f"unknown [approx] key {sorted(bad)[0]!r}; valid keys: {', '.join(sorted(_APPROX_KEYS))}")
+        raise ConfigError(
+            f"unknown [approx] key {sorted(bad)[0]!r}; valid keys: {', '.join(sorted(_APPROX_KEYS))}"
+        )
     for key, value in approx.items():
         check_type(value, int, f"approx.{key}")
         low = 0 if key == "seed" else 1
         if not low <= value <= MAX_SEED:
             raise ConfigError(f"approx.{key} must be between {low} and {MAX_SEED}, got {value}")
-    preset = Preset(raw.get("name", "custom"), original, seeds, tasks, variants, episodes, raw.get("config"),
-                    dict(raw.get("train", {})), approx)
+    preset = Preset(
+        raw.get("name", "custom"),
+        original,
+        seeds,
+        tasks,
+        variants,
+        episodes,
+        raw.get("config"),
+        dict(raw.get("train", {})),
+        approx,
+    )
     expand_grid(preset, Path("."))  # builds every TrainConfig once: bad [train] keys fail here
     return preset
 
@@ -182,7 +214,9 @@ def expand_grid(preset: Preset, study_dir: Path) -> list[Job]:
                 continue
             path = str(approx_model_path(study_dir, variant.fit)) if variant.fit else None
             base = read_config_file(preset.config, task) if preset.config else {}
-            values = merge_values(merge_values(base, preset.train), variant.config_overrides(approx_path=path))
+            values = merge_values(
+                merge_values(base, preset.train), variant.config_overrides(approx_path=path)
+            )
             values.update(task=task, episodes=int(preset.episodes[task]), seeds=list(preset.seeds))
             jobs.append(Job(f"{task}__{name}", task, name, config_from_dict(values)))
     return jobs
@@ -207,8 +241,9 @@ def run_job(config_dict: dict, run_dir: str) -> str:
     return "trained"
 
 
-def fit_approximators(preset: Preset, study_dir: Path, models: tuple[str, ...] | None = None,
-                      log: Callable[[str], None] = print) -> None:
+def fit_approximators(
+    preset: Preset, study_dir: Path, models: tuple[str, ...] | None = None, log: Callable[[str], None] = print
+) -> None:
     """Fit the state approximators the study needs (default: ``preset.approx_models()``), skipping
     any already saved."""
     models = preset.approx_models() if models is None else models
@@ -220,9 +255,13 @@ def fit_approximators(preset: Preset, study_dir: Path, models: tuple[str, ...] |
         if (out / "model.pt").exists() and (out / "errors.parquet").exists():
             continue
         started = time.perf_counter()
-        summary = fit_and_evaluate(model, "reach", out, samples=opts["samples"],
-                                   test_samples=opts["test_samples"], seed=opts["seed"])
-        log(f"approx {model}: mean error {summary['mean_error']:.4f} m ({time.perf_counter() - started:.0f} s)")
+        summary = fit_and_evaluate(
+            model, "reach", out, samples=opts["samples"], test_samples=opts["test_samples"], seed=opts["seed"]
+        )
+        log(
+            f"approx {model}: mean error {summary['mean_error']:.4f} m "
+            f"({time.perf_counter() - started:.0f} s)"
+        )
 
 
 def progress_line(study_dir: Path, jobs: list[Job]) -> str:
@@ -279,9 +318,16 @@ def _same_preset(stored: Any, raw: dict[str, Any]) -> bool:
         return False
 
 
-def run_study(preset: Preset, study_dir: Path, executor: str = "local", address: str | None = None,
-              workers: int | None = None, log: Callable[[str], None] = print, report: bool = True,
-              progress_every_s: float = 120.0) -> Path | None:
+def run_study(
+    preset: Preset,
+    study_dir: Path,
+    executor: str = "local",
+    address: str | None = None,
+    workers: int | None = None,
+    log: Callable[[str], None] = print,
+    report: bool = True,
+    progress_every_s: float = 120.0,
+) -> Path | None:
     """Run (or continue) the study of ``preset`` in ``study_dir``, logging a :func:`progress_line`
     every ``progress_every_s`` seconds [s] (0: never) when it changed; returns the report's path
     (None with ``report=False``)."""
@@ -292,14 +338,22 @@ def run_study(preset: Preset, study_dir: Path, executor: str = "local", address:
     if marker.exists():
         existing = json.loads(marker.read_text())
         if not _same_preset(existing.get("preset"), preset.raw):
-            raise ConfigError(f"{str(study_dir)!r} holds another study (preset {existing.get('preset', {}).get('name')!r}); "
-                              "choose another --out")
+            raise ConfigError(
+                f"{str(study_dir)!r} holds another study (preset "
+                f"{existing.get('preset', {}).get('name')!r}); "
+                "choose another --out"
+            )
     elif study_dir.exists() and any(study_dir.iterdir()):
         raise ConfigError(f"{str(study_dir)!r} is not empty and holds no study; choose another --out")
     jobs = expand_grid(preset, study_dir)
     pool = make_executor(executor, address=address, workers=workers)  # fails early on a bad address
-    write_json(marker, {"preset": preset.raw,
-                        "runs": [{"name": j.name, "task": j.task, "variant": j.variant} for j in jobs]})
+    write_json(
+        marker,
+        {
+            "preset": preset.raw,
+            "runs": [{"name": j.name, "task": j.task, "variant": j.variant} for j in jobs],
+        },
+    )
     if preset.needs_fit():
         fit_approximators(preset, study_dir, log=log)
     started = time.perf_counter()
@@ -315,8 +369,11 @@ def run_study(preset: Preset, study_dir: Path, executor: str = "local", address:
             log(f"progress {line}  ({time.perf_counter() - started:.0f} s)")
 
     with every(progress_every_s, report_progress):
-        for job, outcome in pool.map(run_job, [(j.config.to_dict(), str(study_dir / "runs" / j.name)) for j in jobs],
-                                     labels=[j.name for j in jobs]):
+        for job, outcome in pool.map(
+            run_job,
+            [(j.config.to_dict(), str(study_dir / "runs" / j.name)) for j in jobs],
+            labels=[j.name for j in jobs],
+        ):
             log(f"{outcome:>8} {job}  ({time.perf_counter() - started:.0f} s)")
     if not report:
         return None

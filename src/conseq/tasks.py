@@ -154,11 +154,14 @@ class Task(ABC):
         if not self.goal_relative:
             return np.zeros(0), np.zeros(0)
         blocks = len(self.points())
-        return (np.tile(robot.WORKSPACE_LOW - robot.EE_BOUND, blocks),
-                np.tile(robot.WORKSPACE_HIGH + robot.EE_BOUND, blocks))
+        return (
+            np.tile(robot.WORKSPACE_LOW - robot.EE_BOUND, blocks),
+            np.tile(robot.WORKSPACE_HIGH + robot.EE_BOUND, blocks),
+        )
 
-    def relabel(self, obs: np.ndarray, next_obs: np.ndarray, phase: np.ndarray, goal: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def relabel(
+        self, obs: np.ndarray, next_obs: np.ndarray, phase: np.ndarray, goal: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Stored transitions as if the final goal had been ``goal`` (..., 3) [m].
 
         ``obs`` and ``next_obs`` (..., dim) are this task's observations, ``phase`` (...,) the
@@ -175,11 +178,13 @@ class Task(ABC):
         obs = obs.copy()
         obs[..., self.goal_columns] = goal
         if self.goal_relative:
-            obs[..., self.own_dim:self.own_dim + 3] = goal - obs[..., 3:6]
+            obs[..., self.own_dim : self.own_dim + 3] = goal - obs[..., 3:6]
         return obs
 
     @abstractmethod
-    def score(self, next_obs: np.ndarray, goal: np.ndarray, phase: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def score(
+        self, next_obs: np.ndarray, goal: np.ndarray, phase: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Reward and termination of steps that ended in ``next_obs`` with final goal ``goal``."""
 
     @property
@@ -321,11 +326,16 @@ class ViaPointTask(Task):
 
     def evaluate(self, ee_pos, step_distance):
         reward, self.via_reached, success, d, e = _via_point_step(ee_pos, self._points, self.via_reached)
-        return reward, success, success, {
-            "distance": d,
-            "error": e,
-            "via_reached": self.via_reached.copy(),
-        }
+        return (
+            reward,
+            success,
+            success,
+            {
+                "distance": d,
+                "error": e,
+                "via_reached": self.via_reached.copy(),
+            },
+        )
 
     def phase(self):
         return self.via_reached.astype(np.float64)

@@ -56,8 +56,14 @@ class TrainingBoard:
     every method does nothing.
     """
 
-    def __init__(self, root: Path, seeds: Sequence[int], enabled: bool = True,
-                 loss_every: int = LOSS_EVERY, window: int = WINDOW) -> None:
+    def __init__(
+        self,
+        root: Path,
+        seeds: Sequence[int],
+        enabled: bool = True,
+        loss_every: int = LOSS_EVERY,
+        window: int = WINDOW,
+    ) -> None:
         self.root = Path(root)
         self.seeds = [int(s) for s in seeds]
         self.enabled = enabled
@@ -78,15 +84,18 @@ class TrainingBoard:
         try:
             from torch.utils.tensorboard import SummaryWriter
         except ImportError:  # pragma: no cover - tensorboard is a dependency
-            raise RuntimeError("TensorBoard logging needs the tensorboard package: pip install tensorboard "
-                               "(or train with --no-tensorboard / tensorboard=false)") from None
+            raise RuntimeError(
+                "TensorBoard logging needs the tensorboard package: pip install tensorboard "
+                "(or train with --no-tensorboard / tensorboard=false)"
+            ) from None
         self.close()
         if step == 0 and self.root.exists():
             shutil.rmtree(self.root)
         # Everything up to ``step`` was written before the checkpoint; hide what came after it.
         purge = step + 1 if step else None
-        self.writers = [SummaryWriter(str(self.root / f"seed_{s}"), purge_step=purge, flush_secs=30)
-                        for s in self.seeds]
+        self.writers = [
+            SummaryWriter(str(self.root / f"seed_{s}"), purge_step=purge, flush_secs=30) for s in self.seeds
+        ]
         self._recent = [{k: deque(maxlen=self.window) for k in EPISODE_TAGS} for _ in self.seeds]
         self._count[:] = 0
         for row in episode_rows:
@@ -124,15 +133,22 @@ class TrainingBoard:
                 if key in row:
                     writer.add_scalar(tag, float(row[key]), step)
 
-    def losses(self, step: int, critic_loss: torch.Tensor, actor_loss: torch.Tensor, alpha: torch.Tensor,
-               active: np.ndarray) -> None:
+    def losses(
+        self,
+        step: int,
+        critic_loss: torch.Tensor,
+        actor_loss: torch.Tensor,
+        alpha: torch.Tensor,
+        active: np.ndarray,
+    ) -> None:
         """One gradient step's per-agent (P,) losses and entropy coefficients; ``active`` marks the
         agents still training (finished ones get no further points). Kept on the device and summed;
         written every ``loss_every`` steps."""
         if self.writers is None:
             return
-        values = torch.stack((critic_loss.detach().float(), actor_loss.detach().float(),
-                              alpha.detach().float().reshape(-1)))
+        values = torch.stack(
+            (critic_loss.detach().float(), actor_loss.detach().float(), alpha.detach().float().reshape(-1))
+        )
         self._loss_sum = values if self._loss_sum is None else self._loss_sum + values
         self._loss_steps += 1
         self._active = active

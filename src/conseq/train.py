@@ -22,20 +22,22 @@ from gymnasium.utils import seeding
 import conseq
 from conseq.batch import TaskBatch
 from conseq.config import ConfigError, TrainConfig, config_from_dict
-from conseq.noise import EpisodeNoise
-from conseq.replay import PopulationReplay
 from conseq.episode_log import STATE_KEYS as EPISODE_LOG_KEYS
 from conseq.episode_log import EpisodeLog
+from conseq.noise import EpisodeNoise
+from conseq.replay import PopulationReplay
+from conseq.robot import ACTION_DIM
 from conseq.rundir import RunDir, RunDirError, RunFinished, atomic_write, git_commit, write_json
 from conseq.sac import PopulationSAC
 from conseq.sampler import BatchSampler
-from conseq.robot import ACTION_DIM
 from conseq.selection import Selection, SelectionContext, make_selector
-from conseq.tensorboard import TrainingBoard
 from conseq.tasks import MAX_EPISODE_STEPS
+from conseq.tensorboard import TrainingBoard
+
 
 class TrainingDiverged(RuntimeError):
     """A loss became NaN or infinite; the last good checkpoint is kept."""
+
 
 def _make_selector(config: TrainConfig):
     """The config's action selector, with its state approximator loaded (ConfigError if bad)."""
@@ -48,8 +50,11 @@ def _make_selector(config: TrainConfig):
         approximator = make_approximator(sel.approx, path=sel.approx_path)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
-    options = {"threshold": sel.threshold, "decay_episodes": sel.threshold_decay_episodes} if sel.name == "def1" else \
-        {"omega_start": sel.omega_start, "omega_decay_episodes": sel.omega_decay_episodes}
+    options = (
+        {"threshold": sel.threshold, "decay_episodes": sel.threshold_decay_episodes}
+        if sel.name == "def1"
+        else {"omega_start": sel.omega_start, "omega_decay_episodes": sel.omega_decay_episodes}
+    )
     return make_selector(sel.name, approximator, num_draws=sel.num_draws, **options)
 
 
@@ -68,8 +73,9 @@ class Trainer:
         capacity = min(config.sac.replay_size, config.episodes * MAX_EPISODE_STEPS + MAX_EPISODE_STEPS)
         self.replay = PopulationReplay(p, capacity, self.obs_dim, ACTION_DIM, self.device)
         sac = config.sac
-        self.sampler = BatchSampler(self.replay, self.env.task, sac.gamma, sac.n_step, sac.her_ratio,
-                                    sac.bootstrap_at_goal)
+        self.sampler = BatchSampler(
+            self.replay, self.env.task, sac.gamma, sac.n_step, sac.her_ratio, sac.bootstrap_at_goal
+        )
         self.exploration = EpisodeNoise(sac.noise_beta, p, MAX_EPISODE_STEPS, ACTION_DIM)
         self.selector = _make_selector(config)
         # Counters and per-episode accumulators, one entry per agent.
@@ -98,8 +104,10 @@ class Trainer:
     # ----- setup and persistence ----------------------------------------------------------
     def start(self) -> None:
         """Begin a new run: config.json first, then the first episodes."""
-        write_json(self.run.config, {**self.config.to_dict(), "conseq_version": conseq.__version__,
-                                     "git_commit": git_commit()})
+        write_json(
+            self.run.config,
+            {**self.config.to_dict(), "conseq_version": conseq.__version__, "git_commit": git_commit()},
+        )
         self.run.set_status("running")
         self.env.reset(np.arange(self.num_agents), self.env_rngs)
         self.exploration.restart(range(self.num_agents), self.sac.generators)
@@ -163,10 +171,21 @@ class Trainer:
         state = self.state_dict()
         atomic_write(self.run.checkpoint, lambda tmp: torch.save(state, tmp))
         if finished:
-            atomic_write(self.run.policy, lambda tmp: torch.save(
-                {"actor": self.final_actor, "obs_dim": self.obs_dim, "act_dim": self.sac.act_dim,
-                 "hidden": list(self.config.sac.hidden), "seeds": list(self.config.seeds),
-                 "task": self.config.task, "task_options": dict(self.config.task_options)}, tmp))
+            atomic_write(
+                self.run.policy,
+                lambda tmp: torch.save(
+                    {
+                        "actor": self.final_actor,
+                        "obs_dim": self.obs_dim,
+                        "act_dim": self.sac.act_dim,
+                        "hidden": list(self.config.sac.hidden),
+                        "seeds": list(self.config.seeds),
+                        "task": self.config.task,
+                        "task_options": dict(self.config.task_options),
+                    },
+                    tmp,
+                ),
+            )
             self.run.set_status("finished", steps=self.step_count)
 
     def write_logs(self) -> None:
@@ -201,9 +220,11 @@ class Trainer:
             raise TrainingDiverged(
                 f"loss became NaN/inf at step {self.step_count} for seeds "
                 f"{[self.config.seeds[i] for i in np.flatnonzero(bad.cpu().numpy())]}; "
-                f"the last good checkpoint is {self.run.checkpoint}")
-        self.board.losses(self.step_count, losses["critic_loss"], losses["actor_loss"], self.sac.alpha,
-                          ~self.done)
+                f"the last good checkpoint is {self.run.checkpoint}"
+            )
+        self.board.losses(
+            self.step_count, losses["critic_loss"], losses["actor_loss"], self.sac.alpha, ~self.done
+        )
 
     def env_step(self) -> None:
         """One environment step of every agent, with logging and episode ends."""
@@ -211,13 +232,24 @@ class Trainer:
         obs = self.env.observation()
         k = self.selector.num_draws
         if self.step_count < cfg.sac.warmup_steps:
-            candidates = torch.stack([torch.rand((k, ACTION_DIM), generator=g, device=g.device)
-                                      for g in self.sac.generators]) * 2 - 1
+            candidates = (
+                torch.stack(
+                    [torch.rand((k, ACTION_DIM), generator=g, device=g.device) for g in self.sac.generators]
+                )
+                * 2
+                - 1
+            )
         else:
-            first_noise = self.exploration.at(torch.from_numpy(self.elapsed)) if self.exploration.colored else None
-            candidates = self.sac.act(torch.from_numpy(obs).to(self.device), num_draws=k, first_noise=first_noise)
+            first_noise = (
+                self.exploration.at(torch.from_numpy(self.elapsed)) if self.exploration.colored else None
+            )
+            candidates = self.sac.act(
+                torch.from_numpy(obs).to(self.device), num_draws=k, first_noise=first_noise
+            )
         phase = self.env.task.phase()
-        context = SelectionContext(obs, self.env.ee_pos.copy(), self.env.task.target.copy(), self.episode.copy())
+        context = SelectionContext(
+            obs, self.env.ee_pos.copy(), self.env.task.target.copy(), self.episode.copy()
+        )
         chosen = self.selector.select(candidates.cpu().numpy().astype(np.float64), context)
         reward, terminated, success, info = self.env.step(chosen.action)
         next_obs = self.env.observation()
@@ -225,24 +257,41 @@ class Trainer:
         self.step_count += 1
         self.elapsed += 1
         ended = terminated | (self.elapsed >= MAX_EPISODE_STEPS)
-        self.replay.add(torch.from_numpy(obs), torch.from_numpy(chosen.action.astype(np.float32)),
-                        torch.from_numpy(reward.astype(np.float32)), torch.from_numpy(next_obs),
-                        torch.from_numpy(no_bootstrap.astype(np.float32)),
-                        torch.from_numpy(ended.astype(np.float32)), torch.from_numpy(phase.astype(np.float32)))
+        self.replay.add(
+            torch.from_numpy(obs),
+            torch.from_numpy(chosen.action.astype(np.float32)),
+            torch.from_numpy(reward.astype(np.float32)),
+            torch.from_numpy(next_obs),
+            torch.from_numpy(no_bootstrap.astype(np.float32)),
+            torch.from_numpy(ended.astype(np.float32)),
+            torch.from_numpy(phase.astype(np.float32)),
+        )
         self._record(reward, info["step_distance"], chosen)
         if ended.any():
             self._end_episodes(np.flatnonzero(ended), success, info)
 
     def _record(self, reward: np.ndarray, step_distance: np.ndarray, chosen: Selection) -> None:
-        pred_error = None if chosen.predicted_pos is None else \
-            np.linalg.norm(chosen.predicted_pos - self.env.ee_pos, axis=1)
-        self.log.accumulate(reward, step_distance, chosen.draws, chosen.qualified, pred_error, ~self.done,
-                            self.episode, self.elapsed)
+        pred_error = (
+            None
+            if chosen.predicted_pos is None
+            else np.linalg.norm(chosen.predicted_pos - self.env.ee_pos, axis=1)
+        )
+        self.log.accumulate(
+            reward,
+            step_distance,
+            chosen.draws,
+            chosen.qualified,
+            pred_error,
+            ~self.done,
+            self.episode,
+            self.elapsed,
+        )
 
     def _end_episodes(self, rows: np.ndarray, success: np.ndarray, info: dict) -> None:
         logged = len(self.episode_rows)
-        self.log.end_episodes(rows, ~self.done, self.episode, self.elapsed, self.step_count, success,
-                              info["distance"])
+        self.log.end_episodes(
+            rows, ~self.done, self.episode, self.elapsed, self.step_count, success, info["distance"]
+        )
         self.board.episodes(self.episode_rows[logged:])
         self.episode[rows] += 1
         self.elapsed[rows] = 0
@@ -261,9 +310,10 @@ class Trainer:
     @torch.no_grad()
     def _evaluate(self, agents: np.ndarray) -> None:
         """Deterministic episodes (policy mean) on fixed evaluation seeds for ``agents``."""
-        self.log.add_evaluation(agents, self.episode, self.step_count,
-                                evaluate_policy(self.sac, self.config, self.device))
-        self.board.evals(self.eval_rows[-len(agents):])
+        self.log.add_evaluation(
+            agents, self.episode, self.step_count, evaluate_policy(self.sac, self.config, self.device)
+        )
+        self.board.evals(self.eval_rows[-len(agents) :])
 
 
 @torch.no_grad()
@@ -272,7 +322,9 @@ def evaluate_policy(sac: PopulationSAC, config: TrainConfig, device: torch.devic
     policy over ``config.eval_episodes`` episodes seeded ``eval_seed + e`` (the same for all)."""
     p, e = sac.num_agents, config.eval_episodes
     env = TaskBatch(config.task, p * e, config.backend, config.task_options, config.backend_options)
-    env.reset(np.arange(p * e), [seeding.np_random(config.eval_seed + j)[0] for _ in range(p) for j in range(e)])
+    env.reset(
+        np.arange(p * e), [seeding.np_random(config.eval_seed + j)[0] for _ in range(p) for j in range(e)]
+    )
     ended = np.zeros(p * e, dtype=bool)
     success = np.zeros(p * e, dtype=bool)
     returns = np.zeros(p * e)
@@ -280,7 +332,9 @@ def evaluate_policy(sac: PopulationSAC, config: TrainConfig, device: torch.devic
     for _ in range(MAX_EPISODE_STEPS):
         obs = torch.from_numpy(env.observation()).to(device).view(p, e, -1)
         mean, _ = sac.policy(obs)
-        reward, terminated, succ, info = env.step(torch.tanh(mean).reshape(p * e, ACTION_DIM).cpu().numpy().astype(np.float64))
+        reward, terminated, succ, info = env.step(
+            torch.tanh(mean).reshape(p * e, ACTION_DIM).cpu().numpy().astype(np.float64)
+        )
         live = ~ended
         returns[live] += reward[live]
         final_distance[live] = info["distance"][live]
@@ -289,8 +343,12 @@ def evaluate_policy(sac: PopulationSAC, config: TrainConfig, device: torch.devic
         if ended.all():
             break
     shape = (p, e)
-    return {"eval_success": success.reshape(shape).mean(1), "eval_return": returns.reshape(shape).mean(1),
-            "eval_final_distance": final_distance.reshape(shape).mean(1)}
+    return {
+        "eval_success": success.reshape(shape).mean(1),
+        "eval_return": returns.reshape(shape).mean(1),
+        "eval_final_distance": final_distance.reshape(shape).mean(1),
+    }
+
 
 def _tensors(arrays: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
     return {k: torch.from_numpy(np.array(v)) for k, v in arrays.items()}
@@ -304,8 +362,23 @@ def _arrays(tensors: dict[str, torch.Tensor]) -> dict[str, np.ndarray]:
 #: learner (weights, optimisers, generators), the environments (backend and task state as their
 #: ``get_state`` says, generators), the replay buffers, the episode counters and exploration noise,
 #: the actors kept at each agent's end, and the logs (:data:`conseq.episode_log.STATE_KEYS`).
-CHECKPOINT_KEYS = ("step_count", "sac", "actor_optim", "critic_optim", "alpha_optim", "torch_rng", "env_rng", "env",
-                   "replay", "episode", "elapsed", "done", "exploration", "final_actor", *EPISODE_LOG_KEYS)
+CHECKPOINT_KEYS = (
+    "step_count",
+    "sac",
+    "actor_optim",
+    "critic_optim",
+    "alpha_optim",
+    "torch_rng",
+    "env_rng",
+    "env",
+    "replay",
+    "episode",
+    "elapsed",
+    "done",
+    "exploration",
+    "final_actor",
+    *EPISODE_LOG_KEYS,
+)
 #: Entries older checkpoints may lack.
 _OPTIONAL_KEYS = ("exploration",)
 
@@ -328,6 +401,7 @@ def train(config: TrainConfig, out: Path, force: bool = False, progress=None) ->
     trainer.run_until_done(progress)
     return trainer
 
+
 def resume(out: Path, progress=None) -> Trainer:
     """Continue the run in ``out`` from its last checkpoint (or from the start if it has none).
 
@@ -339,8 +413,11 @@ def resume(out: Path, progress=None) -> Trainer:
     if not run.root.is_dir():
         raise RunDirError(f"{str(out)!r} is not a directory (--resume takes a run directory)")
     if not run.config.exists():
-        hint = ": it is a study directory (continue it with conseq study --out)" \
-            if (run.root / "study.json").exists() else " (no config.json)"
+        hint = (
+            ": it is a study directory (continue it with conseq study --out)"
+            if (run.root / "study.json").exists()
+            else " (no config.json)"
+        )
         raise RunDirError(f"{str(out)!r} holds no run to resume{hint}")
     values = run.read_config()
     values.pop("conseq_version", None)
@@ -351,21 +428,26 @@ def resume(out: Path, progress=None) -> Trainer:
         raise RunDirError(f"{str(run.config)!r} is not a training run's config: {exc}") from None
     state = run.status()
     if state == "finished":
-        raise RunFinished(f"{str(out)!r} holds a finished run ({len(config.seeds)} agents x {config.episodes} "
-                          "episodes); nothing to resume")
+        raise RunFinished(
+            f"{str(out)!r} holds a finished run ({len(config.seeds)} agents x {config.episodes} "
+            "episodes); nothing to resume"
+        )
     checkpoint = run.load_checkpoint() if run.checkpoint.exists() else None
     trainer = Trainer(config, out)
     if checkpoint is not None:
         try:
             trainer.load_state_dict(checkpoint)
         except (KeyError, IndexError, TypeError, ValueError, RuntimeError, AttributeError) as exc:
-            raise RunDirError(f"{str(run.checkpoint)!r} does not fit {str(run.config)!r} "
-                              f"({type(exc).__name__}: {str(exc).strip().splitlines()[0][:120] if str(exc).strip() else ''})"
-                              ) from None
+            raise RunDirError(
+                f"{str(run.checkpoint)!r} does not fit {str(run.config)!r} "
+                f"({type(exc).__name__}: "
+                f"{str(exc).strip().splitlines()[0][:120] if str(exc).strip() else ''})"
+            ) from None
     else:
         trainer.start()
     trainer.run_until_done(progress)
     return trainer
+
 
 def rolling_success(trainer: Trainer, window: int = 100) -> float:
     """Mean over agents of the success rate of their last ``window`` episodes (NaN before any)."""

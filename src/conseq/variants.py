@@ -13,9 +13,10 @@ colours) can both import it.
 from __future__ import annotations
 
 import copy
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Any, Mapping
+from typing import Any
 
 #: Report groups: ``baseline`` is the SAC every other variant is compared with; ``selection``
 #: variants compare consequential action selection with it (Table 4.2, Figures 4.6/4.7, D.1/D.2);
@@ -52,9 +53,14 @@ class Variant:
 
     def __post_init__(self) -> None:
         if not self.name or "__" in self.name or "/" in self.name:
-            raise ValueError(f"variant name {self.name!r} must be non-empty, without '__' or '/' (run names are task__variant)")
+            raise ValueError(
+                f"variant name {self.name!r} must be non-empty, without '__' or '/' (run names are "
+                "task__variant)"
+            )
         if self.group is not None and self.group not in GROUPS:
-            raise ValueError(f"variant {self.name!r}: unknown group {self.group!r}; valid: {', '.join(GROUPS)}")
+            raise ValueError(
+                f"variant {self.name!r}: unknown group {self.group!r}; valid: {', '.join(GROUPS)}"
+            )
         object.__setattr__(self, "overrides", MappingProxyType(copy.deepcopy(dict(self.overrides))))
         if not self.label:
             object.__setattr__(self, "label", self.name)
@@ -116,28 +122,86 @@ def in_group(group: str) -> tuple[str, ...]:
 def display(name: str) -> Variant:
     """The variant's record for drawing and naming; a name no longer registered (an old study's
     run) gets a plain record labelled with its name, so that a report never fails on it."""
-    return _REGISTRY.get(name) or Variant(name if name and "__" not in name and "/" not in name else "unknown",
-                                          label=name)
+    return _REGISTRY.get(name) or Variant(
+        name if name and "__" not in name and "/" not in name else "unknown", label=name
+    )
 
 
 # ----- the variants of the thesis's study (SPEC sections 4-5) -------------------------------
 # Colours: the thesis draws SAC red and consequential selection blue.
 register(Variant("sac", {}, "SAC", "#d62728", "-", "o", group="baseline"))
-register(Variant("def1_fk", {"selection": {"name": "def1", "approx": "fk"}}, "def. 1 (fk)", "#1f77b4", "-", "s",
-                 group="selection"))
-register(Variant("def2_fk", {"selection": {"name": "def2", "approx": "fk"}}, "def. 2 (fk)", "#9467bd", "-", "^",
-                 group="selection"))
-register(Variant("def1_learned", {"selection": {"name": "def1"}}, "def. 1 (learned)", "#17becf", "--", "D",
-                 fit="learned", group="selection"))
+register(
+    Variant(
+        "def1_fk",
+        {"selection": {"name": "def1", "approx": "fk"}},
+        "def. 1 (fk)",
+        "#1f77b4",
+        "-",
+        "s",
+        group="selection",
+    )
+)
+register(
+    Variant(
+        "def2_fk",
+        {"selection": {"name": "def2", "approx": "fk"}},
+        "def. 2 (fk)",
+        "#9467bd",
+        "-",
+        "^",
+        group="selection",
+    )
+)
+register(
+    Variant(
+        "def1_learned",
+        {"selection": {"name": "def1"}},
+        "def. 1 (learned)",
+        "#17becf",
+        "--",
+        "D",
+        fit="learned",
+        group="selection",
+    )
+)
 # The target-semantics ablation runs on reach only (as in the thesis).
-register(Variant("sac_terminal", {"sac": {"bootstrap_at_goal": False}}, "SAC, goal terminal", "#ff7f0e", "--", "v",
-                 tasks=("reach",), group="target"))
-register(Variant("sac_auto_alpha", {"sac": {"bootstrap_at_goal": False, "auto_alpha": True}}, "SAC, automatic α",
-                 "#2ca02c", "-.", "P", tasks=("reach",), group="target"))
+register(
+    Variant(
+        "sac_terminal",
+        {"sac": {"bootstrap_at_goal": False}},
+        "SAC, goal terminal",
+        "#ff7f0e",
+        "--",
+        "v",
+        tasks=("reach",),
+        group="target",
+    )
+)
+register(
+    Variant(
+        "sac_auto_alpha",
+        {"sac": {"bootstrap_at_goal": False, "auto_alpha": True}},
+        "SAC, automatic α",
+        "#2ca02c",
+        "-.",
+        "P",
+        tasks=("reach",),
+        group="target",
+    )
+)
 # This project's selection variant (not the thesis's): definition 1 whose threshold falls to 0 by
 # episode 300, so that it filters the Brownian moves of early training and then switches off.
-register(Variant("def1_decay", {"selection": {"name": "def1", "approx": "fk", "threshold_decay_episodes": 300}},
-                 "def. 1, decaying (fk)", "#8c564b", ":", "X", group="selection"))
+register(
+    Variant(
+        "def1_decay",
+        {"selection": {"name": "def1", "approx": "fk", "threshold_decay_episodes": 300}},
+        "def. 1, decaying (fk)",
+        "#8c564b",
+        ":",
+        "X",
+        group="selection",
+    )
+)
 
 # ----- the strong recipe's ablation (presets/ablation.toml runs them on top of configs/strong.toml)
 # Each takes one ingredient out of the recipe (or adds one the recipe does without).
@@ -146,7 +210,13 @@ _RECIPE = [
     ("no_n_step", {"sac": {"n_step": 1}}, "- n-step (1-step targets)", "#7f7f7f", None),
     ("no_layer_norm", {"sac": {"critic_layer_norm": False}}, "- critic layer norm", "#bcbd22", None),
     ("no_goal_relative", {"task_options": {"goal_relative": False}}, "- goal-relative obs", "#aec7e8", None),
-    ("no_phase_flag", {"task_options": {"phase_in_obs": False}}, "- via phase flag", "#ffbb78", ("via_point",)),
+    (
+        "no_phase_flag",
+        {"task_options": {"phase_in_obs": False}},
+        "- via phase flag",
+        "#ffbb78",
+        ("via_point",),
+    ),
     ("fixed_alpha", {"sac": {"auto_alpha": False}}, "- automatic α (α = 0.2)", "#98df8a", None),
     ("bootstrap_goal", {"sac": {"bootstrap_at_goal": True}}, "- terminal goal (bootstrap)", "#ff9896", None),
     ("plus_pink_noise", {"sac": {"noise_beta": 1.0}}, "+ pink noise", "#c5b0d5", None),

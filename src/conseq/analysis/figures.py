@@ -30,10 +30,10 @@ from conseq.analysis.plots import (
 from conseq.analysis.reportparts import (
     TASK_LABELS,
     ReportParts,
-    variant_label,
     main_variants,
     selection_variants,
     target_variants,
+    variant_label,
 )
 from conseq.analysis.tables import THESIS_MLP_ERROR
 
@@ -42,8 +42,11 @@ STEP_WINDOW = 300
 
 
 def fig_4_1(parts: ReportParts) -> None:
-    task = "reach" if parts.study.get("reach", "sac") else next(
-        (t for t in parts.study.tasks if parts.study.get(t, "sac")), None)
+    task = (
+        "reach"
+        if parts.study.get("reach", "sac")
+        else next((t for t in parts.study.tasks if parts.study.get(t, "sac")), None)
+    )
     run = parts.study.get(task, "sac") if task else None
     steps = run.steps() if run else None
     if steps is None or steps.empty:
@@ -60,22 +63,36 @@ def fig_4_1(parts: ReportParts) -> None:
     pidx = thin(t, 40_000)
     # Convergence episode of each seed -> that seed's step count when the episode began.
     starts = []
-    for seed, conv, lengths in zip(run.seeds, convergence(run), run.per_seed("length")):
-        starts.append(np.nan if not np.isfinite(conv) else float(np.concatenate([[0], np.cumsum(lengths)])[int(conv)]))
+    for _seed, conv, lengths in zip(run.seeds, convergence(run), run.per_seed("length")):
+        starts.append(
+            np.nan if not np.isfinite(conv) else float(np.concatenate([[0], np.cumsum(lengths)])[int(conv)])
+        )
     c = parts.ci(np.array(starts))
     markers = []
     if c.defined:
-        markers.append(Marker(c.value, f"convergence (mean over seeds): step {c.value:.0f}", "red", ":", c.low, c.high))
-    panel = Panel(f"SAC on {TASK_LABELS.get(task, task)}",
-                  [Curve(f"rolling mean over {STEP_WINDOW} steps, mean over seeds", idx + 1, band, "#1f77b4")],
-                  markers, points=(pidx + 1, raw[pidx], f"single steps of seed {seeds[0]}"),
-                  hlines=[(metrics.BROWNIAN_STEP, f"Brownian threshold {metrics.BROWNIAN_STEP} m")],
-                  ylim=(0, float(np.quantile(raw, 0.995)) * 1.05 or None))
-    parts.figure("fig-4-1", "fig_4_1_step_distance.png", "Figure 4.1: step distance per step",
-                f"Euclidean distance between consecutive flange positions at every training step of SAC on "
-                f"{task}; rolling mean over {STEP_WINDOW} steps, mean over {band.n} seeds with 95% bootstrap band; "
-                "grey: the single steps of one seed; red dotted line: convergence (shaded: its 95% interval over "
-                "seeds).", [panel], "training step of one agent", "step distance [m]")
+        markers.append(
+            Marker(c.value, f"convergence (mean over seeds): step {c.value:.0f}", "red", ":", c.low, c.high)
+        )
+    panel = Panel(
+        f"SAC on {TASK_LABELS.get(task, task)}",
+        [Curve(f"rolling mean over {STEP_WINDOW} steps, mean over seeds", idx + 1, band, "#1f77b4")],
+        markers,
+        points=(pidx + 1, raw[pidx], f"single steps of seed {seeds[0]}"),
+        hlines=[(metrics.BROWNIAN_STEP, f"Brownian threshold {metrics.BROWNIAN_STEP} m")],
+        ylim=(0, float(np.quantile(raw, 0.995)) * 1.05 or None),
+    )
+    parts.figure(
+        "fig-4-1",
+        "fig_4_1_step_distance.png",
+        "Figure 4.1: step distance per step",
+        f"Euclidean distance between consecutive flange positions at every training step of SAC on "
+        f"{task}; rolling mean over {STEP_WINDOW} steps, mean over {band.n} seeds with 95% bootstrap band; "
+        "grey: the single steps of one seed; red dotted line: convergence (shaded: its 95% interval over "
+        "seeds).",
+        [panel],
+        "training step of one agent",
+        "step distance [m]",
+    )
 
 
 def fig_4_2(parts: ReportParts) -> None:
@@ -92,13 +109,24 @@ def fig_4_2(parts: ReportParts) -> None:
         groups = {}
         for seed, g in steps.groupby("seed"):
             last_episode = run.num_episodes
-            groups[int(seed)] = (g.loc[g["episode"] < n, "step_distance"].to_numpy(np.float64),
-                                 g.loc[(g["episode"] >= last_episode - n) & (g["episode"] < last_episode),
-                                       "step_distance"].to_numpy(np.float64))
-        top = max(float(np.quantile(np.concatenate([a for pair in groups.values() for a in pair if len(a)]), 0.995)), 1e-3)
+            groups[int(seed)] = (
+                g.loc[g["episode"] < n, "step_distance"].to_numpy(np.float64),
+                g.loc[
+                    (g["episode"] >= last_episode - n) & (g["episode"] < last_episode), "step_distance"
+                ].to_numpy(np.float64),
+            )
+        top = max(
+            float(
+                np.quantile(np.concatenate([a for pair in groups.values() for a in pair if len(a)]), 0.995)
+            ),
+            1e-3,
+        )
         grid = np.linspace(0.0, top * 1.05, 300)
         curves = []
-        for part, label, color in ((0, f"first {n} episodes", "#1f77b4"), (1, f"last {n} episodes", "#2ca02c")):
+        for part, label, color in (
+            (0, f"first {n} episodes", "#1f77b4"),
+            (1, f"last {n} episodes", "#2ca02c"),
+        ):
             dens = []
             for seed in sorted(groups):
                 x = groups[seed][part]
@@ -110,17 +138,35 @@ def fig_4_2(parts: ReportParts) -> None:
             if dens:
                 curves.append(Curve(label, grid, parts.band(np.stack(dens)), color))
         if curves:
-            panels.append(Panel(f"{variant_label(variant)} on {TASK_LABELS[task]}", curves,
-                                [Marker(metrics.BROWNIAN_STEP, f"Brownian threshold {metrics.BROWNIAN_STEP} m",
-                                        "#555555", "--")], xlim=(0, grid[-1])))
+            panels.append(
+                Panel(
+                    f"{variant_label(variant)} on {TASK_LABELS[task]}",
+                    curves,
+                    [
+                        Marker(
+                            metrics.BROWNIAN_STEP,
+                            f"Brownian threshold {metrics.BROWNIAN_STEP} m",
+                            "#555555",
+                            "--",
+                        )
+                    ],
+                    xlim=(0, grid[-1]),
+                )
+            )
     if not panels:
         parts.skip("Figure 4.2", "no reach run with a step log")
         return
-    parts.figure("fig-4-2", "fig_4_2_step_distance_density.png",
-                "Figure 4.2: density of step distances, early vs late training",
-                "Kernel density of the distance the flange travels per step in the first and in the last n "
-                "episodes of training (n = 500, or a third of a shorter run), mean over seeds with 95% bootstrap "
-                "band; dashed: the Brownian threshold.", panels, "step distance [m]", "density [1/m]")
+    parts.figure(
+        "fig-4-2",
+        "fig_4_2_step_distance_density.png",
+        "Figure 4.2: density of step distances, early vs late training",
+        "Kernel density of the distance the flange travels per step in the first and in the last n "
+        "episodes of training (n = 500, or a third of a shorter run), mean over seeds with 95% bootstrap "
+        "band; dashed: the Brownian threshold.",
+        panels,
+        "step distance [m]",
+        "density [1/m]",
+    )
 
 
 def fig_4_3(parts: ReportParts) -> None:
@@ -141,20 +187,46 @@ def fig_4_3(parts: ReportParts) -> None:
             points = (x, curves[0], "per batch")
         window = max(1, curves.shape[1] // 50)
         smooth = S.rolling_mean(curves, window)
-        unit = "MSE of next xyz [m²]" if model == "mlp" else "MSE of normalised displacement" \
-            if model == "learned" else "MSE loss"
-        panels.append(Panel(f"{model} ({curves.shape[1]} batches)",
-                            [Curve(f"rolling mean over {window} batches" + (f", mean over {len(smooth)} seeds" if len(smooth) > 1 else ""),
-                                   x, parts.band(smooth), "#1f77b4", show_n=False)],
-                            points=points, yscale="log", ylabel=unit))
+        unit = (
+            "MSE of next xyz [m²]"
+            if model == "mlp"
+            else "MSE of normalised displacement"
+            if model == "learned"
+            else "MSE loss"
+        )
+        panels.append(
+            Panel(
+                f"{model} ({curves.shape[1]} batches)",
+                [
+                    Curve(
+                        f"rolling mean over {window} batches"
+                        + (f", mean over {len(smooth)} seeds" if len(smooth) > 1 else ""),
+                        x,
+                        parts.band(smooth),
+                        "#1f77b4",
+                        show_n=False,
+                    )
+                ],
+                points=points,
+                yscale="log",
+                ylabel=unit,
+            )
+        )
     if not panels:
         parts.skip("Figure 4.3", "no approximator loss in approx/<model>/")
         return
-    parts.figure("fig-4-3", "fig_4_3_approx_loss.png", "Figure 4.3: approximator training loss",
-                "MSE training loss of the state approximators per batch (log scale); the mlp is the thesis's "
-                "network (loss on the raw next position), learned is this project's model (loss on the "
-                "normalised displacement, so the two scales differ).", panels, "training batch", "MSE loss",
-                sharey=False)
+    parts.figure(
+        "fig-4-3",
+        "fig_4_3_approx_loss.png",
+        "Figure 4.3: approximator training loss",
+        "MSE training loss of the state approximators per batch (log scale); the mlp is the thesis's "
+        "network (loss on the raw next position), learned is this project's model (loss on the "
+        "normalised displacement, so the two scales differ).",
+        panels,
+        "training batch",
+        "MSE loss",
+        sharey=False,
+    )
 
 
 def fig_4_4(parts: ReportParts) -> None:
@@ -170,21 +242,34 @@ def fig_4_4(parts: ReportParts) -> None:
         curves = []
         if np.std(e) > 0:
             sample = e if len(e) <= 20_000 else parts.rng_for(e).choice(e, 20_000, replace=False)
-            curves.append(Curve("density", grid, S.Band(*(gaussian_kde(sample)(grid),) * 3, 1), "#1f77b4", show_n=False))
+            curves.append(
+                Curve("density", grid, S.Band(*(gaussian_kde(sample)(grid),) * 3, 1), "#1f77b4", show_n=False)
+            )
         mean = float(e.mean())
         markers = [Marker(mean, f"mean {mean:.4f} m", "red", ":")]
         if model == "mlp":
             markers.append(Marker(THESIS_MLP_ERROR, f"thesis MLP mean {THESIS_MLP_ERROR} m", "black", "-."))
         if metrics.BROWNIAN_STEP <= top:
-            markers.append(Marker(metrics.BROWNIAN_STEP, f"Brownian threshold {metrics.BROWNIAN_STEP} m", "#555555", "--"))
+            markers.append(
+                Marker(
+                    metrics.BROWNIAN_STEP, f"Brownian threshold {metrics.BROWNIAN_STEP} m", "#555555", "--"
+                )
+            )
         panels.append(Panel(f"{model} ({len(e)} test transitions)", curves, markers, xlim=(0, top)))
     if not panels:
         parts.skip("Figure 4.4", "no approximator errors in approx/<model>/")
         return
-    parts.figure("fig-4-4", "fig_4_4_approx_error.png", "Figure 4.4: approximator prediction error",
-                "Kernel density of the Euclidean distance between the predicted and the actual next flange "
-                "position on held-out random-policy transitions; red dotted line: the mean.", panels,
-                "prediction error [m]", "density [1/m]", sharey=False)
+    parts.figure(
+        "fig-4-4",
+        "fig_4_4_approx_error.png",
+        "Figure 4.4: approximator prediction error",
+        "Kernel density of the Euclidean distance between the predicted and the actual next flange "
+        "position on held-out random-policy transitions; red dotted line: the mean.",
+        panels,
+        "prediction error [m]",
+        "density [1/m]",
+        sharey=False,
+    )
 
 
 def _success_panels(parts: ReportParts, variants: tuple[str, ...], difference: bool) -> list[Panel]:
@@ -214,27 +299,53 @@ def _success_panels(parts: ReportParts, variants: tuple[str, ...], difference: b
 
 def fig_compare(parts: ReportParts) -> None:
     window = metrics.SUCCESS_WINDOW
-    specs = [("fig-4-6", "fig_4_6_def1_vs_sac.png", "Figure 4.6: SAC vs consequential action selection (definition 1)",
-              ("def1_fk", "def1_learned"), False),
-             ("fig-4-7", "fig_4_7_def1_minus_sac.png", "Figure 4.7: success rate difference, definition 1 − SAC",
-              ("def1_fk", "def1_learned"), True),
-             ("fig-D-1", "fig_D_1_def2_vs_sac.png", "Figure D.1: SAC vs consequential action selection (definition 2)",
-              ("def2_fk",), False),
-             ("fig-D-2", "fig_D_2_def2_minus_sac.png", "Figure D.2: success rate difference, definition 2 − SAC",
-              ("def2_fk",), True)]
+    specs = [
+        (
+            "fig-4-6",
+            "fig_4_6_def1_vs_sac.png",
+            "Figure 4.6: SAC vs consequential action selection (definition 1)",
+            ("def1_fk", "def1_learned"),
+            False,
+        ),
+        (
+            "fig-4-7",
+            "fig_4_7_def1_minus_sac.png",
+            "Figure 4.7: success rate difference, definition 1 − SAC",
+            ("def1_fk", "def1_learned"),
+            True,
+        ),
+        (
+            "fig-D-1",
+            "fig_D_1_def2_vs_sac.png",
+            "Figure D.1: SAC vs consequential action selection (definition 2)",
+            ("def2_fk",),
+            False,
+        ),
+        (
+            "fig-D-2",
+            "fig_D_2_def2_minus_sac.png",
+            "Figure D.2: success rate difference, definition 2 − SAC",
+            ("def2_fk",),
+            True,
+        ),
+    ]
     for key, file, title, variants, difference in specs:
         panels = _success_panels(parts, variants, difference)
         if not panels:
             parts.skip(title.split(":")[0], f"no {' / '.join(variants)} run beside a SAC run")
             continue
         if difference:
-            caption = (f"Difference of the rolling success rates (window {window} episodes) of consequential action "
-                       "selection and SAC on each task; mean difference over seeds with a 95% bootstrap band (seeds "
-                       "of the two variants resampled independently). Above zero: selection is better.")
+            caption = (
+                f"Difference of the rolling success rates (window {window} episodes) of consequential action "
+                "selection and SAC on each task; mean difference over seeds with a 95% bootstrap band (seeds "
+                "of the two variants resampled independently). Above zero: selection is better."
+            )
             ylabel = "success rate difference"
         else:
-            caption = (f"Rolling success rate (window {window} episodes) of SAC and of consequential action "
-                       "selection on each task; mean over seeds with 95% bootstrap bands.")
+            caption = (
+                f"Rolling success rate (window {window} episodes) of SAC and of consequential action "
+                "selection on each task; mean over seeds with 95% bootstrap bands."
+            )
             ylabel = f"success rate (rolling {window} episodes)"
         parts.figure(key, file, title, caption, panels, "episode", ylabel)
 
@@ -249,15 +360,27 @@ def fig_4_5(parts: ReportParts) -> None:
         curves.append(Curve(TASK_LABELS.get(task, task), x, parts.band(c), TASK_COLORS.get(task)))
         conv = parts.ci(convergence(run))
         if conv.defined:
-            markers.append(Marker(conv.value, f"convergence {TASK_LABELS.get(task, task)}: episode {conv.value:.0f}", TASK_COLORS.get(task, "k"), ":"))
+            markers.append(
+                Marker(
+                    conv.value,
+                    f"convergence {TASK_LABELS.get(task, task)}: episode {conv.value:.0f}",
+                    TASK_COLORS.get(task, "k"),
+                    ":",
+                )
+            )
     if not curves:
         parts.skip("Figure 4.5", "no SAC runs")
         return
-    parts.figure("fig-4-5", "fig_4_5_sac_success.png", "Figure 4.5: success rate of SAC on the three tasks",
-                f"Rolling success rate (window {metrics.SUCCESS_WINDOW} episodes) of SAC on each task, mean over "
-                "seeds with 95% bootstrap bands; dotted lines: mean convergence episode.",
-                [Panel("SAC", curves, markers, ylim=(-0.02, 1.02))], "episode",
-                f"success rate (rolling {metrics.SUCCESS_WINDOW} episodes)")
+    parts.figure(
+        "fig-4-5",
+        "fig_4_5_sac_success.png",
+        "Figure 4.5: success rate of SAC on the three tasks",
+        f"Rolling success rate (window {metrics.SUCCESS_WINDOW} episodes) of SAC on each task, mean over "
+        "seeds with 95% bootstrap bands; dotted lines: mean convergence episode.",
+        [Panel("SAC", curves, markers, ylim=(-0.02, 1.02))],
+        "episode",
+        f"success rate (rolling {metrics.SUCCESS_WINDOW} episodes)",
+    )
 
 
 def fig_target(parts: ReportParts) -> None:
@@ -274,19 +397,31 @@ def fig_target(parts: ReportParts) -> None:
             ev = eval_curves(run)
             if ev is not None:
                 eval_c.append(variant_curve(v, ev[0], parts.band(ev[1]), markers=True))
-        panels.append(Panel(f"{TASK_LABELS.get(task, task)}: training episodes (rolling {metrics.SUCCESS_WINDOW})",
-                            train_curves, ylim=(-0.02, 1.02)))
+        panels.append(
+            Panel(
+                f"{TASK_LABELS.get(task, task)}: training episodes (rolling {metrics.SUCCESS_WINDOW})",
+                train_curves,
+                ylim=(-0.02, 1.02),
+            )
+        )
         if eval_c:
-            panels.append(Panel(f"{TASK_LABELS.get(task, task)}: deterministic evaluation", eval_c, ylim=(-0.02, 1.02)))
+            panels.append(
+                Panel(f"{TASK_LABELS.get(task, task)}: deterministic evaluation", eval_c, ylim=(-0.02, 1.02))
+            )
     if not panels:
         parts.skip("Target semantics figure", "no sac_terminal / sac_auto_alpha runs")
         return
-    parts.figure("fig-target", "fig_target_semantics.png",
-                "Target semantics: bootstrapping through the goal vs a terminal goal",
-                "Success rate of SAC with the default target (bootstrapping through the goal), with the goal as a "
-                "true terminal, and with automatic α; left: rolling training success, right: the deterministic "
-                "policy on the fixed evaluation episodes; mean over seeds with 95% bootstrap bands.",
-                panels, "episode", "success rate")
+    parts.figure(
+        "fig-target",
+        "fig_target_semantics.png",
+        "Target semantics: bootstrapping through the goal vs a terminal goal",
+        "Success rate of SAC with the default target (bootstrapping through the goal), with the goal as a "
+        "true terminal, and with automatic α; left: rolling training success, right: the deterministic "
+        "policy on the fixed evaluation episodes; mean over seeds with 95% bootstrap bands.",
+        panels,
+        "episode",
+        "success rate",
+    )
 
 
 def fig_brownian(parts: ReportParts) -> None:
@@ -304,10 +439,16 @@ def fig_brownian(parts: ReportParts) -> None:
     if not panels:
         parts.skip("Brownian fraction figure", "no runs")
         return
-    parts.figure("fig-brownian", "fig_brownian_fraction.png", "Brownian fraction over training",
-                f"Fraction of steps per episode whose flange travel is below {metrics.BROWNIAN_STEP} m, rolling "
-                f"mean over {metrics.SUCCESS_WINDOW} episodes, mean over seeds with 95% bootstrap bands.",
-                panels, "episode", f"Brownian fraction (steps < {metrics.BROWNIAN_STEP} m)")
+    parts.figure(
+        "fig-brownian",
+        "fig_brownian_fraction.png",
+        "Brownian fraction over training",
+        f"Fraction of steps per episode whose flange travel is below {metrics.BROWNIAN_STEP} m, rolling "
+        f"mean over {metrics.SUCCESS_WINDOW} episodes, mean over seeds with 95% bootstrap bands.",
+        panels,
+        "episode",
+        f"Brownian fraction (steps < {metrics.BROWNIAN_STEP} m)",
+    )
 
 
 def fig_eval(parts: ReportParts) -> None:
@@ -324,10 +465,16 @@ def fig_eval(parts: ReportParts) -> None:
     if not panels:
         parts.skip("Evaluation figure", "no evaluations logged")
         return
-    parts.figure("fig-eval", "fig_eval_success.png", "Deterministic evaluation success over training",
-                "Success rate of each agent's deterministic policy (the mean action) on fixed evaluation episodes, "
-                "measured every few training episodes; mean over seeds with 95% bootstrap bands.",
-                panels, "training episode", "evaluation success rate")
+    parts.figure(
+        "fig-eval",
+        "fig_eval_success.png",
+        "Deterministic evaluation success over training",
+        "Success rate of each agent's deterministic policy (the mean action) on fixed evaluation episodes, "
+        "measured every few training episodes; mean over seeds with 95% bootstrap bands.",
+        panels,
+        "training episode",
+        "evaluation success rate",
+    )
 
 
 def fig_draws(parts: ReportParts) -> None:
@@ -345,13 +492,28 @@ def fig_draws(parts: ReportParts) -> None:
     if not panels:
         parts.skip("Selection draws figure", "no selection runs")
         return
-    parts.figure("fig-draws", "fig_selection_draws.png", "Policy draws per step under consequential selection",
-                f"Mean number of policy draws per step needed to find a consequential action (at most K), rolling "
-                f"mean over {metrics.SUCCESS_WINDOW} episodes, mean over seeds with 95% bootstrap bands.",
-                panels, "episode", "draws per step")
-
+    parts.figure(
+        "fig-draws",
+        "fig_selection_draws.png",
+        "Policy draws per step under consequential selection",
+        f"Mean number of policy draws per step needed to find a consequential action (at most K), rolling "
+        f"mean over {metrics.SUCCESS_WINDOW} episodes, mean over seeds with 95% bootstrap bands.",
+        panels,
+        "episode",
+        "draws per step",
+    )
 
 
 #: The figure steps in the order the report runs them (after the tables; they share its random generator).
-FIGURES = (fig_4_1, fig_4_2, fig_4_3, fig_4_4, fig_4_5, fig_compare, fig_target, fig_brownian, fig_eval,
-           fig_draws)
+FIGURES = (
+    fig_4_1,
+    fig_4_2,
+    fig_4_3,
+    fig_4_4,
+    fig_4_5,
+    fig_compare,
+    fig_target,
+    fig_brownian,
+    fig_eval,
+    fig_draws,
+)

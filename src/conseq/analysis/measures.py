@@ -44,7 +44,7 @@ def convergence(run: RunData) -> np.ndarray:
 def converged_count(run: RunData, conv: np.ndarray) -> str:
     """'k / n': seeds whose convergence episode lies before the last 10% of their run (a later one
     means the run ended while the success rate was still rising)."""
-    cutoff = run.num_episodes - max(1, int(round(0.1 * run.num_episodes)))
+    cutoff = run.num_episodes - max(1, round(0.1 * run.num_episodes))
     return f"{int((np.isfinite(conv) & (conv < cutoff)).sum())} / {len(conv)}"
 
 
@@ -72,8 +72,12 @@ def truncated_fraction(run: RunData, n: int) -> np.ndarray:
     """Per seed: fraction of the last ``n`` episodes that ended at the time limit without success."""
     from conseq.tasks import MAX_EPISODE_STEPS
 
-    return np.array([((length[-n:] >= MAX_EPISODE_STEPS) & (succ[-n:] < 0.5)).mean()
-                     for length, succ in zip(run.per_seed("length"), run.per_seed("is_success"))])
+    return np.array(
+        [
+            ((length[-n:] >= MAX_EPISODE_STEPS) & (succ[-n:] < 0.5)).mean()
+            for length, succ in zip(run.per_seed("length"), run.per_seed("is_success"))
+        ]
+    )
 
 
 def thin(t: int, max_points: int = MAX_POINTS) -> np.ndarray:
@@ -89,7 +93,9 @@ def success_curve(run: RunData, length: int | None = None) -> tuple[np.ndarray, 
     return idx + 1, curves[:, idx]
 
 
-def rolling_curve(run: RunData, column: str, window: int = metrics.SUCCESS_WINDOW) -> tuple[np.ndarray, np.ndarray]:
+def rolling_curve(
+    run: RunData, column: str, window: int = metrics.SUCCESS_WINDOW
+) -> tuple[np.ndarray, np.ndarray]:
     m = run.matrix(column)
     curves = S.rolling_mean(np.nan_to_num(m), window)
     idx = thin(curves.shape[1])
@@ -105,7 +111,6 @@ def eval_curves(run: RunData) -> tuple[np.ndarray, np.ndarray] | None:
     if table.shape[1] == 0:
         return None
     return table.columns.to_numpy(dtype=np.float64), table.to_numpy(dtype=np.float64)
-
 
 
 def step_weighted_length(run: RunData, n: int) -> np.ndarray:

@@ -26,11 +26,13 @@ def final_success_rate(is_success: np.ndarray, fraction: float = 0.1) -> float:
     x = np.asarray(is_success, dtype=np.float64)
     if x.size == 0:
         return float("nan")
-    n = max(1, int(round(x.size * fraction)))
+    n = max(1, round(x.size * fraction))
     return float(x[-n:].mean())
 
 
-def convergence_episode(is_success: np.ndarray, window: int = SUCCESS_WINDOW, level: float = 0.95) -> int | None:
+def convergence_episode(
+    is_success: np.ndarray, window: int = SUCCESS_WINDOW, level: float = 0.95
+) -> int | None:
     """First episode from which the rolling success rate stays >= ``level`` x the final success
     rate until the end; None when the final success rate is 0 (nothing to converge to)."""
     final = final_success_rate(is_success)

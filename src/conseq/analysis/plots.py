@@ -14,13 +14,13 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.ticker import MaxNLocator  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.ticker import MaxNLocator
 
-from conseq import variants as V  # noqa: E402
-from conseq.analysis.stats import Band  # noqa: E402
-from conseq.rundir import atomic_write  # noqa: E402
+from conseq import variants as V
+from conseq.analysis.stats import Band
+from conseq.rundir import atomic_write
 
 #: Colours of the tasks (the thesis's Figure 4.5: task 1 green, task 2 blue, task 3 red).
 TASK_COLORS = {"reach": "#2ca02c", "via_point": "#1f77b4", "velocity": "#d62728"}
@@ -75,13 +75,17 @@ class Panel:
     integer_x: bool = True  # integer ticks where the x axis counts something (episodes, steps, batches)
 
 
-def variant_curve(variant: str, x: np.ndarray, band: Band, label: str | None = None, markers: bool = False) -> Curve:
+def variant_curve(
+    variant: str, x: np.ndarray, band: Band, label: str | None = None, markers: bool = False
+) -> Curve:
     """A curve drawn in the variant's colour and line style (its registry record), labelled with its
     report label unless ``label`` is given; with ``markers``, its point marker where ``x`` has few points
     (evaluations), so that overlapping curves stay visible."""
     record = V.display(variant)
     marker = record.marker if markers and len(x) <= 60 else None
-    return Curve(record.label if label is None else label, x, band, record.color, record.linestyle, marker=marker)
+    return Curve(
+        record.label if label is None else label, x, band, record.color, record.linestyle, marker=marker
+    )
 
 
 def curve_figure(
@@ -98,15 +102,16 @@ def curve_figure(
     ncols = min(n, MAX_COLUMNS)
     nrows = -(-n // ncols)
     width = max(MIN_WIDTH, PANEL_WIDTH * ncols)
-    fig, axes = plt.subplots(nrows, ncols, figsize=(width, HEIGHT * nrows), sharey=sharey, squeeze=False,
-                             layout="constrained")
+    fig, axes = plt.subplots(
+        nrows, ncols, figsize=(width, HEIGHT * nrows), sharey=sharey, squeeze=False, layout="constrained"
+    )
     flat = list(axes.ravel())
-    for ax in flat[:ncols * nrows:ncols]:
+    for ax in flat[: ncols * nrows : ncols]:
         ax.set_ylabel(ylabel)
     for ax, panel in zip(flat, panels):
         _draw_panel(ax, panel)
         ax.set_xlabel(xlabel)
-    for ax in flat[len(panels):]:
+    for ax in flat[len(panels) :]:
         ax.axis("off")
     if sharey:
         for ax in flat:
@@ -125,8 +130,17 @@ def _draw_panel(ax, panel: Panel) -> None:
         px, py, plabel = panel.points
         ax.plot(px, py, ".", ms=1.2, color="#9e9e9e", alpha=0.35, rasterized=True, label=plabel, zorder=1)
     for c in panel.curves:
-        line, = ax.plot(c.x, c.band.mean, c.linestyle, color=c.color, lw=1.8, zorder=3, marker=c.marker, ms=5,
-                        label=f"{c.label} (n={c.band.n})" if c.show_n else c.label)
+        (line,) = ax.plot(
+            c.x,
+            c.band.mean,
+            c.linestyle,
+            color=c.color,
+            lw=1.8,
+            zorder=3,
+            marker=c.marker,
+            ms=5,
+            label=f"{c.label} (n={c.band.n})" if c.show_n else c.label,
+        )
         if c.band.n > 1:
             ax.fill_between(c.x, c.band.low, c.band.high, color=line.get_color(), alpha=0.22, lw=0, zorder=2)
     for m in panel.markers:
@@ -151,9 +165,17 @@ def _draw_panel(ax, panel: Panel) -> None:
     ax.set_title(panel.title, fontsize=11)
     ax.grid(True, alpha=0.3)
     if panel.note:
-        ax.text(0.02, 0.98, panel.note, transform=ax.transAxes, va="top", fontsize=8.5, color="#333333",
-                bbox={"boxstyle": "round", "facecolor": "white", "alpha": 0.8, "edgecolor": "#cccccc"})
-    handles, labels = ax.get_legend_handles_labels()
+        ax.text(
+            0.02,
+            0.98,
+            panel.note,
+            transform=ax.transAxes,
+            va="top",
+            fontsize=8.5,
+            color="#333333",
+            bbox={"boxstyle": "round", "facecolor": "white", "alpha": 0.8, "edgecolor": "#cccccc"},
+        )
+    handles, _labels = ax.get_legend_handles_labels()
     if handles:
         ax.legend(fontsize=8.5, loc="best", framealpha=0.85)
 

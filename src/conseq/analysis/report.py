@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import html
 import io
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import pandas as pd
@@ -36,7 +36,8 @@ from conseq.analysis.tables import TABLES
 from conseq.rundir import atomic_write
 
 _CSS = """
-body { font-family: -apple-system, 'Segoe UI', Helvetica, Arial, sans-serif; max-width: 1200px; margin: 2em auto;
+body { font-family: -apple-system, 'Segoe UI', Helvetica, Arial, sans-serif; max-width: 1200px;
+       margin: 2em auto;
        padding: 0 1em; color: #222; line-height: 1.45; }
 table { border-collapse: collapse; margin: 1em 0 2em; font-size: 0.92em; }
 caption { caption-side: top; text-align: left; padding-bottom: 0.4em; max-width: 1100px; }
@@ -53,11 +54,15 @@ def _study_summary(study: StudyData) -> str:
     seeds = sorted({s for run in study.runs.values() for s in run.seeds})
     preset = study.meta.get("preset", {})
     name = preset.get("name") if isinstance(preset, dict) else None
-    commits = sorted({str(r.config.get("git_commit")) for r in study.runs.values() if r.config.get("git_commit")})
+    commits = sorted(
+        {str(r.config.get("git_commit")) for r in study.runs.values() if r.config.get("git_commit")}
+    )
     backend = sorted({str(r.config.get("backend", "?")) for r in study.runs.values()})
-    parts = [f"Study directory: `{study.root}`" + (f" (preset `{name}`)" if name else "") + ".",
-             f"{len(study.runs)} runs over tasks {', '.join(study.tasks)}; seeds {', '.join(map(str, seeds))} "
-             f"({len(seeds)} per run at most); backend {', '.join(backend)}."]
+    parts = [
+        f"Study directory: `{study.root}`" + (f" (preset `{name}`)" if name else "") + ".",
+        f"{len(study.runs)} runs over tasks {', '.join(study.tasks)}; seeds {', '.join(map(str, seeds))} "
+        f"({len(seeds)} per run at most); backend {', '.join(backend)}.",
+    ]
     if commits:
         parts.append("Code commit(s) of the runs: " + ", ".join(f"`{c[:12]}`" for c in commits) + ".")
     return " ".join(parts)
@@ -67,8 +72,9 @@ def _write_text(path: Path, text: str) -> None:
     atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
 
 
-def build_report(study_dir: Path, out_dir: Path | None = None, reps: int = S.DEFAULT_REPS,
-                 seed: int = S.DEFAULT_SEED) -> Path:
+def build_report(
+    study_dir: Path, out_dir: Path | None = None, reps: int = S.DEFAULT_REPS, seed: int = S.DEFAULT_SEED
+) -> Path:
     """Write the report of the study in ``study_dir`` (to ``study_dir/report`` unless ``out_dir``);
     returns the path of ``report.md``. Raises :class:`StudyError` when there is no study."""
     study = load_study(Path(study_dir))
@@ -77,16 +83,28 @@ def build_report(study_dir: Path, out_dir: Path | None = None, reps: int = S.DEF
     b = ReportParts(study, out, reps, seed)
     for step in (*TABLES, *FIGURES):
         step(b)
-    created = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    intro = (_study_summary(study) + " Every number is over seeds (one agent per seed): the mean with a 95% "
-             f"percentile-bootstrap interval ({reps} resamples) in brackets; success rate = the final success rate, "
-             "the mean success over the last 10% of a seed's episodes; convergence = the first episode from which "
-             f"the rolling success rate (window {metrics.SUCCESS_WINDOW}) stays at or above 95% of the final rate "
-             "(seeds with a final rate of 0 have none and are left out of its mean). See docs/report.md.")
+    created = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
+    intro = (
+        _study_summary(study) + " Every number is over seeds (one agent per seed): the mean with a 95% "
+        f"percentile-bootstrap interval ({reps} resamples) in brackets; success rate = the final "
+        "success rate, "
+        "the mean success over the last 10% of a seed's episodes; convergence = the first episode from which "
+        f"the rolling success rate (window {metrics.SUCCESS_WINDOW}) stays at or above 95% of the final rate "
+        "(seeds with a final rate of 0 have none and are left out of its mean). See docs/report.md."
+    )
     notes = [*study.problems, *[f"not produced — {s}" for s in b.skipped]]
     tables = {t.key: t for t in b.tables}
-    order = ["table-thesis", "table-4-1", "table-4-2", "table-iqm", "table-blocks", "table-target",
-             "table-brownian", "table-selection", "runs"]
+    order = [
+        "table-thesis",
+        "table-4-1",
+        "table-4-2",
+        "table-iqm",
+        "table-blocks",
+        "table-target",
+        "table-brownian",
+        "table-selection",
+        "runs",
+    ]
     ordered = [tables[k] for k in order if k in tables]
 
     md = [f"# Study report: {study.root.name}", "", f"Generated {created}.", "", intro, ""]
@@ -101,21 +119,29 @@ def build_report(study_dir: Path, out_dir: Path | None = None, reps: int = S.DEF
     _write_text(out / "report.md", "\n".join(md))
 
     page = io.StringIO()
-    page.write(f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>Study report: "
-               f"{html.escape(study.root.name)}</title><style>{_CSS}</style></head><body>")
-    page.write(f"<h1>Study report: {html.escape(study.root.name)}</h1><p>Generated {created}.</p>"
-               f"<p>{html.escape(intro)}</p>")
+    page.write(
+        f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>Study report: "
+        f"{html.escape(study.root.name)}</title><style>{_CSS}</style></head><body>"
+    )
+    page.write(
+        f"<h1>Study report: {html.escape(study.root.name)}</h1><p>Generated {created}.</p>"
+        f"<p>{html.escape(intro)}</p>"
+    )
     if notes:
         page.write("<h2>Notes</h2><ul>" + "".join(f"<li>{html.escape(n)}</li>" for n in notes) + "</ul>")
     page.write("<h2>Tables</h2>" + "".join(t.html() for t in ordered))
     page.write("<h2>Figures</h2>")
     for f in b.figures:
-        page.write(f'<figure id="{f.key}"><h3>{html.escape(f.title)}</h3><img src="figures/{f.file}" '
-                   f'alt="{html.escape(f.title)}"><figcaption>{html.escape(f.caption)}</figcaption></figure>')
+        page.write(
+            f'<figure id="{f.key}"><h3>{html.escape(f.title)}</h3><img src="figures/{f.file}" '
+            f'alt="{html.escape(f.title)}"><figcaption>{html.escape(f.caption)}</figcaption></figure>'
+        )
     page.write("</body></html>\n")
     _write_text(out / "index.html", page.getvalue())
 
-    summary = pd.DataFrame(b.summary, columns=["table", "task", "variant", "metric", "value", "low", "high", "n"])
+    summary = pd.DataFrame(
+        b.summary, columns=["table", "task", "variant", "metric", "value", "low", "high", "n"]
+    )
     atomic_write(out / "summary.csv", lambda tmp: summary.to_csv(tmp, index=False))
     return out / "report.md"
 

@@ -38,6 +38,7 @@ def target_variants() -> tuple[str, ...]:
     """SAC, then the variants that change its TD target at the goal or its alpha."""
     return (*V.in_group("baseline"), *V.in_group("target"))
 
+
 @dataclass
 class Table:
     """One table of the report, written as Markdown or HTML."""
@@ -52,17 +53,24 @@ class Table:
         def cell(x: str) -> str:
             return str(x).replace("|", "\\|")
 
-        lines = [f"**{self.title}.** {self.caption}", "",
-                 "| " + " | ".join(cell(h) for h in self.header) + " |",
-                 "|" + "|".join("---" for _ in self.header) + "|"]
+        lines = [
+            f"**{self.title}.** {self.caption}",
+            "",
+            "| " + " | ".join(cell(h) for h in self.header) + " |",
+            "|" + "|".join("---" for _ in self.header) + "|",
+        ]
         lines += ["| " + " | ".join(cell(c) for c in row) + " |" for row in self.rows]
         return "\n".join(lines)
 
     def html(self) -> str:
         head = "".join(f"<th>{html.escape(str(h))}</th>" for h in self.header)
-        body = "".join("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in row) + "</tr>" for row in self.rows)
-        return (f'<table id="{self.key}"><caption><b>{html.escape(self.title)}.</b> {html.escape(self.caption)}'
-                f"</caption><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
+        body = "".join(
+            "<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in row) + "</tr>" for row in self.rows
+        )
+        return (
+            f'<table id="{self.key}"><caption><b>{html.escape(self.title)}.</b> {html.escape(self.caption)}'
+            f"</caption><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+        )
 
 
 @dataclass
@@ -111,19 +119,39 @@ class ReportParts:
         x, y = x[np.isfinite(x)], y[np.isfinite(y)]
         if not len(x) or not len(y):
             return S.NAN_ESTIMATE
-        return S.stratified_bootstrap_ci(lambda a, b: float(a.mean() - b.mean()), x, y, reps=self.reps,
-                                         rng=self.rng_for(x, y))
+        return S.stratified_bootstrap_ci(
+            lambda a, b: float(a.mean() - b.mean()), x, y, reps=self.reps, rng=self.rng_for(x, y)
+        )
 
     def band(self, curves: np.ndarray) -> S.Band:
         return S.bootstrap_curve(curves, reps=self.reps, rng=self.rng_for(curves))
 
     def record(self, table: str, task: str, variant: str, metric: str, e: S.Estimate) -> S.Estimate:
-        self.summary.append({"table": table, "task": task, "variant": variant, "metric": metric,
-                             "value": e.value, "low": e.low, "high": e.high, "n": e.n})
+        self.summary.append(
+            {
+                "table": table,
+                "task": task,
+                "variant": variant,
+                "metric": metric,
+                "value": e.value,
+                "low": e.low,
+                "high": e.high,
+                "n": e.n,
+            }
+        )
         return e
 
-    def figure(self, key: str, file: str, title: str, caption: str, panels: list[Panel], xlabel: str,
-               ylabel: str, sharey: bool = True) -> None:
+    def figure(
+        self,
+        key: str,
+        file: str,
+        title: str,
+        caption: str,
+        panels: list[Panel],
+        xlabel: str,
+        ylabel: str,
+        sharey: bool = True,
+    ) -> None:
         curve_figure(self.fig_dir / file, title, panels, xlabel, ylabel, sharey=sharey)
         self.figures.append(Figure(key, file, title, caption))
 

@@ -206,8 +206,12 @@ def stratified_bootstrap_ci(
     return Estimate(point, float(low), float(high), n)
 
 
-def iqm_ci(scores: np.ndarray, reps: int = DEFAULT_REPS, level: float = LEVEL,
-           rng: np.random.Generator | int | None = None) -> Estimate:
+def iqm_ci(
+    scores: np.ndarray,
+    reps: int = DEFAULT_REPS,
+    level: float = LEVEL,
+    rng: np.random.Generator | int | None = None,
+) -> Estimate:
     """IQM of ``scores`` (runs x tasks, or runs,) with a stratified-bootstrap interval."""
     x = np.asarray(scores, dtype=np.float64)
     x = x[:, None] if x.ndim == 1 else x
@@ -215,8 +219,13 @@ def iqm_ci(scores: np.ndarray, reps: int = DEFAULT_REPS, level: float = LEVEL,
     return stratified_bootstrap_ci(iqm, x, reps=reps, level=level, rng=rng)
 
 
-def probability_of_improvement_ci(scores_x: np.ndarray, scores_y: np.ndarray, reps: int = DEFAULT_REPS,
-                                  level: float = LEVEL, rng: np.random.Generator | int | None = None) -> Estimate:
+def probability_of_improvement_ci(
+    scores_x: np.ndarray,
+    scores_y: np.ndarray,
+    reps: int = DEFAULT_REPS,
+    level: float = LEVEL,
+    rng: np.random.Generator | int | None = None,
+) -> Estimate:
     """P(X > Y) with a stratified-bootstrap interval (runs of X and of Y resampled independently)."""
     x = np.asarray(scores_x, dtype=np.float64)
     y = np.asarray(scores_y, dtype=np.float64)

@@ -121,7 +121,9 @@ def load_approx(study_dir: Path) -> dict[str, ApproxData]:
         errors = None
         frame = _read_table(folder / "errors.parquet")
         if frame is not None:
-            column = "error_m" if "error_m" in frame.columns else "error" if "error" in frame.columns else None
+            column = (
+                "error_m" if "error_m" in frame.columns else "error" if "error" in frame.columns else None
+            )
             if column is not None:
                 errors = frame[column].to_numpy(dtype=np.float64)
         info = {}
@@ -178,8 +180,10 @@ def load_study(study_dir: Path) -> StudyData:
         except RunDirError as exc:
             raise StudyError(str(exc)) from None
         if status != "finished":
-            problems.append(f"run {name!r} is {status or 'not started'}: its unfinished curves are cut "
-                            "to the episodes every seed completed")
+            problems.append(
+                f"run {name!r} is {status or 'not started'}: its unfinished curves are cut "
+                "to the episodes every seed completed"
+            )
         evals = _read_log(run.evals) if run.evals.exists() else None
         if evals is not None and evals.empty:
             evals = None

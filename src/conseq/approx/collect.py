@@ -14,7 +14,6 @@ import numpy as np
 
 from conseq.approx.data import Transitions
 
-
 #: Sub-streams of a seed, so a test set collected with the same seed never repeats training data.
 SPLITS = {"train": 0, "test": 1}
 

@@ -36,4 +36,3 @@ class Transitions:
 
     def subset(self, index: np.ndarray | slice) -> Transitions:
         return Transitions(self.obs[index], self.action[index], self.next_ee_pos[index], self.task)
-

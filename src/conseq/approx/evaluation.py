@@ -35,7 +35,7 @@ class Evaluation:
         mine = self.predicted_displacement > self.threshold
         exact = self.fk_displacement > self.threshold
         self.summary = {
-            "n": int(len(self.errors)),
+            "n": len(self.errors),
             "mean": float(np.mean(self.errors)),
             "median": float(np.median(self.errors)),
             "p95": float(np.percentile(self.errors, 95)),

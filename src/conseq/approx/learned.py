@@ -8,6 +8,7 @@ measurements.
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import Any
 
@@ -34,7 +35,7 @@ class EnsembleMLP(nn.Module):
         nets = []
         for _ in range(members):
             layers: list[nn.Module] = []
-            for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:])):
+            for i, (fan_in, fan_out) in enumerate(itertools.pairwise(sizes)):
                 layers.append(nn.Linear(fan_in, fan_out))
                 if i < len(sizes) - 2:
                     layers.append(nn.SiLU())

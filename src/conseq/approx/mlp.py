@@ -102,7 +102,9 @@ class MLPApproximator(TorchApproximator):
         100,000 transitions). Returns the MSE of every batch."""
         gen = torch.Generator().manual_seed(seed)
         torch_init(self.module, gen)
-        x = torch.as_tensor(np.concatenate([data.obs[:, :STATE_DIM], data.action], axis=1), dtype=torch.float32)
+        x = torch.as_tensor(
+            np.concatenate([data.obs[:, :STATE_DIM], data.action], axis=1), dtype=torch.float32
+        )
         y = torch.as_tensor(data.next_ee_pos, dtype=torch.float32)
         opt = torch.optim.Adam(self.module.parameters(), lr=self.lr)
         self.module.train()

@@ -45,9 +45,13 @@ def fit_to_dir(
     approximator.meta = {"task": task, "samples": samples, "seed": seed, "fit_seconds": fit_s}
     out.mkdir(parents=True, exist_ok=True)
     approximator.save(out / "model.pt")
-    pd.DataFrame({"batch": np.arange(1, len(losses) + 1), "loss": losses}).to_csv(out / "loss.csv", index=False)
+    pd.DataFrame({"batch": np.arange(1, len(losses) + 1), "loss": losses}).to_csv(
+        out / "loss.csv", index=False
+    )
     ylabel = "MSE of next xyz [m²]" if model == "mlp" else "MSE of normalised displacement"
-    save_loss_figure(losses, out / "loss.png", f"{model} on {task}: training loss ({len(losses)} batches)", ylabel)
+    save_loss_figure(
+        losses, out / "loss.png", f"{model} on {task}: training loss ({len(losses)} batches)", ylabel
+    )
     record = {
         "model": model,
         "config": approximator.config(),
@@ -96,15 +100,21 @@ def evaluate_to_dir(
     summary["mean_error"] = summary["mean"]
     (out / "eval.json").write_text(json.dumps(summary, indent=2))
     save_error_figure(
-        result.errors, out / "error_density.png",
+        result.errors,
+        out / "error_density.png",
         f"{approximator.name}: prediction error on {len(data)} {task} test transitions",
     )
     return summary
 
 
 def fit_and_evaluate(
-    model: str, task: str, out: str | Path, samples: int = 100_000, test_samples: int = 10_000,
-    seed: int = 0, **options: Any,
+    model: str,
+    task: str,
+    out: str | Path,
+    samples: int = 100_000,
+    test_samples: int = 10_000,
+    seed: int = 0,
+    **options: Any,
 ) -> dict[str, Any]:
     """:func:`fit_to_dir` then :func:`evaluate_to_dir` into one folder; returns the evaluation
     summary with the fit record under ``fit``."""

@@ -58,8 +58,10 @@ def load_approximator(path: str | Path) -> TorchApproximator:
     name = blob.get("name")
     cls = APPROXIMATORS.get(name)
     if cls is None or not cls.trainable:
-        raise ValueError(f"{path}: unknown model {name!r}; loadable: "
-                         f"{', '.join(k for k, c in APPROXIMATORS.items() if c.trainable)}")
+        raise ValueError(
+            f"{path}: unknown model {name!r}; loadable: "
+            f"{', '.join(k for k, c in APPROXIMATORS.items() if c.trainable)}"
+        )
     try:
         model = cls(**blob.get("config", {}))
     except TypeError as exc:

@@ -58,7 +58,9 @@ class TorchApproximator(Approximator):
     def predict(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
         obs, action = check_inputs(obs, action)
         lead = obs.shape[:-1]
-        o = torch.as_tensor(np.ascontiguousarray(obs[..., :STATE_DIM]).reshape(-1, STATE_DIM), dtype=torch.float32)
+        o = torch.as_tensor(
+            np.ascontiguousarray(obs[..., :STATE_DIM]).reshape(-1, STATE_DIM), dtype=torch.float32
+        )
         a = torch.as_tensor(np.ascontiguousarray(action).reshape(-1, 3), dtype=torch.float32)
         self.module.eval()
         with torch.no_grad():

@@ -36,7 +36,11 @@ class OneLineErrors(TyperGroup):
             given = _given(sys.argv[1:] if args is None else list(args), getattr(exc, "param", None))
             if given is not None and repr(given) not in message:
                 message = f"{message.rstrip('.')}; got {given!r}"
-            hint = f" (see '{ctx.command_path} --help')" if ctx is not None and hasattr(ctx, "command_path") else ""
+            hint = (
+                f" (see '{ctx.command_path} --help')"
+                if ctx is not None and hasattr(ctx, "command_path")
+                else ""
+            )
             _fail(f"{message}{hint}", getattr(exc, "exit_code", 2))
         except (ConfigError, RunDirError) as exc:
             _fail(str(exc), 2)
@@ -55,7 +59,7 @@ def _given(args: list[str], param) -> str | None:
             if arg == name and i + 1 < len(args):
                 value = args[i + 1]
             elif arg.startswith(name + "="):
-                value = arg[len(name) + 1:]
+                value = arg[len(name) + 1 :]
     return value
 
 
@@ -72,8 +76,13 @@ from conseq.cli import report as _report  # noqa: E402
 from conseq.cli import study as _study  # noqa: E402
 from conseq.cli import train as _train  # noqa: E402
 
-app = typer.Typer(cls=OneLineErrors, add_completion=False, no_args_is_help=True,
-                  pretty_exceptions_enable=False, help="Consequential action selection on a UR5e arm.")
+app = typer.Typer(
+    cls=OneLineErrors,
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    help="Consequential action selection on a UR5e arm.",
+)
 _demo.register(app)
 _approx.register(app)
 _train.register(app)

@@ -20,6 +20,7 @@ approx_app = typer.Typer(
     add_completion=False, no_args_is_help=True, help="State approximators: fit and evaluate (thesis 4.2)."
 )
 
+
 def _fittable() -> tuple[str, ...]:
     """Models ``fit`` can train (the registry's trainable ones)."""
     from conseq.approx import APPROXIMATORS
@@ -46,7 +47,9 @@ def _check_seed(seed: int | None) -> None:
 
 def _check_task(task: str) -> None:
     if task not in conseq.ENV_IDS:
-        raise typer.BadParameter(f"unknown task {task!r}; valid: {', '.join(conseq.ENV_IDS)}", param_hint="--task")
+        raise typer.BadParameter(
+            f"unknown task {task!r}; valid: {', '.join(conseq.ENV_IDS)}", param_hint="--task"
+        )
 
 
 @approx_app.command()
@@ -65,7 +68,9 @@ def fit(
 
     if model not in _fittable():
         extra = " (fk is exact: nothing to fit)" if model == "fk" else ""
-        raise typer.BadParameter(f"unknown model {model!r}{extra}; valid: {', '.join(_fittable())}", param_hint="--model")
+        raise typer.BadParameter(
+            f"unknown model {model!r}{extra}; valid: {', '.join(_fittable())}", param_hint="--model"
+        )
     _check_task(task)
     if samples <= 0:
         raise typer.BadParameter("must be positive", param_hint="--samples")
@@ -79,9 +84,10 @@ def fit(
         options = {k: v for k, v in {"epochs": epochs, "members": members}.items() if v is not None}
     elif epochs is not None or members is not None:
         raise typer.BadParameter("--epochs/--members apply to --model learned only", param_hint="--model")
-    approximator, record = approx.fit_to_dir(model, task, out, samples=samples, seed=seed, **options)
+    _approximator, record = approx.fit_to_dir(model, task, out, samples=samples, seed=seed, **options)
     typer.echo(
-        f"{model}: {record['batches']} batches on {samples} {task} transitions in {record['fit_seconds']:.1f} s, "
+        f"{model}: {record['batches']} batches on {samples} {task} transitions in "
+        f"{record['fit_seconds']:.1f} s, "
         f"final loss {record['final_loss']:.3g} -> {out / 'model.pt'}"
     )
 
@@ -92,8 +98,12 @@ def evaluate(
     model: str = typer.Option(None, help="Instead of --model-path: evaluate the exact `fk`."),
     test_samples: int = typer.Option(10_000, help="Held-out test transitions."),
     task: str = typer.Option(None, help="Task of the test data (default: the model's training task)."),
-    seed: int = typer.Option(None, help="Seed of the test stream (default: the training seed's test stream)."),
-    out: Path = typer.Option(Path("out/approx"), help="Folder for eval.json, errors.parquet, error_density.png."),
+    seed: int = typer.Option(
+        None, help="Seed of the test stream (default: the training seed's test stream)."
+    ),
+    out: Path = typer.Option(
+        Path("out/approx"), help="Folder for eval.json, errors.parquet, error_density.png."
+    ),
     threads: int = typer.Option(1, help="torch CPU threads."),
 ) -> None:
     """Mean / median / p95 error and def1 agreement with fk on a held-out test set; density figure."""
@@ -104,7 +114,8 @@ def evaluate(
     if model is not None:
         if model != "fk":
             raise typer.BadParameter(
-                f"unknown model {model!r}; --model takes only fk (fitted models: --model-path)", param_hint="--model"
+                f"unknown model {model!r}; --model takes only fk (fitted models: --model-path)",
+                param_hint="--model",
             )
         approximator, name, meta = approx.make_approximator("fk"), "fk", {}
     else:

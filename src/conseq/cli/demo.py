@@ -54,17 +54,25 @@ def _load_policy(path: Path, agent_seed: int | None, task: str):
         raise ConfigError(str(exc)) from None
     except Exception as exc:  # a damaged or foreign torch file fails in several ways
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-        raise ConfigError(f"{str(file)!r} is not a readable policy.pt (truncated or foreign: "
-                          f"{type(exc).__name__}: {first[:80]})") from None
+        raise ConfigError(
+            f"{str(file)!r} is not a readable policy.pt (truncated or foreign: "
+            f"{type(exc).__name__}: {first[:80]})"
+        ) from None
     obs_dim = gym.make(conseq.ENV_IDS[task]).observation_space.shape[0]
     if policy.obs_dim != obs_dim:
-        raise ConfigError(f"{str(file)!r} takes observations of {policy.obs_dim} values, task {task!r} gives "
-                          f"{obs_dim}: pass the --task it was trained on")
+        raise ConfigError(
+            f"{str(file)!r} takes observations of {policy.obs_dim} values, task {task!r} gives "
+            f"{obs_dim}: pass the --task it was trained on"
+        )
     return policy
 
 
-def rollout_frames(env_id: str, seed: int, backend: str = "kinematic",
-                   policy: Callable[[np.ndarray], np.ndarray] | None = None) -> tuple[list[np.ndarray], dict]:
+def rollout_frames(
+    env_id: str,
+    seed: int,
+    backend: str = "kinematic",
+    policy: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> tuple[list[np.ndarray], dict]:
     """Frames and a summary of one episode of ``env_id`` with ``policy`` (random when None)."""
     env = gym.make(env_id, backend=backend, render_mode="rgb_array")
     obs, _ = env.reset(seed=seed)
@@ -77,7 +85,12 @@ def rollout_frames(env_id: str, seed: int, backend: str = "kinematic",
         frames.append(env.render())
         total, steps, done = total + reward, steps + 1, terminated or truncated
     env.close()
-    return frames, {"return": total, "steps": steps, "success": info["is_success"], "final_distance": info["distance"]}
+    return frames, {
+        "return": total,
+        "steps": steps,
+        "success": info["is_success"],
+        "final_distance": info["distance"],
+    }
 
 
 def register(app: typer.Typer) -> None:
@@ -106,7 +119,9 @@ def register(app: typer.Typer) -> None:
         out: Path = typer.Option(Path("out/rollout.gif"), help="Output .gif (animation) or .png (strip)."),
         seed: int = typer.Option(0, help="Seed of the episode."),
         backend: str = typer.Option("kinematic", help="Simulator: kinematic or mujoco."),
-        policy: Path = typer.Option(None, help="A finished run directory (or its policy.pt): render its policy."),
+        policy: Path = typer.Option(
+            None, help="A finished run directory (or its policy.pt): render its policy."
+        ),
         agent_seed: int = typer.Option(None, help="Which agent of the run (its seed; default the first)."),
     ) -> None:
         """Save a rollout of one task (random, or a trained policy) as a GIF or a PNG strip."""
@@ -116,7 +131,9 @@ def register(app: typer.Typer) -> None:
         if out.suffix.lower() not in FORMATS:
             raise ConfigError(f"--out {str(out)!r} must end in {' or '.join(FORMATS)}")
         if out.is_dir():
-            raise ConfigError(f"--out {str(out)!r} is a folder; give a file name ending in {' or '.join(FORMATS)}")
+            raise ConfigError(
+                f"--out {str(out)!r} is a folder; give a file name ending in {' or '.join(FORMATS)}"
+            )
         act = _load_policy(policy, agent_seed, task) if policy is not None else None
         _check_rendering(backend)
         frames, summary = rollout_frames(conseq.ENV_IDS[task], seed, backend, act)

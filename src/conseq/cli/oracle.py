@@ -28,10 +28,14 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(2)
         result = solve(task, episodes, seed)
         ok = int(result.success.sum())
-        typer.echo(f"{task}: success {result.success_rate:.3f} ({ok}/{episodes}), episodes seeded {seed}.."
-                   f"{seed + episodes - 1}, mean {result.steps.mean():.1f} steps, {result.seconds:.1f} s")
+        typer.echo(
+            f"{task}: success {result.success_rate:.3f} ({ok}/{episodes}), episodes seeded {seed}.."
+            f"{seed + episodes - 1}, mean {result.steps.mean():.1f} steps, {result.seconds:.1f} s"
+        )
         if result.failures:
-            typer.echo("failed episodes: " + ", ".join(f"{i} ({result.notes.get(i, '?')})" for i in result.failures))
+            typer.echo(
+                "failed episodes: " + ", ".join(f"{i} ({result.notes.get(i, '?')})" for i in result.failures)
+            )
         if out is not None:
             out.parent.mkdir(parents=True, exist_ok=True)
             out.write_text(json.dumps(result.to_dict(), indent=2) + "\n")

@@ -25,8 +25,15 @@ def register(app: typer.Typer) -> None:
         try:
             spec = load_preset(preset)
             target = out or Path("out") / f"study-{spec.name}"
-            report = run_study(spec, target, executor=executor, address=address, workers=workers or None,
-                               log=typer.echo, progress_every_s=progress_every)
+            report = run_study(
+                spec,
+                target,
+                executor=executor,
+                address=address,
+                workers=workers or None,
+                log=typer.echo,
+                progress_every_s=progress_every,
+            )
         except ConfigError as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from None

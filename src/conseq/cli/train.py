@@ -25,8 +25,10 @@ class _Progress:
         done = int(sum(min(e, trainer.config.episodes) for e in trainer.episode))
         if done != self.bar.n:
             self.bar.update(done - self.bar.n)
-            self.bar.set_postfix(success=f"{rolling_success(trainer):.2f}",
-                                 steps_s=f"{trainer.step_count * trainer.num_agents / max(seconds, 1e-9):.0f}")
+            self.bar.set_postfix(
+                success=f"{rolling_success(trainer):.2f}",
+                steps_s=f"{trainer.step_count * trainer.num_agents / max(seconds, 1e-9):.0f}",
+            )
 
     def close(self) -> None:
         if self.bar is not None:
@@ -46,13 +48,20 @@ def register(app: typer.Typer) -> None:
         approx: str = typer.Option(None, help="State approximator for def1/def2: fk, mlp or learned."),
         approx_path: Path = typer.Option(None, help="Saved approximator model (for mlp / learned)."),
         config: Path = typer.Option(None, help="TOML or JSON config file."),
-        set_: list[str] = typer.Option([], "--set", help="Override a config key: --set sac.lr=1e-3 (repeatable)."),
-        resume_dir: Path = typer.Option(None, "--resume", help="Continue the run in this directory (its "
-                                        "config.json is the config; a finished run is reported, exit 0)."),
+        set_: list[str] = typer.Option(
+            [], "--set", help="Override a config key: --set sac.lr=1e-3 (repeatable)."
+        ),
+        resume_dir: Path = typer.Option(
+            None,
+            "--resume",
+            help="Continue the run in this directory (its "
+            "config.json is the config; a finished run is reported, exit 0).",
+        ),
         force: bool = typer.Option(False, help="Overwrite a run directory that holds a run."),
         threads: int = typer.Option(0, help="Torch threads (0: torch's default)."),
-        tensorboard: bool = typer.Option(None, "--tensorboard/--no-tensorboard",
-                                         help="TensorBoard event files in <out>/tb/ [default: on]."),
+        tensorboard: bool = typer.Option(
+            None, "--tensorboard/--no-tensorboard", help="TensorBoard event files in <out>/tb/ [default: on]."
+        ),
     ) -> None:
         """Train SAC agents, one per seed, in lockstep; logs, checkpoints and resumes."""
         if threads:
@@ -61,21 +70,45 @@ def register(app: typer.Typer) -> None:
         progress = _Progress()
         try:
             if resume_dir is not None:
-                given = [name for name, value in {
-                    "--task": task, "--episodes": episodes, "--seeds": seeds, "--out": out, "--backend": backend,
-                    "--device": device, "--selection": selection, "--approx": approx, "--approx-path": approx_path,
-                    "--config": config, "--set": set_ or None, "--force": force or None}.items() if value is not None]
+                given = [
+                    name
+                    for name, value in {
+                        "--task": task,
+                        "--episodes": episodes,
+                        "--seeds": seeds,
+                        "--out": out,
+                        "--backend": backend,
+                        "--device": device,
+                        "--selection": selection,
+                        "--approx": approx,
+                        "--approx-path": approx_path,
+                        "--config": config,
+                        "--set": set_ or None,
+                        "--force": force or None,
+                    }.items()
+                    if value is not None
+                ]
                 if given:
-                    raise ConfigError(f"--resume continues a run with its own config.json; drop {', '.join(given)}")
+                    raise ConfigError(
+                        f"--resume continues a run with its own config.json; drop {', '.join(given)}"
+                    )
                 trainer = resume(resume_dir, progress)
                 out_dir = resume_dir
             else:
-                overrides = {k: v for k, v in {
-                    "task": task, "episodes": episodes, "backend": backend, "device": device,
-                    "selection.name": selection, "selection.approx": approx,
-                    "selection.approx_path": str(approx_path) if approx_path else None,
-                    "tensorboard": tensorboard,
-                }.items() if v is not None}
+                overrides = {
+                    k: v
+                    for k, v in {
+                        "task": task,
+                        "episodes": episodes,
+                        "backend": backend,
+                        "device": device,
+                        "selection.name": selection,
+                        "selection.approx": approx,
+                        "selection.approx_path": str(approx_path) if approx_path else None,
+                        "tensorboard": tensorboard,
+                    }.items()
+                    if v is not None
+                }
                 if seeds is not None:
                     overrides["seeds"] = parse_seeds(seeds)
                 cfg = load_config(config, overrides, set_)
@@ -96,5 +129,7 @@ def register(app: typer.Typer) -> None:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(1) from None
         progress.close()
-        typer.echo(f"finished: {trainer.num_agents} agents x {trainer.config.episodes} episodes, "
-                   f"{trainer.step_count} steps, rolling success {rolling_success(trainer):.2f} -> {out_dir}")
+        typer.echo(
+            f"finished: {trainer.num_agents} agents x {trainer.config.episodes} episodes, "
+            f"{trainer.step_count} steps, rolling success {rolling_success(trainer):.2f} -> {out_dir}"
+        )

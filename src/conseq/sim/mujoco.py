@@ -43,6 +43,7 @@ naming the package and ``MUJOCO_GL``; :func:`rendering_unavailable` asks without
 from __future__ import annotations
 
 import importlib
+import itertools
 import os
 import sys
 from importlib import resources
@@ -138,12 +139,13 @@ class MujocoBackend:
         steps = control_period / self.model.opt.timestep
         if control_period <= 0 or abs(steps - round(steps)) > 1e-6:
             raise ValueError(
-                f"control_period must be a positive multiple of {self.model.opt.timestep} s, got {control_period}"
+                f"control_period must be a positive multiple of {self.model.opt.timestep} s, got "
+                f"{control_period}"
             )
         if settle_velocity <= 0 or settle_max_time <= 0:
             raise ValueError("settle_velocity and settle_max_time must be positive")
         self.control_period = float(control_period)
-        self.control_steps = int(round(steps))
+        self.control_steps = round(steps)
         self.settle_velocity = float(settle_velocity)
         self.settle_max_steps = int(np.ceil(settle_max_time / self.model.opt.timestep))
         self.data = [mujoco.MjData(self.model) for _ in range(num_envs)]
@@ -296,7 +298,9 @@ def gl_backend() -> str:
 
 def _unavailable(name: str, exc: BaseException) -> RenderingUnavailable:
     cause = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-    return RenderingUnavailable(f"{GL_HELP} (MUJOCO_GL={name}: {type(exc).__name__}{': ' + cause if cause else ''})")
+    return RenderingUnavailable(
+        f"{GL_HELP} (MUJOCO_GL={name}: {type(exc).__name__}{': ' + cause if cause else ''})"
+    )
 
 
 def _gl_context_class() -> type:
@@ -344,7 +348,9 @@ class _Offscreen:
     def __init__(self, model: mujoco.MjModel, width: int, height: int) -> None:
         buffer = (model.vis.global_.offwidth, model.vis.global_.offheight)
         if width > buffer[0] or height > buffer[1]:
-            raise ValueError(f"image {width}x{height} is larger than the model's offscreen buffer {buffer[0]}x{buffer[1]}")
+            raise ValueError(
+                f"image {width}x{height} is larger than the model's offscreen buffer {buffer[0]}x{buffer[1]}"
+            )
         self.width, self.height, self.model = width, height, model
         self._gl = _make_gl_context(width, height)
         self._gl.make_current()
@@ -383,12 +389,14 @@ _TRAIL_RGBA = np.array([0.85, 0.1, 0.1, 1.0], dtype=np.float32)
 
 def _add_trail(scene: mujoco.MjvScene, path: np.ndarray, width: float = 0.006) -> None:
     """Append the polyline ``path`` (T, 3) to ``scene`` as thin capsules, as many as fit."""
-    for a, b in zip(path[:-1], path[1:]):
+    for a, b in itertools.pairwise(path):
         if scene.ngeom >= scene.maxgeom:
             return
         if np.linalg.norm(b - a) < 1e-6:
             continue
         geom = scene.geoms[scene.ngeom]
-        mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_CAPSULE, np.zeros(3), np.zeros(3), np.eye(3).ravel(), _TRAIL_RGBA)
+        mujoco.mjv_initGeom(
+            geom, mujoco.mjtGeom.mjGEOM_CAPSULE, np.zeros(3), np.zeros(3), np.eye(3).ravel(), _TRAIL_RGBA
+        )
         mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_CAPSULE, width, a, b)
         scene.ngeom += 1
