@@ -149,6 +149,12 @@ CASES = [
     ("render", ["--policy", "{d}/bad_policy"], "policy.pt' is not a readable policy.pt"),
     ("render", ["--policy", "{d}/run", "--agent-seed", "7"], "seed 7 is not in"),
     ("render", ["--policy", "{d}/run", "--task", "velocity"], "pass the --task it was trained on"),
+    (
+        "render",
+        ["--policy", "{d}/run", "--selection", "def3"],
+        "unknown --selection 'def3'; valid: none, def1",
+    ),
+    ("render", ["--selection", "def1"], "--selection def1 applies to a trained policy"),
     ("demo", ["--backend", "x"], "unknown backend 'x'"),
     ("demo", ["--seed", "-1"], "--seed must be between 0 and"),
     ("demo", ["--out", "{d}/seeds.toml"], "is a file"),

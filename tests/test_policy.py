@@ -95,3 +95,21 @@ def test_def1_at_deployment_keeps_a_consequential_mean_action(tmp_path):
     assert moves.sum() >= 8
     np.testing.assert_allclose(selected[moves], plain[moves], atol=1e-6)
     assert not np.allclose(selected[~moves], plain[~moves])
+
+
+def test_render_runs_a_policy_in_the_environment_it_was_trained_for_with_def1(tmp_path):
+    from typer.testing import CliRunner
+
+    from conseq.cli import app
+
+    options = {"phase_in_obs": True, "goal_relative": True}
+    run = tmp_path / "run"
+    run.mkdir()
+    _write_policy(run / "policy.pt", task_options=options)
+    out = tmp_path / "roll.png"
+    args = ["render", "--task", "via_point", "--policy", str(run), "--out", str(out)]
+    result = CliRunner().invoke(app, [*args, "--selection", "def1"])
+    assert result.exit_code == 0, result.output
+    assert out.stat().st_size > 10_000
+    wrong = CliRunner().invoke(app, [*args[:2], "reach", *args[3:]])
+    assert wrong.exit_code == 2 and "trained on task 'via_point'" in wrong.output

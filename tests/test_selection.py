@@ -49,6 +49,33 @@ def test_def1_takes_the_first_consequential_draw():
     np.testing.assert_allclose(chosen.predicted_pos, [[0.06, 0, 0], [0.03, 0, 0], [0.09, 0, 0]])
 
 
+def test_def1_decay_threshold_reaches_zero_at_the_configured_episode_then_draws_once():
+    selector = NonBrownianSelector(Linear(), num_draws=3, decay_episodes=100)
+    # The threshold falls linearly: 0.05 m at episode 0, 0.025 m at 50, nothing from 100 on.
+    np.testing.assert_allclose(selector.threshold(_context(2, episode=0)), [0.05, 0.05])
+    np.testing.assert_allclose(selector.threshold(_context(1, episode=50)), [0.025])
+    assert np.all(selector.threshold(_context(1, episode=100)) == -np.inf)
+    candidates = np.array([[[0.0, 0, 0], [0.3, 0, 0], [0.9, 0, 0]]])  # 0, 0.03, 0.09 m
+    early = selector.select(candidates, _context(1, episode=0))  # 0.05 m: the third draw
+    middle = selector.select(candidates, _context(1, episode=50))  # 0.025 m: the second
+    late = [selector.select(candidates, _context(1, episode=n)) for n in (100, 101, 5000)]
+    np.testing.assert_array_equal(early.draws, [3])
+    np.testing.assert_array_equal(middle.draws, [2])
+    for chosen in late:  # decayed: the first draw, even one that does not move the arm at all
+        np.testing.assert_array_equal(chosen.draws, [1])
+        np.testing.assert_array_equal(chosen.action, [[0.0, 0, 0]])
+    with pytest.raises(ValueError, match="decay_episodes must not be negative"):
+        NonBrownianSelector(Linear(), decay_episodes=-1)
+
+
+def test_def1_decay_is_switched_by_config(tmp_path):
+    config = load_config(overrides={"selection.name": "def1", "selection.threshold_decay_episodes": 40})
+    trainer = Trainer(config, tmp_path / "run")
+    assert trainer.selector.decay_episodes == 40
+    plain = Trainer(load_config(overrides={"selection.name": "def1"}), tmp_path / "plain")
+    assert plain.selector.decay_episodes == 0
+
+
 def test_def2_adds_the_change_of_distance_to_the_target():
     # target 1 m along y. A move along y changes the distance as much as it moves; along x barely.
     target = np.array([[0.0, 1.0, 0.0]])

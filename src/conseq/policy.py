@@ -95,10 +95,9 @@ class TrainedPolicy:
         if obs.shape[-1] != self.obs_dim:
             options = ", ".join(f"{k}={v!r}" for k, v in self.task_options.items()) or "none"
             raise ValueError(
-                f"observation has {obs.shape[-1]} values, but this policy takes {self.obs_dim}: it "
-                "was trained "
-                f"on task {self.task!r} with task options {options}; make the environment with those options "
-                f"(gym.make(env_id, **policy.task_options), or policy.make_env())"
+                f"observation has {obs.shape[-1]} values, but this policy takes {self.obs_dim}: it was "
+                f"trained on task {self.task!r} with task options {options}; make the environment with "
+                "those options (gym.make(env_id, **policy.task_options), or policy.make_env())"
             )
 
     @torch.no_grad()

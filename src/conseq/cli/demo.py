@@ -37,8 +37,9 @@ def _check_rendering(backend: str) -> None:
         raise ConfigError(why)
 
 
-def _load_policy(path: Path, agent_seed: int | None, task: str):
-    """The trained policy at ``path`` (a run directory or its policy.pt), checked against ``task``."""
+def _load_policy(path: Path, agent_seed: int | None, task: str, selection: str = "none"):
+    """The trained policy at ``path`` (a run directory or its policy.pt), checked against ``task``;
+    ``selection`` as for :class:`conseq.policy.TrainedPolicy`."""
     from conseq.policy import TrainedPolicy
     from conseq.rundir import RunDir
 
@@ -49,7 +50,7 @@ def _load_policy(path: Path, agent_seed: int | None, task: str):
         why = "its run is not finished" if state == "running" else "it holds no finished run"
         raise ConfigError(f"no policy.pt in {str(path)!r}: {why} (--policy takes a finished run directory)")
     try:
-        policy = TrainedPolicy(path, agent_seed)
+        policy = TrainedPolicy(path, agent_seed, selection=selection)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
     except Exception as exc:  # a damaged or foreign torch file fails in several ways
@@ -58,7 +59,12 @@ def _load_policy(path: Path, agent_seed: int | None, task: str):
             f"{str(file)!r} is not a readable policy.pt (truncated or foreign: "
             f"{type(exc).__name__}: {first[:80]})"
         ) from None
-    obs_dim = gym.make(conseq.ENV_IDS[task]).observation_space.shape[0]
+    if policy.task is not None and policy.task != task:
+        raise ConfigError(
+            f"{str(file)!r} was trained on task {policy.task!r}, not {task!r}: pass the --task it was "
+            f"trained on (--task {policy.task})"
+        )
+    obs_dim = gym.make(conseq.ENV_IDS[task], **policy.task_options).observation_space.shape[0]
     if policy.obs_dim != obs_dim:
         raise ConfigError(
             f"{str(file)!r} takes observations of {policy.obs_dim} values, task {task!r} gives "
@@ -72,9 +78,11 @@ def rollout_frames(
     seed: int,
     backend: str = "kinematic",
     policy: Callable[[np.ndarray], np.ndarray] | None = None,
+    task_options: dict | None = None,
 ) -> tuple[list[np.ndarray], dict]:
-    """Frames and a summary of one episode of ``env_id`` with ``policy`` (random when None)."""
-    env = gym.make(env_id, backend=backend, render_mode="rgb_array")
+    """Frames and a summary of one episode of ``env_id`` (made with ``task_options``, those the
+    policy was trained with) with ``policy`` (random when None)."""
+    env = gym.make(env_id, backend=backend, render_mode="rgb_array", **(task_options or {}))
     obs, _ = env.reset(seed=seed)
     env.action_space.seed(seed)
     act = policy or (lambda _: env.action_space.sample())
@@ -123,10 +131,19 @@ def register(app: typer.Typer) -> None:
             None, help="A finished run directory (or its policy.pt): render its policy."
         ),
         agent_seed: int = typer.Option(None, help="Which agent of the run (its seed; default the first)."),
+        selection: str = typer.Option(
+            "none", help="With --policy: none (the mean action) or def1 (definition 1 at deployment)."
+        ),
     ) -> None:
         """Save a rollout of one task (random, or a trained policy) as a GIF or a PNG strip."""
+        from conseq.policy import DEPLOYMENT_SELECTIONS
+
         if task not in conseq.ENV_IDS:
             raise ConfigError(f"unknown task {task!r}; valid: {', '.join(conseq.ENV_IDS)}")
+        if selection not in DEPLOYMENT_SELECTIONS:
+            raise ConfigError(f"unknown --selection {selection!r}; valid: {', '.join(DEPLOYMENT_SELECTIONS)}")
+        if selection != "none" and policy is None:
+            raise ConfigError(f"--selection {selection} applies to a trained policy: pass --policy RUN_DIR")
         _check(seed, backend)
         if out.suffix.lower() not in FORMATS:
             raise ConfigError(f"--out {str(out)!r} must end in {' or '.join(FORMATS)}")
@@ -134,7 +151,8 @@ def register(app: typer.Typer) -> None:
             raise ConfigError(
                 f"--out {str(out)!r} is a folder; give a file name ending in {' or '.join(FORMATS)}"
             )
-        act = _load_policy(policy, agent_seed, task) if policy is not None else None
+        act = _load_policy(policy, agent_seed, task, selection) if policy is not None else None
         _check_rendering(backend)
-        frames, summary = rollout_frames(conseq.ENV_IDS[task], seed, backend, act)
+        options = act.task_options if act is not None else None
+        frames, summary = rollout_frames(conseq.ENV_IDS[task], seed, backend, act, options)
         typer.echo(f"{summary['steps']} steps, success {summary['success']} -> {save_frames(frames, out)}")
