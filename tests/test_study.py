@@ -50,6 +50,26 @@ def test_builtin_presets_expand_to_the_thesis_grid(tmp_path):
     )
 
 
+def test_the_selection_preset_asks_the_thesis_question_with_ten_seeds_on_the_strong_learner(tmp_path):
+    from conseq.config import load_config
+
+    jobs = {j.name: j.config for j in expand_grid(load_preset("selection"), tmp_path)}
+    variants = ("sac", "def1_fk", "def2_fk", "def1_decay")
+    assert set(jobs) == {f"{t}__{v}" for t in ("reach", "via_point", "velocity") for v in variants}
+    episodes = {"reach": 150, "via_point": 500, "velocity": 1500}
+    for name, config in jobs.items():
+        task, variant = name.split("__")
+        assert config.seeds == tuple(range(10)) and config.episodes == episodes[task]
+        # The base learner is the strong recipe for that task; only the selection differs.
+        strong = load_config("strong", {"task": task})
+        assert config.sac == strong.sac and config.task_options == strong.task_options, name
+        assert config.precision == strong.precision
+    assert jobs["reach__sac"].selection.name == "none"
+    assert jobs["velocity__def2_fk"].selection.name == "def2"
+    decay = jobs["via_point__def1_decay"].selection
+    assert decay.name == "def1" and decay.threshold_decay_episodes == 100
+
+
 @pytest.mark.parametrize(
     "change, message",
     [
@@ -66,7 +86,7 @@ def test_bad_presets_name_the_bad_value(change, message):
 
 
 def test_unknown_preset_name_lists_the_builtins():
-    with pytest.raises(ConfigError, match="built-in presets: ablation, paper, quick, strong"):
+    with pytest.raises(ConfigError, match="built-in presets: ablation, paper, quick, selection, strong"):
         load_preset("slow")
 
 
@@ -205,7 +225,7 @@ def test_each_variant_trains_what_its_name_says(tmp_path):
         "sac_terminal": replace(base, sac=replace(base.sac, bootstrap_at_goal=False)),
         "sac_auto_alpha": replace(base, sac=replace(base.sac, bootstrap_at_goal=False, auto_alpha=True)),
         "def1_decay": replace(
-            base, selection=replace(base.selection, name="def1", approx="fk", threshold_decay_episodes=300)
+            base, selection=replace(base.selection, name="def1", approx="fk", threshold_decay_episodes=100)
         ),
     }
     for name in names:

@@ -190,11 +190,11 @@ register(
     )
 )
 # This project's selection variant (not the thesis's): definition 1 whose threshold falls to 0 by
-# episode 300, so that it filters the Brownian moves of early training and then switches off.
+# episode 100, so that it filters the Brownian moves of early training and then switches off.
 register(
     Variant(
         "def1_decay",
-        {"selection": {"name": "def1", "approx": "fk", "threshold_decay_episodes": 300}},
+        {"selection": {"name": "def1", "approx": "fk", "threshold_decay_episodes": 100}},
         "def. 1, decaying (fk)",
         "#8c564b",
         ":",
