@@ -22,39 +22,18 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from conseq.evaluation import rollout
-from conseq.policy import TrainedPolicy
+from conseq.evaluation import FRESH_SEED, evaluate_run
 from conseq.rundir import RunDir
 
-#: name -> TrainedPolicy keyword arguments.
-MODES = {
-    "deterministic": {},
-    "stochastic": {"stochastic": True},
-    "deterministic + def1": {"selection": "def1"},
-}
 
-
-def evaluate_run(run: Path, episodes: int, eval_seed: int, seed: int) -> dict:
+def evaluate(run: Path, episodes: int, eval_seed: int, seed: int) -> dict:
     """Per mode: success per agent seed, time-out and stall fractions of one finished run."""
     config = RunDir(run).read_config()
     out = {"run": str(run), "task": config["task"], "episodes": episodes, "eval_seed": eval_seed, "modes": {}}
-    for mode, options in MODES.items():
-        per_seed, timed_out, stalled = {}, [], []
-        for agent_seed in config["seeds"]:
-            policy = TrainedPolicy(run, agent_seed, noise_seed=seed, **options)
-            r = rollout(
-                policy.act,
-                config["task"],
-                episodes,
-                eval_seed,
-                config.get("task_options", {}),
-                config["backend"],
-                config.get("backend_options", {}),
-            )
-            per_seed[int(agent_seed)] = r.success_rate
-            timed_out.append(r.timed_out)
-            stalled.append(r.stalled)
-        timed_out, stalled = np.concatenate(timed_out), np.concatenate(stalled)
+    for mode, per_agent in evaluate_run(run, episodes, eval_seed, seed).items():
+        timed_out = np.concatenate([r.timed_out for r in per_agent.values()])
+        stalled = np.concatenate([r.stalled for r in per_agent.values()])
+        per_seed = {s: r.success_rate for s, r in per_agent.items()}
         out["modes"][mode] = {
             "success": float(np.mean(list(per_seed.values()))),
             "per_seed": per_seed,
@@ -70,14 +49,14 @@ def main() -> None:
         "runs", type=Path, nargs="+", help="finished run directories (policy.pt and config.json)"
     )
     parser.add_argument("--episodes", type=int, default=200, help="episodes per agent")
-    parser.add_argument("--eval-seed", type=int, default=2_000_000)
+    parser.add_argument("--eval-seed", type=int, default=FRESH_SEED)
     parser.add_argument("--seed", type=int, default=0, help="seed of the policy noise")
     parser.add_argument("--json", type=Path, default=None, help="also write the results here")
     args = parser.parse_args()
     torch.set_num_threads(1)
     results = []
     for run in args.runs:
-        result = evaluate_run(run, args.episodes, args.eval_seed, args.seed)
+        result = evaluate(run, args.episodes, args.eval_seed, args.seed)
         results.append(result)
         print(
             f"{run}: task {result['task']}, {len(result['modes']['deterministic']['per_seed'])} agents "

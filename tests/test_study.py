@@ -254,7 +254,8 @@ def test_recipe_variants_take_out_one_ingredient_of_the_strong_config(tmp_path):
         "fixed_alpha": {"sac": {"auto_alpha": False}},
         "bootstrap_goal": {"sac": {"bootstrap_at_goal": True}},
         "plus_pink_noise": {"sac": {"noise_beta": 1.0}},
-        "plus_utd2": {"sac": {"updates_per_step": 2}},
+        "one_update": {"sac": {"updates_per_step": 1}},
+        "entropy_3": {"sac": {"target_entropy": -3.0}},
         "no_goal_relative": {"task_options": {"goal_relative": False, "phase_in_obs": True}},
         "no_phase_flag": {"task_options": {"goal_relative": True, "phase_in_obs": False}},
     }

@@ -66,3 +66,42 @@ def rollout(
             break
     timed_out = ~ended
     return Rollout(success, timed_out, timed_out & (recent.sum(0) < stall_distance), steps)
+
+
+#: Seed of the first fresh episode (episode i: ``FRESH_SEED + i``): far from the training
+#: evaluations' seeds (``eval_seed``, 1,000,000 by default) and from the training seeds.
+FRESH_SEED = 2_000_000
+
+#: The ways a trained policy is run on fresh episodes: name -> TrainedPolicy keyword arguments.
+POLICY_MODES = {
+    "deterministic": {},
+    "stochastic": {"stochastic": True},
+    "deterministic + def1": {"selection": "def1"},
+}
+
+
+def evaluate_run(
+    run_dir, episodes: int, seed: int = FRESH_SEED, noise_seed: int = 0, modes: tuple[str, ...] | None = None
+) -> dict[str, dict[int, Rollout]]:
+    """Every agent of the finished run in ``run_dir`` on the same ``episodes`` fresh episodes, in
+    each of ``modes`` (names of :data:`POLICY_MODES`; default all): mode -> agent seed -> Rollout.
+    The environment is the run's (task, task options, backend)."""
+    from conseq.policy import TrainedPolicy
+    from conseq.rundir import RunDir
+
+    config = RunDir(run_dir).read_config()
+    out: dict[str, dict[int, Rollout]] = {}
+    for mode in modes or tuple(POLICY_MODES):
+        out[mode] = {}
+        for agent_seed in config["seeds"]:
+            policy = TrainedPolicy(run_dir, agent_seed, noise_seed=noise_seed, **POLICY_MODES[mode])
+            out[mode][int(agent_seed)] = rollout(
+                policy.act,
+                config["task"],
+                episodes,
+                seed,
+                config.get("task_options", {}),
+                config.get("backend", "kinematic"),
+                config.get("backend_options", {}),
+            )
+    return out

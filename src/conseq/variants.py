@@ -220,7 +220,8 @@ _RECIPE = [
     ("fixed_alpha", {"sac": {"auto_alpha": False}}, "- automatic α (α = 0.2)", "#98df8a", None),
     ("bootstrap_goal", {"sac": {"bootstrap_at_goal": True}}, "- terminal goal (bootstrap)", "#ff9896", None),
     ("plus_pink_noise", {"sac": {"noise_beta": 1.0}}, "+ pink noise", "#c5b0d5", None),
-    ("plus_utd2", {"sac": {"updates_per_step": 2}}, "+ 2 updates per step", "#c49c94", None),
+    ("one_update", {"sac": {"updates_per_step": 1}}, "- 2 updates per step (1)", "#c49c94", None),
+    ("entropy_3", {"sac": {"target_entropy": -3.0}}, "- target entropy -6 (-3)", "#dbdb8d", None),
 ]
 for _name, _overrides, _label, _color, _tasks in _RECIPE:
     register(Variant(_name, _overrides, _label, _color, "--", None, tasks=_tasks, group="recipe"))
