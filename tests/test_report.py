@@ -135,6 +135,7 @@ TABLES = [
     "Target semantics",
     "Brownian fraction early vs late",
     "Selection statistics",
+    "Fresh episodes",
     "Runs",
 ]
 
@@ -198,6 +199,7 @@ def test_report_has_every_figure_and_table(report):
         "table-target",
         "table-brownian",
         "table-selection",
+        "table-fresh",
     ):
         assert f'id="{key}"' in page
     # Thesis numbers appear beside the study's.
@@ -324,3 +326,59 @@ def test_report_on_a_damaged_run_is_one_line_naming_the_file(study, tmp_path, da
     assert result.exit_code == 2 and "Traceback" not in result.output, result.output
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], result.stderr
     assert not (tmp_path / "r").exists()
+
+
+def _table_rows(report_md, title):
+    """The rows (lists of cells) of the table titled ``title`` in a report.md."""
+    lines = report_md.read_text().splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith(f"**{title}.**"))
+    rows = []
+    for line in lines[start + 4 :]:
+        if not line.startswith("|"):
+            break
+        rows.append([c.strip() for c in line.strip("|").split("|")])
+    return rows
+
+
+def test_fresh_episode_table_shows_def1_beside_the_deterministic_policy_and_the_planner(report):
+    from conseq.evaluation import FRESH_SEED, evaluate_run
+
+    rows = _table_rows(report, "Fresh episodes")
+    planner_rows = [r for r in rows if r[1] == "planner with exact kinematics"]
+    assert [r[0] for r in planner_rows] == ["task 1: reach", "task 2: via point", "task 3: velocity"]
+    for row in planner_rows:  # the planner solves (nearly) every fresh episode of every task
+        assert float(row[2].split("%")[0]) >= 99.0, row
+    summary = pd.read_csv(report.parent / "summary.csv")
+    fresh = summary[summary.table == "fresh"]
+    # The deterministic success of reach SAC is the mean over its agents of a direct evaluation.
+    run = report.parent.parent / "runs" / "reach__sac"
+    direct = evaluate_run(run, 200, FRESH_SEED, modes=("deterministic",))["deterministic"]
+    got = fresh[
+        (fresh.task == "reach") & (fresh.variant == "sac") & (fresh.metric == "fresh_success_deterministic")
+    ]
+    assert got.value.item() == pytest.approx(np.mean([r.success_rate for r in direct.values()]))
+    assert {"fresh_success_deterministic", "fresh_success_deterministic_def1"} <= set(fresh.metric)
+
+
+def test_ablation_runs_get_the_section_solving_the_tasks(tmp_path):
+    runs = []
+    for variant, extra in (("sac", []), ("one_update", ["sac.updates_per_step=1"])):
+        cfg = load_config(
+            "strong",
+            assignments=[
+                "task=reach", "episodes=6", "seeds=0-1", "sac.hidden=[16]", "sac.warmup_steps=100",
+                "sac.batch_size=32", "sac.updates_per_step=2", "eval_every=3", "eval_episodes=2", *extra,
+            ],
+        )  # fmt: skip
+        train(cfg, tmp_path / "runs" / f"reach__{variant}")
+        runs.append({"name": f"reach__{variant}", "task": "reach", "variant": variant})
+    (tmp_path / "study.json").write_text(json.dumps({"runs": runs}))
+    path = build_report(tmp_path, reps=50, fresh_episodes=5)
+    text = path.read_text()
+    assert "## Solving the tasks" in text
+    assert text.index("## Solving the tasks") < text.index("## Tables")
+    rows = _table_rows(path, "Solving the tasks")
+    assert [r[1] for r in rows] == ["full recipe", "- 2 updates per step (1)"]
+    assert rows[0][-1] == "–" and " pp" in rows[1][-3]
+    fresh = _table_rows(path, "Fresh episodes")
+    assert [r[1] for r in fresh] == ["SAC", "- 2 updates per step (1)", "planner with exact kinematics"]

@@ -58,7 +58,7 @@ def test_the_selection_preset_asks_the_thesis_question_with_ten_seeds_on_the_str
     assert set(jobs) == {f"{t}__{v}" for t in ("reach", "via_point", "velocity") for v in variants}
     episodes = {"reach": 150, "via_point": 500, "velocity": 1500}
     for name, config in jobs.items():
-        task, variant = name.split("__")
+        task = name.split("__")[0]
         assert config.seeds == tuple(range(10)) and config.episodes == episodes[task]
         # The base learner is the strong recipe for that task; only the selection differs.
         strong = load_config("strong", {"task": task})

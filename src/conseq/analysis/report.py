@@ -30,6 +30,8 @@ import pandas as pd
 from conseq.analysis import metrics
 from conseq.analysis import stats as S
 from conseq.analysis.figures import FIGURES
+from conseq.analysis.fresh import table_fresh
+from conseq.analysis.recipe import table_recipe
 from conseq.analysis.reportparts import ReportParts
 from conseq.analysis.studydata import StudyData, StudyError, load_study
 from conseq.analysis.tables import TABLES
@@ -72,16 +74,31 @@ def _write_text(path: Path, text: str) -> None:
     atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
 
 
+#: Fresh episodes per agent (and for the planner) of the fresh-episode table.
+FRESH_EPISODES = 200
+
+#: The report's tables in the order they are computed (then the figures).
+REPORT_TABLES = (*TABLES, table_recipe, table_fresh)
+
+#: Tables that make up the section "Solving the tasks" (the rest go under "Tables").
+SOLVING_TABLES = ("table-recipe",)
+
+
 def build_report(
-    study_dir: Path, out_dir: Path | None = None, reps: int = S.DEFAULT_REPS, seed: int = S.DEFAULT_SEED
+    study_dir: Path,
+    out_dir: Path | None = None,
+    reps: int = S.DEFAULT_REPS,
+    seed: int = S.DEFAULT_SEED,
+    fresh_episodes: int = FRESH_EPISODES,
 ) -> Path:
     """Write the report of the study in ``study_dir`` (to ``study_dir/report`` unless ``out_dir``);
-    returns the path of ``report.md``. Raises :class:`StudyError` when there is no study."""
+    returns the path of ``report.md``. ``fresh_episodes``: episodes per agent of the fresh-episode
+    table (0: none). Raises :class:`StudyError` when there is no study."""
     study = load_study(Path(study_dir))
     out = Path(out_dir) if out_dir is not None else Path(study_dir) / "report"
     (out / "figures").mkdir(parents=True, exist_ok=True)
-    b = ReportParts(study, out, reps, seed)
-    for step in (*TABLES, *FIGURES):
+    b = ReportParts(study, out, reps, seed, fresh_episodes)
+    for step in (*REPORT_TABLES, *FIGURES):
         step(b)
     created = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
     intro = (
@@ -103,13 +120,19 @@ def build_report(
         "table-target",
         "table-brownian",
         "table-selection",
+        "table-fresh",
         "runs",
     ]
     ordered = [tables[k] for k in order if k in tables]
+    solving = [tables[k] for k in SOLVING_TABLES if k in tables]
 
     md = [f"# Study report: {study.root.name}", "", f"Generated {created}.", "", intro, ""]
     if notes:
         md += ["## Notes", "", *[f"- {n}" for n in notes], ""]
+    if solving:
+        md += ["## Solving the tasks", ""]
+        for t in solving:
+            md += [t.markdown(), ""]
     md += ["## Tables", ""]
     for t in ordered:
         md += [t.markdown(), ""]
@@ -129,6 +152,8 @@ def build_report(
     )
     if notes:
         page.write("<h2>Notes</h2><ul>" + "".join(f"<li>{html.escape(n)}</li>" for n in notes) + "</ul>")
+    if solving:
+        page.write("<h2>Solving the tasks</h2>" + "".join(t.html() for t in solving))
     page.write("<h2>Tables</h2>" + "".join(t.html() for t in ordered))
     page.write("<h2>Figures</h2>")
     for f in b.figures:

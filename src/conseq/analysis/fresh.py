@@ -1,0 +1,75 @@
+"""The report's fresh-episode table: each finished run's trained policies on episodes that no
+training or evaluation has seen, deterministic and with definition 1 at deployment, beside the
+planner with exact kinematics on the same episodes (the ceiling every success rate is set against).
+
+Episode ``i`` is reset with seed ``FRESH_SEED + i`` for every policy and for the planner, so the
+rows of one task are paired. Policies run in the environment they were trained for (the run's
+task options); the planner plans on the task itself, whose episodes do not depend on them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from conseq import planner
+from conseq.analysis import stats as S
+from conseq.analysis.reportparts import ReportParts, Table, variant_label
+from conseq.analysis.tables import Recorder, percent, task_label
+from conseq.evaluation import FRESH_SEED, evaluate_run
+
+#: Modes of the trained policies the table shows (names of conseq.evaluation.POLICY_MODES).
+MODES = ("deterministic", "deterministic + def1")
+
+
+def _policy_row(parts: ReportParts, task: str, variant: str) -> list[str] | None:
+    run = parts.study.get(task, variant)
+    if run is None or not run.finished or not (run.root / "policy.pt").exists():
+        return None
+    results = evaluate_run(run.root, parts.fresh_episodes, FRESH_SEED, modes=MODES)
+    rec = Recorder(parts, "fresh", task, variant)
+    cells = []
+    for mode in MODES:
+        per_seed = np.array([r.success_rate for r in results[mode].values()])
+        cells.append(percent(rec.ci(f"fresh_success_{mode.replace(' + ', '_')}", per_seed)))
+    return [task_label(task), variant_label(variant), *cells]
+
+
+def _planner_row(parts: ReportParts, task: str) -> list[str]:
+    result = planner.solve(task, parts.fresh_episodes, FRESH_SEED)
+    solved = int(result.success.sum())
+    n = result.episodes
+    rate = solved / n  # the planner is deterministic: no interval over seeds
+    parts.record("fresh", task, "planner", "fresh_success", S.Estimate(rate, rate, rate, n))
+    share = f"{100 * rate:.1f}% ({solved} / {n})"
+    return [task_label(task), "planner with exact kinematics", share, "–"]
+
+
+def table_fresh(parts: ReportParts) -> None:
+    """Fresh-episode success of every finished run's policies, and the planner's, per task."""
+    if parts.fresh_episodes <= 0:
+        parts.skip("Fresh-episode evaluation", "switched off (--fresh-episodes 0)")
+        return
+    rows = []
+    for task in parts.study.tasks:
+        task_rows = [_policy_row(parts, task, variant) for (t, variant) in parts.study.runs if t == task]
+        task_rows = [r for r in task_rows if r is not None]
+        if task_rows:
+            rows += [*task_rows, _planner_row(parts, task)]
+    if not rows:
+        parts.skip("Fresh-episode evaluation", "no finished run with a policy.pt")
+        return
+    parts.tables.append(
+        Table(
+            "table-fresh",
+            "Fresh episodes",
+            f"Success of the trained policies on {parts.fresh_episodes} fresh episodes per agent "
+            f"(episode i seeded {FRESH_SEED} + i: not the training evaluations' episodes), as the "
+            "deterministic policy (tanh of the Gaussian mean) and with definition 1 applied at "
+            "deployment (the mean action where it moves the flange more than 0.05 m, else the first "
+            "policy sample that does; TrainedPolicy(..., selection='def1')). Mean over seeds [95% "
+            "bootstrap interval]. The planner (conseq oracle) knows the exact kinematics and solves "
+            "the same episodes: the ceiling for every row above it.",
+            ["task", "policy", "deterministic", "deterministic + def1"],
+            rows,
+        )
+    )
