@@ -30,7 +30,7 @@ from gymnasium.vector.utils import batch_space
 
 from conseq.batch import TaskBatch, check_action
 from conseq.robot import ACTION_DIM
-from conseq.tasks import MAX_EPISODE_STEPS, distance_error
+from conseq.tasks import MAX_EPISODE_STEPS, EpisodeClock, distance_error
 
 _ROW0 = np.array([0])
 
@@ -176,7 +176,7 @@ class UR5eTaskVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
         self._rngs: list[np.random.Generator] | None = None
-        self._elapsed = np.zeros(num_envs, dtype=np.int64)
+        self._clock = EpisodeClock(num_envs, max_episode_steps)
         self._needs_reset = np.zeros(num_envs, dtype=bool)
         self._all_rows = np.arange(num_envs)
 
@@ -200,7 +200,7 @@ class UR5eTaskVectorEnv(VectorEnv):
 
     def _restart(self, rows: np.ndarray) -> None:
         self._batch.reset(rows, [self._rngs[i] for i in rows])
-        self._elapsed[rows] = 0
+        self._clock.restart(rows)
 
     def step(self, actions):
         if self._rngs is None:
@@ -211,10 +211,9 @@ class UR5eTaskVectorEnv(VectorEnv):
             clipped[restarting] = 0.0
         reward, terminated, success, info = self._batch.step(clipped)
         info["is_success"] = success.copy() if success is terminated else success
-        self._elapsed += 1
         # As gymnasium's TimeLimit (and so the single env through gymnasium.make): the last step
         # is truncated even when it also terminates.
-        truncated = self._elapsed >= self.max_episode_steps
+        truncated = self._clock.tick()
         ended = terminated | truncated
         if self.metadata["autoreset_mode"] is AutoresetMode.NEXT_STEP:
             if restarting.any():

@@ -8,14 +8,14 @@ observations (N, obs_dim) to actions (N, 3), such as :meth:`conseq.policy.Traine
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from gymnasium.utils import seeding
 
 from conseq.batch import TaskBatch
-from conseq.envs import MAX_EPISODE_STEPS
+from conseq.tasks import EpisodeClock
 
 #: Steps over which a stalled arm's flange travel is summed.
 STALL_WINDOW = 5
@@ -26,12 +26,15 @@ STALL_DISTANCE = 0.005
 @dataclass(frozen=True)
 class Rollout:
     """Per-episode outcomes (episodes,): success, timed out (no termination in 50 steps), stalled
-    (timed out with the flange nearly still at the end), and steps taken."""
+    (timed out with the flange nearly still at the end), steps taken, return, and the final
+    Euclidean distance [m] of the flange to the task's target."""
 
     success: np.ndarray
     timed_out: np.ndarray
     stalled: np.ndarray
     steps: np.ndarray
+    returns: np.ndarray
+    final_distance: np.ndarray
 
     @property
     def success_rate(self) -> float:
@@ -47,25 +50,35 @@ def rollout(
     backend: str = "kinematic",
     backend_options: dict | None = None,
     stall_distance: float = STALL_DISTANCE,
+    seeds: Sequence[int] | None = None,
 ) -> Rollout:
-    """Run ``episodes`` episodes (seeded ``seed + i``) of ``task`` with ``act``."""
+    """Run ``episodes`` episodes of ``task`` with ``act``, side by side; episode ``i`` is seeded
+    ``seed + i``, or ``seeds[i]`` when ``seeds`` is given (then ``seed`` is unused)."""
+    seeds = [seed + i for i in range(episodes)] if seeds is None else list(seeds)
+    if len(seeds) != episodes:
+        raise ValueError(f"need {episodes} seeds, got {len(seeds)}")
     env = TaskBatch(task, episodes, backend, task_options, backend_options)
-    env.reset(np.arange(episodes), [seeding.np_random(seed + i)[0] for i in range(episodes)])
+    env.reset(np.arange(episodes), [seeding.np_random(s)[0] for s in seeds])
+    clock = EpisodeClock(episodes)  # all episodes start together: one clock reading for all
     ended, success = np.zeros(episodes, dtype=bool), np.zeros(episodes, dtype=bool)
     steps = np.zeros(episodes, dtype=np.int64)
+    returns, final_distance = np.zeros(episodes), np.zeros(episodes)
     recent = np.zeros((STALL_WINDOW, episodes))  # flange travel [m] of the last steps
-    for t in range(MAX_EPISODE_STEPS):
+    truncated = np.zeros(episodes, dtype=bool)
+    while not (ended.all() or truncated.all()):
         action = np.asarray(act(env.observation()), dtype=np.float64)
-        _, terminated, succ, info = env.step(np.clip(action, -1.0, 1.0))
+        reward, terminated, succ, info = env.step(np.clip(action, -1.0, 1.0))
         live = ~ended
-        recent[t % STALL_WINDOW, live] = info["step_distance"][live]
+        recent[clock.elapsed[0] % STALL_WINDOW, live] = info["step_distance"][live]
         steps[live] += 1
+        returns[live] += reward[live]
+        final_distance[live] = info["distance"][live]
         success |= live & succ
         ended |= terminated
-        if ended.all():
-            break
+        truncated = clock.tick()
     timed_out = ~ended
-    return Rollout(success, timed_out, timed_out & (recent.sum(0) < stall_distance), steps)
+    stalled = timed_out & (recent.sum(0) < stall_distance)
+    return Rollout(success, timed_out, stalled, steps, returns, final_distance)
 
 
 #: Seed of the first fresh episode (episode i: ``FRESH_SEED + i``): far from the training

@@ -32,6 +32,26 @@ FAST_STEP_DISTANCE = 0.07
 #: Episode length [steps]: an episode is truncated after this many steps.
 MAX_EPISODE_STEPS = 50
 
+
+class EpisodeClock:
+    """Steps taken [steps] in each of N episodes, and the time limit that truncates them: the one
+    place for the 50-step limit of the environments, the trainer and the evaluation rollouts."""
+
+    def __init__(self, n: int, limit: int = MAX_EPISODE_STEPS) -> None:
+        self.limit = limit
+        #: Steps taken in each episode so far (N,).
+        self.elapsed = np.zeros(n, dtype=np.int64)
+
+    def tick(self) -> np.ndarray:
+        """Count one step of every episode; returns which have reached the time limit (N,)."""
+        self.elapsed += 1
+        return self.elapsed >= self.limit
+
+    def restart(self, rows: np.ndarray) -> None:
+        """Start the episodes in ``rows`` again at step 0."""
+        self.elapsed[rows] = 0
+
+
 # The same thresholds as 0-d arrays: ufuncs take them faster than Python floats (hot path).
 _GOAL_TOL = np.array(GOAL_TOLERANCE)
 _VIA_TOL = np.array(VIA_TOLERANCE)

@@ -24,6 +24,7 @@ from conseq.batch import TaskBatch
 from conseq.config import ConfigError, TrainConfig, config_from_dict
 from conseq.episode_log import STATE_KEYS as EPISODE_LOG_KEYS
 from conseq.episode_log import EpisodeLog
+from conseq.evaluation import rollout
 from conseq.noise import EpisodeNoise
 from conseq.replay import PopulationReplay
 from conseq.robot import ACTION_DIM
@@ -31,7 +32,7 @@ from conseq.rundir import RunDir, RunDirError, RunFinished, atomic_write, git_co
 from conseq.sac import PopulationSAC
 from conseq.sampler import BatchSampler
 from conseq.selection import Selection, SelectionContext, make_selector
-from conseq.tasks import MAX_EPISODE_STEPS
+from conseq.tasks import MAX_EPISODE_STEPS, EpisodeClock
 from conseq.tensorboard import TrainingBoard
 
 
@@ -81,7 +82,7 @@ class Trainer:
         # Counters and per-episode accumulators, one entry per agent.
         self.step_count = 0
         self.episode = np.zeros(p, dtype=np.int64)
-        self.elapsed = np.zeros(p, dtype=np.int64)
+        self.clock = EpisodeClock(p)
         self.done = np.zeros(p, dtype=bool)
         self.final_actor = {k: v.detach().clone() for k, v in self.sac.actor.state_dict().items()}
         self.log = EpisodeLog(config.seeds, config.selection.name != "none", config.log_steps)
@@ -130,7 +131,7 @@ class Trainer:
             "env": env_state,
             "replay": self.replay.state_dict(),
             "episode": torch.from_numpy(self.episode.copy()),
-            "elapsed": torch.from_numpy(self.elapsed.copy()),
+            "elapsed": torch.from_numpy(self.clock.elapsed.copy()),
             "done": torch.from_numpy(self.done.copy()),
             "exploration": self.exploration.sequences.clone(),
             "final_actor": self.final_actor,
@@ -157,7 +158,7 @@ class Trainer:
         self.env.step_distance = state["env"]["step_distance"].numpy().copy()
         self.replay.load_state_dict(state["replay"])
         self.episode = state["episode"].numpy().copy()
-        self.elapsed = state["elapsed"].numpy().copy()
+        self.clock.elapsed = state["elapsed"].numpy().copy()
         self.done = state["done"].numpy().copy()
         if "exploration" in state:
             self.exploration.sequences = state["exploration"].clone()
@@ -240,9 +241,8 @@ class Trainer:
                 - 1
             )
         else:
-            first_noise = (
-                self.exploration.at(torch.from_numpy(self.elapsed)) if self.exploration.colored else None
-            )
+            colored = self.exploration.colored
+            first_noise = self.exploration.at(torch.from_numpy(self.clock.elapsed)) if colored else None
             candidates = self.sac.act(
                 torch.from_numpy(obs).to(self.device), num_draws=k, first_noise=first_noise
             )
@@ -255,8 +255,7 @@ class Trainer:
         next_obs = self.env.observation()
         no_bootstrap = terminated & ~cfg.sac.bootstrap_at_goal
         self.step_count += 1
-        self.elapsed += 1
-        ended = terminated | (self.elapsed >= MAX_EPISODE_STEPS)
+        ended = terminated | self.clock.tick()
         self.replay.add(
             torch.from_numpy(obs),
             torch.from_numpy(chosen.action.astype(np.float32)),
@@ -284,17 +283,17 @@ class Trainer:
             pred_error,
             ~self.done,
             self.episode,
-            self.elapsed,
+            self.clock.elapsed,
         )
 
     def _end_episodes(self, rows: np.ndarray, success: np.ndarray, info: dict) -> None:
         logged = len(self.episode_rows)
         self.log.end_episodes(
-            rows, ~self.done, self.episode, self.elapsed, self.step_count, success, info["distance"]
+            rows, ~self.done, self.episode, self.clock.elapsed, self.step_count, success, info["distance"]
         )
         self.board.episodes(self.episode_rows[logged:])
         self.episode[rows] += 1
-        self.elapsed[rows] = 0
+        self.clock.restart(rows)
         finished_now = rows[(self.episode[rows] >= self.config.episodes) & ~self.done[rows]]
         due = rows[(self.episode[rows] % self.config.eval_every == 0) & ~self.done[rows]]
         due = np.union1d(due, finished_now)
@@ -318,35 +317,29 @@ class Trainer:
 
 @torch.no_grad()
 def evaluate_policy(sac: PopulationSAC, config: TrainConfig, device: torch.device) -> dict[str, np.ndarray]:
-    """Success rate, mean return and mean final distance (P,) of each agent's deterministic
+    """Success rate, mean return and mean final distance [m] (P,) of each agent's deterministic
     policy over ``config.eval_episodes`` episodes seeded ``eval_seed + e`` (the same for all)."""
     p, e = sac.num_agents, config.eval_episodes
-    env = TaskBatch(config.task, p * e, config.backend, config.task_options, config.backend_options)
-    env.reset(
-        np.arange(p * e), [seeding.np_random(config.eval_seed + j)[0] for _ in range(p) for j in range(e)]
+
+    def act(obs: np.ndarray) -> np.ndarray:  # (P * E, obs) -> (P * E, 3): agent a acts on rows a*E...
+        mean, _ = sac.policy(torch.from_numpy(obs).to(device).view(p, e, -1))
+        return torch.tanh(mean).reshape(p * e, -1).cpu().numpy()
+
+    seeds = [config.eval_seed + j for _ in range(p) for j in range(e)]
+    result = rollout(
+        act,
+        config.task,
+        p * e,
+        config.eval_seed,
+        config.task_options,
+        config.backend,
+        config.backend_options,
+        seeds=seeds,
     )
-    ended = np.zeros(p * e, dtype=bool)
-    success = np.zeros(p * e, dtype=bool)
-    returns = np.zeros(p * e)
-    final_distance = np.zeros(p * e)
-    for _ in range(MAX_EPISODE_STEPS):
-        obs = torch.from_numpy(env.observation()).to(device).view(p, e, -1)
-        mean, _ = sac.policy(obs)
-        reward, terminated, succ, info = env.step(
-            torch.tanh(mean).reshape(p * e, ACTION_DIM).cpu().numpy().astype(np.float64)
-        )
-        live = ~ended
-        returns[live] += reward[live]
-        final_distance[live] = info["distance"][live]
-        success |= live & succ
-        ended |= terminated
-        if ended.all():
-            break
-    shape = (p, e)
     return {
-        "eval_success": success.reshape(shape).mean(1),
-        "eval_return": returns.reshape(shape).mean(1),
-        "eval_final_distance": final_distance.reshape(shape).mean(1),
+        "eval_success": result.success.reshape(p, e).mean(1),
+        "eval_return": result.returns.reshape(p, e).mean(1),
+        "eval_final_distance": result.final_distance.reshape(p, e).mean(1),
     }
 
 
