@@ -137,6 +137,8 @@ CASES = [
     # report
     ("report", [], "holds no study (no study.json)"),
     ("report", ["--reps", "0"], "--reps must be at least 1"),
+    ("report", ["--fresh-episodes", "-1"], "--fresh-episodes must not be negative, got -1"),
+    ("report", ["--fresh-episodes", "many"], "Invalid value for '--fresh-episodes'"),
     ("report", ["{d}/broken_study"], "study.json' does not parse"),
     ("report", ["{d}/run"], "holds no study (no study.json)"),
     # render and demo
