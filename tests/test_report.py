@@ -376,6 +376,7 @@ def test_ablation_runs_get_the_section_solving_the_tasks(tmp_path):
     path = build_report(tmp_path, reps=50, fresh_episodes=5)
     text = path.read_text()
     assert "## Solving the tasks" in text
+    assert (path.parent / "figures" / "fig_recipe_success.png").stat().st_size > 10_000
     assert text.index("## Solving the tasks") < text.index("## Tables")
     rows = _table_rows(path, "Solving the tasks")
     assert [r[1] for r in rows] == ["full recipe", "- 2 updates per step (1)"]

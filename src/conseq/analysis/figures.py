@@ -53,7 +53,7 @@ LOSS_UNITS = {"mlp": "MSE of next xyz [m²]", "learned": "MSE of normalised disp
 
 
 # ----- curves and markers ------------------------------------------------------------------------
-def _success(parts: ReportParts, run: RunData) -> Curve:
+def run_success(parts: ReportParts, run: RunData) -> Curve:
     """The run's rolling success rate per episode (mean over seeds, bootstrap band) in its variant's style."""
     x, curves = success_curve(run)
     return variant_curve(run.variant, x, parts.band(curves))
@@ -91,7 +91,7 @@ def _kde_sample(parts: ReportParts, x: np.ndarray) -> np.ndarray:
     return x if len(x) <= KDE_SAMPLES else parts.rng_for(x).choice(x, KDE_SAMPLES, replace=False)
 
 
-def _task_panels(
+def task_panels(
     parts: ReportParts,
     variants: tuple[str, ...],
     curve: Callable[[RunData], Curve | None],
@@ -344,7 +344,7 @@ def _success_panels(parts: ReportParts, variants: tuple[str, ...], difference: b
             curves = [_difference(parts, run, sac) for run in others]
             panels.append(Panel(task_label(task), curves, zero_line=True))
         else:
-            curves = [_success(parts, run) for run in (sac, *others)]
+            curves = [run_success(parts, run) for run in (sac, *others)]
             panels.append(Panel(task_label(task), curves, ylim=RATE_YLIM))
     return panels
 
@@ -440,7 +440,7 @@ def fig_target(parts: ReportParts) -> None:
         if len(runs) < 2:
             continue
         label = task_label(task)
-        train = [_success(parts, run) for run in runs]
+        train = [run_success(parts, run) for run in runs]
         evals = [c for c in (_evaluation(parts, run) for run in runs) if c is not None]
         panels.append(
             Panel(f"{label}: training episodes (rolling {metrics.SUCCESS_WINDOW})", train, ylim=RATE_YLIM)
@@ -464,7 +464,7 @@ def fig_target(parts: ReportParts) -> None:
 
 
 def fig_brownian(parts: ReportParts) -> None:
-    panels = _task_panels(parts, main_variants(), lambda run: _rolling(parts, run, "brownian_fraction"))
+    panels = task_panels(parts, main_variants(), lambda run: _rolling(parts, run, "brownian_fraction"))
     if not panels:
         parts.skip("Brownian fraction figure", "no runs")
         return
@@ -481,7 +481,7 @@ def fig_brownian(parts: ReportParts) -> None:
 
 
 def fig_eval(parts: ReportParts) -> None:
-    panels = _task_panels(parts, main_variants(), lambda run: _evaluation(parts, run))
+    panels = task_panels(parts, main_variants(), lambda run: _evaluation(parts, run))
     if not panels:
         parts.skip("Evaluation figure", "no evaluations logged")
         return
@@ -503,7 +503,7 @@ def _draws(parts: ReportParts, run: RunData) -> Curve | None:
 
 
 def fig_draws(parts: ReportParts) -> None:
-    panels = _task_panels(parts, selection_variants(), lambda run: _draws(parts, run), ylim=None)
+    panels = task_panels(parts, selection_variants(), lambda run: _draws(parts, run), ylim=None)
     if not panels:
         parts.skip("Selection draws figure", "no selection runs")
         return

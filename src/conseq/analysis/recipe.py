@@ -9,6 +9,7 @@ policy's evaluation success, and the differences to the full recipe with their i
 from __future__ import annotations
 
 from conseq import variants as V
+from conseq.analysis.figures import run_success, task_panels
 from conseq.analysis.measures import convergence, final_eval_success, final_success
 from conseq.analysis.reportparts import ReportParts, Table, variant_label
 from conseq.analysis.tables import Recorder, episodes, final_results, percent, points, task_label
@@ -70,4 +71,23 @@ def table_recipe(parts: ReportParts) -> None:
             ],
             rows,
         )
+    )
+
+
+def fig_recipe(parts: ReportParts) -> None:
+    """The rolling success rate of the full recipe and of each recipe variant, one panel per task."""
+    recipe = V.in_group("recipe")
+    if not any(parts.study.has(v) for v in recipe):
+        return
+    panels = task_panels(parts, ("sac", *recipe), lambda run: run_success(parts, run))
+    parts.figure(
+        "fig-recipe",
+        "fig_recipe_success.png",
+        "Solving the tasks: success with each ingredient taken out",
+        "Rolling success rate (window 100 episodes; mean over seeds, 95% bootstrap band) of the full "
+        "strong recipe (SAC, solid) and of each variant that takes one ingredient out of it or adds "
+        "one (dashed).",
+        panels,
+        "episode",
+        "success rate (rolling 100 episodes)",
     )

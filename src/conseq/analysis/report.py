@@ -31,7 +31,7 @@ from conseq.analysis import metrics
 from conseq.analysis import stats as S
 from conseq.analysis.figures import FIGURES
 from conseq.analysis.fresh import table_fresh
-from conseq.analysis.recipe import table_recipe
+from conseq.analysis.recipe import fig_recipe, table_recipe
 from conseq.analysis.reportparts import ReportParts
 from conseq.analysis.studydata import StudyData, StudyError, load_study
 from conseq.analysis.tables import TABLES
@@ -98,7 +98,7 @@ def build_report(
     out = Path(out_dir) if out_dir is not None else Path(study_dir) / "report"
     (out / "figures").mkdir(parents=True, exist_ok=True)
     b = ReportParts(study, out, reps, seed, fresh_episodes)
-    for step in (*REPORT_TABLES, *FIGURES):
+    for step in (*REPORT_TABLES, *FIGURES, fig_recipe):
         step(b)
     created = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
     intro = (
