@@ -36,9 +36,8 @@ def _policy_row(parts: ReportParts, task: str, variant: str) -> list[str] | None
 
 def _planner_row(parts: ReportParts, task: str) -> list[str]:
     result = planner.solve(task, parts.fresh_episodes, FRESH_SEED)
-    solved = int(result.success.sum())
-    n = result.episodes
-    rate = solved / n  # the planner is deterministic: no interval over seeds
+    solved, n, rate = int(result.success.sum()), result.episodes, result.success_rate
+    # The planner is deterministic: no interval over seeds.
     parts.record("fresh", task, "planner", "fresh_success", S.Estimate(rate, rate, rate, n))
     share = f"{100 * rate:.1f}% ({solved} / {n})"
     return [task_label(task), "planner with exact kinematics", share, "–"]
