@@ -1,5 +1,8 @@
 """The strong recipe's ingredients, each switched on and off: goal-relative observations,
-hindsight relabeling, n-step returns, colored noise, critic layer norm, several updates per step."""
+hindsight relabeling, n-step returns, colored noise, critic layer norm, several updates per step,
+quantile critics (TQC)."""
+
+import itertools
 
 import numpy as np
 import pytest
@@ -10,7 +13,7 @@ from conseq.batch import TaskBatch
 from conseq.config import load_config
 from conseq.noise import EpisodeNoise, colored_noise
 from conseq.replay import PopulationReplay
-from conseq.sac import PopulationSAC, SACConfig
+from conseq.sac import PopulationSAC, SACConfig, quantile_huber_loss, truncated_target
 from conseq.sampler import BatchSampler
 from conseq.train import Trainer
 
@@ -217,3 +220,44 @@ def test_pink_noise_run_draws_correlated_actions(tmp_path):
         a = a - a.mean(dim=0)
         lags[beta] = float((a[1:] * a[:-1]).mean() / a.pow(2).mean())
     assert lags[1.0] > lags[0.0] + 0.2
+
+
+def test_truncated_target_pools_the_critics_and_drops_the_top_atoms():
+    # Agent 0, one sample: critic 0 has quantiles 0, 2, 4, 6; critic 1 has 1, 3, 5, 100.
+    quantiles = torch.tensor([[[[0.0, 2, 4, 6]], [[1.0, 3, 5, 100]]]])  # (P=1, C=2, B=1, M=4)
+    assert truncated_target(quantiles, 0).tolist() == [[[0, 1, 2, 3, 4, 5, 6, 100]]]
+    assert truncated_target(quantiles, 1).tolist() == [[[0, 1, 2, 3, 4, 5]]]  # the 2 largest go
+
+
+def test_quantile_huber_loss_matches_its_definition():
+    gen = torch.Generator().manual_seed(0)
+    quantiles, target = torch.randn(2, 2, 3, 4, generator=gen) * 2, torch.randn(2, 3, 5, generator=gen) * 2
+    expected = torch.zeros(2)
+    for p, c, b, m, t in itertools.product(range(2), range(2), range(3), range(4), range(5)):
+        u = target[p, b, t] - quantiles[p, c, b, m]
+        huber = 0.5 * u**2 if abs(u) <= 1 else abs(u) - 0.5
+        expected[p] += abs((m + 0.5) / 4 - float(u < 0)) * huber / (2 * 3 * 4 * 5)
+    torch.testing.assert_close(quantile_huber_loss(quantiles, target), expected)
+
+
+def test_quantile_critics_learn_the_quantiles_of_a_two_valued_return():
+    """Terminal rewards of 1 (70%) and 10 (30%) from the same state and action: the critic's 10
+    quantiles must split there (7 near 1, 3 near 10), where a scalar critic learns the mean 3.7."""
+    sac = PopulationSAC(5, 3, [0], SACConfig(hidden=(32, 32), lr=3e-3, quantiles=10, drop_quantiles=1))
+    obs, act = torch.zeros(1, 100, 5), torch.zeros(1, 100, 3)
+    reward = torch.where(torch.arange(100) < 70, 1.0, 10.0)[None]
+    batch = {"obs": obs, "action": act, "reward": reward, "next_obs": obs, "done": torch.ones(1, 100)}
+    for _ in range(1500):
+        sac.update(batch)
+    z = sac._twin_q(sac.critic, obs[:, :1], act[:, :1])[0, :, 0].sort(dim=-1).values  # (2 critics, 10)
+    assert (z[:, :7] < 2).all() and (z[:, 7:] > 9).all()  # the Huber loss pulls them in a little
+    assert sac.q_value(obs[:, :1], act[:, :1]).item() == pytest.approx(3.7, abs=0.3)  # the actor's value: the mean
+
+
+def test_quantile_critics_train_in_the_trainer(tmp_path):
+    trainer = _tiny(tmp_path, "task=velocity", "sac.quantiles=5", "sac.drop_quantiles=1")
+    assert trainer.sac.critic.weights[-1].shape[-1] == 5  # 5 quantiles per critic
+    trainer.start()
+    for _ in range(40):
+        trainer.train_step()
+    assert all(torch.isfinite(w).all() for w in trainer.sac.critic.parameters())

@@ -148,6 +148,19 @@ class TrainConfig:
             (sac.alpha >= 0, f"sac.alpha must not be negative, got {sac.alpha}"),
             (sac.replay_size > 0, f"sac.replay_size must be positive, got {sac.replay_size}"),
             (sac.warmup_steps >= 0, f"sac.warmup_steps must not be negative, got {sac.warmup_steps}"),
+            (
+                sac.updates_per_step >= 1,
+                f"sac.updates_per_step must be at least 1, got {sac.updates_per_step}",
+            ),
+            (sac.n_step >= 1, f"sac.n_step must be at least 1, got {sac.n_step}"),
+            (0 <= sac.her_ratio <= 1, f"sac.her_ratio must be in [0, 1], got {sac.her_ratio}"),
+            (sac.noise_beta >= 0, f"sac.noise_beta must not be negative, got {sac.noise_beta}"),
+            (sac.quantiles >= 0, f"sac.quantiles must not be negative, got {sac.quantiles}"),
+            (
+                sac.quantiles == 0 or 0 <= sac.drop_quantiles < sac.quantiles,
+                f"sac.drop_quantiles must be in [0, sac.quantiles), got {sac.drop_quantiles} "
+                f"with sac.quantiles = {sac.quantiles}",
+            ),
         ]
         for ok, message in checks:
             if not ok:

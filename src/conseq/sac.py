@@ -47,15 +47,44 @@ class SACConfig:
     her_ratio: float = 0.0
     #: Exploration noise exponent: 0 white (independent per step), 1 pink (see conseq.noise).
     noise_beta: float = 0.0
+    #: Quantiles per critic. 0: SAC's scalar twin critics, the TD target from the smaller of the
+    #: two. > 0: distributional twin critics with truncated targets (TQC, :func:`truncated_target`).
+    quantiles: int = 0
+    #: TQC only: the target atoms dropped from the top, per critic (the overestimation control).
+    drop_quantiles: int = 2
 
 
 def td_target(
     reward: Tensor, done: Tensor, next_q: Tensor, next_log_prob: Tensor, alpha: Tensor, gamma: float | Tensor
 ) -> Tensor:
-    """Eqs 2.4-2.5: r + gamma (1 - done) (min Q_target(s', a') - alpha log pi(a'|s')), shape (P, B).
+    """Eqs 2.4-2.5: r + gamma (1 - done) (min Q_target(s', a') - alpha log pi(a'|s')).
 
-    ``gamma`` is a number, or a (P, B) tensor of per-transition discounts (n-step returns)."""
+    All arguments broadcast: (P, B) for SAC, or (P, B, 1) with ``next_q`` (P, B, T) for TQC's
+    target atoms; ``gamma`` is a number, or per-transition discounts (n-step returns)."""
     return reward + gamma * (1.0 - done) * (next_q - alpha * next_log_prob)
+
+
+def truncated_target(next_quantiles: Tensor, drop_per_critic: int) -> Tensor:
+    """TQC's pooled target atoms (P, B, C * (M - drop)): the M quantiles of all C target critics
+    (P, C, B, M), sorted, without the ``drop_per_critic * C`` largest (Kuznetsov et al. 2020)."""
+    p, c, b, m = next_quantiles.shape
+    pooled = next_quantiles.permute(0, 2, 1, 3).reshape(p, b, c * m).sort(dim=-1).values
+    return pooled[..., : c * (m - drop_per_critic)]
+
+
+def quantile_huber_loss(quantiles: Tensor, target: Tensor) -> Tensor:
+    """TQC's critic loss per agent (P,): the quantile Huber loss (threshold 1) of every critic's
+    quantiles (P, C, B, M), at the midpoints tau_m = (m + 1/2) / M, against every target atom
+    (P, B, T), averaged over critics, batch, quantiles and atoms (sb3-contrib's scale)."""
+    quantiles, target = quantiles.float(), target.float()
+    m = quantiles.shape[-1]
+    tau = (torch.arange(m, device=quantiles.device, dtype=torch.float32) + 0.5) / m
+    u = target[:, None, :, None, :] - quantiles[..., None]  # (P, C, B, M, T)
+    size = u.abs()
+    inner = size.clamp(max=1.0)
+    huber = inner * (size - 0.5 * inner)  # 0.5 u^2 for |u| <= 1, |u| - 0.5 beyond: fewer passes than where()
+    weight = (tau[:, None] - (u < 0).float()).abs()
+    return (weight * huber).mean(dim=(1, 2, 3, 4))
 
 
 def twin_critic_loss(q: Tensor, target: Tensor) -> Tensor:
@@ -136,9 +165,9 @@ class PopulationSAC(torch.nn.Module):
         self.actor = StackedMLP(p, (obs_dim, *h, 2 * act_dim), init_generators)
         # Critic k of agent a is group 2a + k: twin critics interleaved per agent.
         twin_gens = [g for g in init_generators for _ in range(2)]
-        norm = config.critic_layer_norm
-        self.critic = StackedMLP(2 * p, (obs_dim + act_dim, *h, 1), twin_gens, layer_norm=norm)
-        self.critic_target = StackedMLP(2 * p, (obs_dim + act_dim, *h, 1), twin_gens, layer_norm=norm)
+        norm, outputs = config.critic_layer_norm, config.quantiles or 1
+        self.critic = StackedMLP(2 * p, (obs_dim + act_dim, *h, outputs), twin_gens, layer_norm=norm)
+        self.critic_target = StackedMLP(2 * p, (obs_dim + act_dim, *h, outputs), twin_gens, layer_norm=norm)
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.requires_grad_(False)
         self.log_alpha = torch.nn.Parameter(torch.full((p, 1, 1), math.log(config.alpha)))
@@ -188,10 +217,17 @@ class PopulationSAC(torch.nn.Module):
 
     # ----- critics ------------------------------------------------------------------------
     def _twin_q(self, net: StackedMLP, obs: Tensor, action: Tensor, detach_params: bool = False) -> Tensor:
-        """Both critics' values (P, 2, B) for obs (P, B, o) and actions (P, B, a)."""
+        """Both critics' outputs (P, 2, B, M) for obs (P, B, o) and actions (P, B, a): M = 1 value
+        (SAC) or M quantiles (TQC)."""
         x = torch.cat([obs, action], dim=-1).repeat_interleave(2, dim=0)
         q = net(x, detach_params=detach_params)
-        return q.view(self.num_agents, 2, -1)
+        return q.view(self.num_agents, 2, *q.shape[1:])
+
+    def q_value(self, obs: Tensor, action: Tensor, detach_params: bool = False) -> Tensor:
+        """The value the actor maximises (P, B): the smaller twin (SAC) or the mean of all the
+        critics' quantiles (TQC)."""
+        q = self._twin_q(self.critic, obs, action, detach_params)
+        return q.mean(dim=(1, 3)) if self.config.quantiles else q[..., 0].min(dim=1).values
 
     @property
     def alpha(self) -> Tensor:
@@ -221,18 +257,28 @@ class PopulationSAC(torch.nn.Module):
 
         with torch.no_grad():
             next_action, next_log_prob = self.sample_actions(batch["next_obs"], self.noise((b, self.act_dim)))
-            next_q = self._twin_q(self.critic_target, batch["next_obs"], next_action).min(dim=1).values
+            next_z = self._twin_q(self.critic_target, batch["next_obs"], next_action)  # (P, 2, B, M)
+            if cfg.quantiles:
+                next_q = truncated_target(next_z, cfg.drop_quantiles)  # (P, B, T)
+            else:
+                next_q = next_z[..., 0].min(dim=1).values[..., None]  # (P, B, 1)
             discount = batch.get("discount", cfg.gamma)
+            if isinstance(discount, Tensor):
+                discount = discount[..., None]
             target = td_target(
-                batch["reward"], batch["done"], next_q, next_log_prob[..., 0], alpha[:, :, 0], discount
-            )
+                batch["reward"][..., None], batch["done"][..., None], next_q, next_log_prob, alpha, discount
+            )  # (P, B, T) target atoms; T = 1 for SAC
 
-        critic_loss = twin_critic_loss(self._twin_q(self.critic, obs, action), target)
+        z = self._twin_q(self.critic, obs, action)
+        if cfg.quantiles:
+            critic_loss = quantile_huber_loss(z, target)
+        else:
+            critic_loss = twin_critic_loss(z[..., 0], target[..., 0])
         self.critic_optim.zero_grad(set_to_none=True)
         critic_loss.sum().backward()
         self.critic_optim.step()
 
-        q_pi = self._twin_q(self.critic, obs, pi_action, detach_params=True).min(dim=1).values
+        q_pi = self.q_value(obs, pi_action, detach_params=True)
         actor_loss = policy_loss(alpha[:, :, 0], log_prob[..., 0], q_pi)
         self.actor_optim.zero_grad(set_to_none=True)
         actor_loss.sum().backward()
