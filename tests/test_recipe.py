@@ -251,7 +251,8 @@ def test_quantile_critics_learn_the_quantiles_of_a_two_valued_return():
         sac.update(batch)
     z = sac._twin_q(sac.critic, obs[:, :1], act[:, :1])[0, :, 0].sort(dim=-1).values  # (2 critics, 10)
     assert (z[:, :7] < 2).all() and (z[:, 7:] > 9).all()  # the Huber loss pulls them in a little
-    assert sac.q_value(obs[:, :1], act[:, :1]).item() == pytest.approx(3.7, abs=0.3)  # the actor's value: the mean
+    # The value the actor maximises is their mean, the expected return 3.7.
+    assert sac.q_value(obs[:, :1], act[:, :1]).item() == pytest.approx(3.7, abs=0.3)
 
 
 def test_quantile_critics_train_in_the_trainer(tmp_path):
