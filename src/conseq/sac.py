@@ -17,6 +17,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from conseq.step_features import NUM_STEP_FEATURES, step_features
+
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
 #: Added inside log(1 - tanh(u)^2) for numerical safety, as in SB3 and CleanRL.
 TANH_EPS = 1e-6
@@ -52,6 +54,9 @@ class SACConfig:
     quantiles: int = 0
     #: TQC only: the target atoms dropped from the top, per critic (the overestimation control).
     drop_quantiles: int = 2
+    #: The critics also see the flange step the action causes under exact kinematics
+    #: (conseq.step_features): the action's consequence as an input of the value.
+    step_features: bool = False
 
 
 def td_target(
@@ -166,8 +171,9 @@ class PopulationSAC(torch.nn.Module):
         # Critic k of agent a is group 2a + k: twin critics interleaved per agent.
         twin_gens = [g for g in init_generators for _ in range(2)]
         norm, outputs = config.critic_layer_norm, config.quantiles or 1
-        self.critic = StackedMLP(2 * p, (obs_dim + act_dim, *h, outputs), twin_gens, layer_norm=norm)
-        self.critic_target = StackedMLP(2 * p, (obs_dim + act_dim, *h, outputs), twin_gens, layer_norm=norm)
+        inputs = obs_dim + act_dim + (NUM_STEP_FEATURES if config.step_features else 0)
+        self.critic = StackedMLP(2 * p, (inputs, *h, outputs), twin_gens, layer_norm=norm)
+        self.critic_target = StackedMLP(2 * p, (inputs, *h, outputs), twin_gens, layer_norm=norm)
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.requires_grad_(False)
         self.log_alpha = torch.nn.Parameter(torch.full((p, 1, 1), math.log(config.alpha)))
@@ -219,7 +225,8 @@ class PopulationSAC(torch.nn.Module):
     def _twin_q(self, net: StackedMLP, obs: Tensor, action: Tensor, detach_params: bool = False) -> Tensor:
         """Both critics' outputs (P, 2, B, M) for obs (P, B, o) and actions (P, B, a): M = 1 value
         (SAC) or M quantiles (TQC)."""
-        x = torch.cat([obs, action], dim=-1).repeat_interleave(2, dim=0)
+        parts = [obs, action, step_features(obs, action)] if self.config.step_features else [obs, action]
+        x = torch.cat(parts, dim=-1).repeat_interleave(2, dim=0)
         q = net(x, detach_params=detach_params)
         return q.view(self.num_agents, 2, *q.shape[1:])
 
