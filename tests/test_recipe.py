@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from conseq import tasks
+from conseq import robot, step_features, tasks
 from conseq.batch import TaskBatch
 from conseq.config import load_config
 from conseq.noise import EpisodeNoise, colored_noise
@@ -262,3 +262,42 @@ def test_quantile_critics_train_in_the_trainer(tmp_path):
     for _ in range(40):
         trainer.train_step()
     assert all(torch.isfinite(w).all() for w in trainer.sac.critic.parameters())
+
+
+def test_torch_flange_position_matches_the_numpy_one():
+    q = np.random.default_rng(0).uniform(robot.JOINT_LOW, robot.JOINT_HIGH, (200, 3))
+    np.testing.assert_allclose(
+        step_features.flange_position(torch.tensor(q)).numpy(), robot.flange_position(q)
+    )
+
+
+def test_predicted_step_is_the_step_the_environment_takes():
+    """From seeded states, with actions that push some joints past their limits (clipped)."""
+    env = TaskBatch("velocity", 64)
+    env.reset(np.arange(64), [np.random.default_rng(s) for s in range(64)])
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        obs, action = env.observation(), rng.choice([-1.0, -0.3, 0.5, 1.0], size=(64, 3))
+        before = env.backend.ee_pos.copy()
+        env.step(action)
+        predicted = step_features.predicted_step(torch.tensor(obs, dtype=torch.float64), torch.tensor(action))
+        # obs holds theta and xyz as float32: agreement to float32 rounding, far below the 0.07 m threshold
+        np.testing.assert_allclose(predicted.numpy(), env.backend.ee_pos - before, atol=1e-6)
+    assert (env.backend.q == robot.JOINT_HIGH).any() or (env.backend.q == robot.JOINT_LOW).any()
+
+
+def test_step_features_feed_the_critics_and_are_differentiable():
+    plain = PopulationSAC(10, 3, [0], SACConfig(hidden=(16, 16)))
+    informed = PopulationSAC(10, 3, [0], SACConfig(hidden=(16, 16), step_features=True))
+    assert plain.critic.weights[0].shape[1] == 13 and informed.critic.weights[0].shape[1] == 13 + 4
+    obs = torch.tensor(np.random.default_rng(0).uniform(-1, 1, (1, 8, 10)))
+    # joints well inside their limits, so that no step is clipped (a clip has no gradient)
+    obs[..., :3] = torch.tensor(
+        np.random.default_rng(2).uniform(robot.JOINT_LOW + 0.2, robot.JOINT_HIGH - 0.2)
+    )
+    obs[..., 3:6] = step_features.flange_position(obs[..., :3])
+    action = torch.tensor(np.random.default_rng(1).uniform(-0.9, 0.9, (1, 8, 3)), requires_grad=True)
+    # the actor's gradient passes through the features: autograd agrees with finite differences
+    assert torch.autograd.gradcheck(lambda a: step_features.step_features(obs, a).double(), (action,))
+    features = step_features.step_features(obs, action).detach()
+    np.testing.assert_allclose(features[..., 3], features[..., :3].norm(dim=-1), rtol=1e-6)

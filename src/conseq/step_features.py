@@ -50,6 +50,6 @@ def predicted_step(obs: Tensor, action: Tensor) -> Tensor:
 def step_features(obs: Tensor, action: Tensor) -> Tensor:
     """Critic inputs (..., :data:`NUM_STEP_FEATURES`): the predicted step and its length, scaled
     by :data:`FEATURE_SCALE`."""
-    step = predicted_step(obs.float(), action.float())
+    step = predicted_step(obs, action)
     length = step.pow(2).sum(dim=-1, keepdim=True).add(1e-12).sqrt()
     return FEATURE_SCALE * torch.cat([step, length], dim=-1)
