@@ -57,6 +57,15 @@ class SACConfig:
     #: The critics also see the flange step the action causes under exact kinematics
     #: (conseq.step_features): the action's consequence as an input of the value.
     step_features: bool = False
+    #: Actor search: uniform candidate actions scored by the critic, per searched state (0: off).
+    #: Where one beats the policy's mean action by more than ``search_margin``, the actor's loss
+    #: also pulls the mean towards it (:func:`search_targets`): a way out of a local optimum the
+    #: actor's gradient cannot leave, such as a slow arrival next to a fast one.
+    search_actions: int = 0
+    #: States of each batch that are searched (the first of the batch, which is random).
+    search_states: int = 64
+    #: How much higher [return units] a candidate's value must be than the mean action's.
+    search_margin: float = 0.5
 
 
 def td_target(
@@ -90,6 +99,15 @@ def quantile_huber_loss(quantiles: Tensor, target: Tensor) -> Tensor:
     huber = inner * (size - 0.5 * inner)  # 0.5 u^2 for |u| <= 1, |u| - 0.5 beyond: fewer passes than where()
     weight = (tau[:, None] - (u < 0).float()).abs()
     return (weight * huber).mean(dim=(1, 2, 3, 4))
+
+
+def search_targets(values: Tensor, candidates: Tensor, margin: float) -> tuple[Tensor, Tensor]:
+    """The best candidate action per state (P, S, a) and where it beats candidate 0 (the policy's
+    mean action) by more than ``margin`` (P, S), from critic values (P, S, K) of candidate actions
+    (P, S, K, a)."""
+    best = values.argmax(dim=-1)
+    target = candidates.gather(2, best[..., None, None].expand(-1, -1, 1, candidates.shape[-1]))[:, :, 0]
+    return target, values.max(dim=-1).values > values[..., 0] + margin
 
 
 def twin_critic_loss(q: Tensor, target: Tensor) -> Tensor:
@@ -236,6 +254,30 @@ class PopulationSAC(torch.nn.Module):
         q = self._twin_q(self.critic, obs, action, detach_params)
         return q.mean(dim=(1, 3)) if self.config.quantiles else q[..., 0].min(dim=1).values
 
+    def _search_loss(self, obs: Tensor) -> tuple[Tensor, Tensor]:
+        """The actor search's loss per agent (P,): the squared distance of the mean action to the
+        best of ``search_actions`` uniform candidates where that one is clearly better, averaged
+        over the states ``obs`` (P, S, o); and the share of states where it was (P,)."""
+        cfg = self.config
+        p, n = obs.shape[:2]
+        mean_action = torch.tanh(self.policy(obs)[0])
+        uniform = torch.stack(
+            [
+                torch.rand((n, cfg.search_actions, self.act_dim), generator=g, device=g.device)
+                for g in self.generators
+            ]
+        )
+        with torch.no_grad():
+            candidates = torch.cat(
+                [mean_action.detach()[:, :, None], 2 * uniform - 1], dim=2
+            )  # (P, S, K+1, a)
+            k = candidates.shape[2]
+            states = obs[:, :, None].expand(-1, -1, k, -1).reshape(p, n * k, -1)
+            values = self.q_value(states, candidates.reshape(p, n * k, -1)).view(p, n, k)
+            target, better = search_targets(values, candidates, cfg.search_margin)
+        pull = ((mean_action - target).pow(2).sum(dim=-1) * better).mean(dim=1)
+        return pull, better.float().mean(dim=1)
+
     @property
     def alpha(self) -> Tensor:
         """Entropy coefficient per agent (P, 1, 1)."""
@@ -287,6 +329,10 @@ class PopulationSAC(torch.nn.Module):
 
         q_pi = self.q_value(obs, pi_action, detach_params=True)
         actor_loss = policy_loss(alpha[:, :, 0], log_prob[..., 0], q_pi)
+        search_share = torch.zeros(self.num_agents)
+        if cfg.search_actions:
+            pull, search_share = self._search_loss(obs[:, : cfg.search_states])
+            actor_loss = actor_loss + pull
         self.actor_optim.zero_grad(set_to_none=True)
         actor_loss.sum().backward()
         self.actor_optim.step()
@@ -298,4 +344,5 @@ class PopulationSAC(torch.nn.Module):
             "critic_loss": critic_loss.detach(),
             "actor_loss": actor_loss.detach(),
             "alpha_loss": alpha_loss,
+            "search_share": search_share,
         }
