@@ -13,7 +13,7 @@ from conseq.batch import TaskBatch
 from conseq.config import load_config
 from conseq.noise import EpisodeNoise, colored_noise
 from conseq.replay import PopulationReplay
-from conseq.sac import PopulationSAC, SACConfig, quantile_huber_loss, truncated_target
+from conseq.sac import PopulationSAC, SACConfig, quantile_huber_loss, search_targets, truncated_target
 from conseq.sampler import BatchSampler
 from conseq.train import Trainer
 
@@ -301,3 +301,34 @@ def test_step_features_feed_the_critics_and_are_differentiable():
     assert torch.autograd.gradcheck(lambda a: step_features.step_features(obs, a).double(), (action,))
     features = step_features.step_features(obs, action).detach()
     np.testing.assert_allclose(features[..., 3], features[..., :3].norm(dim=-1), rtol=1e-6)
+
+
+def test_search_targets_take_the_best_candidate_where_it_clearly_beats_the_mean():
+    values = torch.tensor([[[1.0, 5.0, 2.0], [1.0, 1.2, 0.0]]])  # (P=1, S=2, K=3), candidate 0: the mean
+    candidates = torch.arange(18.0).view(1, 2, 3, 3)
+    target, better = search_targets(values, candidates, margin=0.5)
+    assert target.tolist() == [[[3.0, 4.0, 5.0], [12.0, 13.0, 14.0]]]  # the argmax of each state
+    assert better.tolist() == [[True, False]]  # 1.2 does not beat 1.0 by more than 0.5
+
+
+@pytest.mark.parametrize("seed", [0, 2])
+def test_actor_search_leaves_a_local_optimum_that_the_gradient_cannot(seed):
+    """A one-step task: reward 10 in the corner a1, a2 > 0.6 of the action square, else -a1 - a2,
+    whose slope leads away from it to the corner (-1, -1) worth 2. From these seeds the actor's
+    gradient alone ends at (-1, -1); with 16 searched candidates per state it finds the 10."""
+    gen = torch.Generator().manual_seed(1)
+    batches = []
+    for _ in range(800):
+        act = torch.rand(1, 256, 3, generator=gen) * 2 - 1
+        corner = (act[..., 0] > 0.6) & (act[..., 1] > 0.6)
+        reward = torch.where(corner, 10.0, -act[..., 0] - act[..., 1])
+        batches.append({"action": act, "reward": reward})
+    obs, done = torch.zeros(1, 256, 5), torch.ones(1, 256)
+    ends = {}
+    for candidates in (0, 16):
+        config = SACConfig(hidden=(32, 32), lr=3e-3, alpha=0.01, search_actions=candidates, search_states=32)
+        sac = PopulationSAC(5, 3, [seed], config)
+        for batch in batches:
+            sac.update({**batch, "obs": obs, "next_obs": obs, "done": done})
+        ends[candidates] = torch.tanh(sac.policy(obs[:, :1])[0])[0, 0, :2]
+    assert (ends[0] < -0.9).all() and (ends[16] > 0.9).all()

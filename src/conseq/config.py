@@ -161,6 +161,9 @@ class TrainConfig:
                 f"sac.drop_quantiles must be in [0, sac.quantiles), got {sac.drop_quantiles} "
                 f"with sac.quantiles = {sac.quantiles}",
             ),
+            (sac.search_actions >= 0, f"sac.search_actions must not be negative, got {sac.search_actions}"),
+            (sac.search_states >= 1, f"sac.search_states must be at least 1, got {sac.search_states}"),
+            (sac.search_margin >= 0, f"sac.search_margin must not be negative, got {sac.search_margin}"),
         ]
         for ok, message in checks:
             if not ok:
