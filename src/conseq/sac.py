@@ -254,10 +254,10 @@ class PopulationSAC(torch.nn.Module):
         q = self._twin_q(self.critic, obs, action, detach_params)
         return q.mean(dim=(1, 3)) if self.config.quantiles else q[..., 0].min(dim=1).values
 
-    def _search_loss(self, obs: Tensor) -> tuple[Tensor, Tensor]:
+    def _search_loss(self, obs: Tensor) -> Tensor:
         """The actor search's loss per agent (P,): the squared distance of the mean action to the
-        best of ``search_actions`` uniform candidates where that one is clearly better, averaged
-        over the states ``obs`` (P, S, o); and the share of states where it was (P,)."""
+        best of ``search_actions`` uniform candidates where that one is clearly better (zero
+        elsewhere), averaged over the states ``obs`` (P, S, o)."""
         cfg = self.config
         p, n = obs.shape[:2]
         mean_action = torch.tanh(self.policy(obs)[0])
@@ -275,8 +275,7 @@ class PopulationSAC(torch.nn.Module):
             states = obs[:, :, None].expand(-1, -1, k, -1).reshape(p, n * k, -1)
             values = self.q_value(states, candidates.reshape(p, n * k, -1)).view(p, n, k)
             target, better = search_targets(values, candidates, cfg.search_margin)
-        pull = ((mean_action - target).pow(2).sum(dim=-1) * better).mean(dim=1)
-        return pull, better.float().mean(dim=1)
+        return ((mean_action - target).pow(2).sum(dim=-1) * better).mean(dim=1)
 
     @property
     def alpha(self) -> Tensor:
@@ -329,10 +328,8 @@ class PopulationSAC(torch.nn.Module):
 
         q_pi = self.q_value(obs, pi_action, detach_params=True)
         actor_loss = policy_loss(alpha[:, :, 0], log_prob[..., 0], q_pi)
-        search_share = torch.zeros(self.num_agents)
         if cfg.search_actions:
-            pull, search_share = self._search_loss(obs[:, : cfg.search_states])
-            actor_loss = actor_loss + pull
+            actor_loss = actor_loss + self._search_loss(obs[:, : cfg.search_states])
         self.actor_optim.zero_grad(set_to_none=True)
         actor_loss.sum().backward()
         self.actor_optim.step()
@@ -344,5 +341,4 @@ class PopulationSAC(torch.nn.Module):
             "critic_loss": critic_loss.detach(),
             "actor_loss": actor_loss.detach(),
             "alpha_loss": alpha_loss,
-            "search_share": search_share,
         }
