@@ -164,6 +164,7 @@ class TrainConfig:
             (sac.search_actions >= 0, f"sac.search_actions must not be negative, got {sac.search_actions}"),
             (sac.search_states >= 1, f"sac.search_states must be at least 1, got {sac.search_states}"),
             (sac.search_margin >= 0, f"sac.search_margin must not be negative, got {sac.search_margin}"),
+            (sac.search_spread >= 0, f"sac.search_spread must not be negative, got {sac.search_spread}"),
         ]
         for ok, message in checks:
             if not ok:

@@ -66,6 +66,9 @@ class SACConfig:
     search_states: int = 64
     #: How much higher [return units] a candidate's value must be than the mean action's.
     search_margin: float = 0.5
+    #: Where the candidates come from: 0 uniform over the action box; > 0 the mean action plus
+    #: Gaussian steps of this standard deviation, clipped to the box (a local search).
+    search_spread: float = 0.0
 
 
 def td_target(
@@ -261,16 +264,17 @@ class PopulationSAC(torch.nn.Module):
         cfg = self.config
         p, n = obs.shape[:2]
         mean_action = torch.tanh(self.policy(obs)[0])
-        uniform = torch.stack(
-            [
-                torch.rand((n, cfg.search_actions, self.act_dim), generator=g, device=g.device)
-                for g in self.generators
-            ]
-        )
         with torch.no_grad():
-            candidates = torch.cat(
-                [mean_action.detach()[:, :, None], 2 * uniform - 1], dim=2
-            )  # (P, S, K+1, a)
+            shape = (n, cfg.search_actions, self.act_dim)
+            if cfg.search_spread > 0:
+                steps = self.noise(shape) * cfg.search_spread
+                drawn = (mean_action[:, :, None] + steps).clamp(-1.0, 1.0)
+            else:
+                uniform = torch.stack(
+                    [torch.rand(shape, generator=g, device=g.device) for g in self.generators]
+                )
+                drawn = 2 * uniform - 1
+            candidates = torch.cat([mean_action.detach()[:, :, None], drawn], dim=2)  # (P, S, K+1, a)
             k = candidates.shape[2]
             states = obs[:, :, None].expand(-1, -1, k, -1).reshape(p, n * k, -1)
             values = self.q_value(states, candidates.reshape(p, n * k, -1)).view(p, n, k)
