@@ -332,3 +332,16 @@ def test_actor_search_leaves_a_local_optimum_that_the_gradient_cannot(seed):
             sac.update({**batch, "obs": obs, "next_obs": obs, "done": done})
         ends[candidates] = torch.tanh(sac.policy(obs[:, :1])[0])[0, 0, :2]
     assert (ends[0] < -0.9).all() and (ends[16] > 0.9).all()
+
+
+def test_search_candidates_are_uniform_or_local_around_the_mean():
+    mean = torch.full((2, 4, 3), 0.5)
+    for spread, expect_mean, expect_std in ((0.0, 0.0, 2 / 12**0.5), (0.1, 0.5, 0.1)):
+        sac = PopulationSAC(5, 3, [0, 1], SACConfig(hidden=(8,), search_actions=2000, search_spread=spread))
+        candidates = sac.search_candidates(mean)
+        assert candidates.shape == (2, 4, 2001, 3)
+        assert torch.equal(candidates[:, :, 0], mean)  # the mean action comes first
+        drawn = candidates[:, :, 1:]
+        assert drawn.abs().max() <= 1.0
+        assert drawn.mean().item() == pytest.approx(expect_mean, abs=0.02)
+        assert drawn.std().item() == pytest.approx(expect_std, rel=0.05)
