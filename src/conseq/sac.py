@@ -257,24 +257,28 @@ class PopulationSAC(torch.nn.Module):
         q = self._twin_q(self.critic, obs, action, detach_params)
         return q.mean(dim=(1, 3)) if self.config.quantiles else q[..., 0].min(dim=1).values
 
+    def search_candidates(self, mean_action: Tensor) -> Tensor:
+        """The actor search's candidates (P, S, 1 + K, a) for mean actions (P, S, a): the mean
+        action first, then K = ``search_actions`` draws, uniform over the action box or, with
+        ``search_spread`` > 0, Gaussian around the mean and clipped to the box."""
+        cfg = self.config
+        shape = (mean_action.shape[1], cfg.search_actions, self.act_dim)
+        if cfg.search_spread > 0:
+            drawn = (mean_action[:, :, None] + cfg.search_spread * self.noise(shape)).clamp(-1.0, 1.0)
+        else:
+            uniform = torch.stack([torch.rand(shape, generator=g, device=g.device) for g in self.generators])
+            drawn = 2 * uniform - 1
+        return torch.cat([mean_action[:, :, None], drawn], dim=2)
+
     def _search_loss(self, obs: Tensor) -> Tensor:
         """The actor search's loss per agent (P,): the squared distance of the mean action to the
-        best of ``search_actions`` uniform candidates where that one is clearly better (zero
+        best of the :meth:`search_candidates` where that one is clearly better (zero
         elsewhere), averaged over the states ``obs`` (P, S, o)."""
         cfg = self.config
         p, n = obs.shape[:2]
         mean_action = torch.tanh(self.policy(obs)[0])
         with torch.no_grad():
-            shape = (n, cfg.search_actions, self.act_dim)
-            if cfg.search_spread > 0:
-                steps = self.noise(shape) * cfg.search_spread
-                drawn = (mean_action[:, :, None] + steps).clamp(-1.0, 1.0)
-            else:
-                uniform = torch.stack(
-                    [torch.rand(shape, generator=g, device=g.device) for g in self.generators]
-                )
-                drawn = 2 * uniform - 1
-            candidates = torch.cat([mean_action.detach()[:, :, None], drawn], dim=2)  # (P, S, K+1, a)
+            candidates = self.search_candidates(mean_action.detach())  # (P, S, K+1, a)
             k = candidates.shape[2]
             states = obs[:, :, None].expand(-1, -1, k, -1).reshape(p, n * k, -1)
             values = self.q_value(states, candidates.reshape(p, n * k, -1)).view(p, n, k)
