@@ -84,7 +84,7 @@ def fig_recipe(parts: ReportParts) -> None:
     parts.figure(
         "fig-recipe",
         "fig_recipe_success.png",
-        "Solving the tasks: success with each ingredient taken out",
+        "Solving the tasks: success with each ingredient taken out or added",
         "Rolling success rate (window 100 episodes; mean over seeds, 95% bootstrap band) of the full "
         "strong recipe (SAC, solid) and of each variant that takes one ingredient out of it or adds "
         "one (dashed).",
