@@ -1,9 +1,10 @@
 """Can a velocity run's critics choose the actions? Each step, every agent takes the action its
-last critics (checkpoint.pt) value most among its policy's mean action and an 11^3 grid over the
-action box; success and time-outs on fresh episodes (seeds 2,000,000 + i). Slow: about 1.5
-seconds per episode and agent on one CPU core.
+last critics (checkpoint.pt) value most among its policy's mean action and either an 11^3 grid
+over the action box (the default; slow, about 1.5 s per episode and agent on one CPU core) or,
+with ``--samples K``, K draws of its own stochastic policy (near the critic's data). Success and
+time-outs on fresh episodes (seeds 2,000,000 + i).
 
-    python benchmarks/velocity_critic_pick.py RUN [--episodes 300]
+    python benchmarks/velocity_critic_pick.py RUN [--episodes 300] [--samples K]
 """
 
 from __future__ import annotations
@@ -23,9 +24,10 @@ from conseq.policy import TrainedPolicy
 from conseq.tasks import MAX_EPISODE_STEPS
 
 
-def critic_pick(run: Path, agent: int, seed: int, sac, episodes: int) -> tuple[float, int]:
+def critic_pick(run: Path, agent: int, seed: int, sac, episodes: int, samples: int) -> tuple[float, int]:
     """Success rate and time-outs of agent ``agent`` acting by its critics' best candidate."""
     policy = TrainedPolicy(run, seed=seed)
+    sampler = TrainedPolicy(run, seed=seed, stochastic=True, noise_seed=seed)
     env = TaskBatch("velocity", episodes, task_options=policy.task_options)
     env.reset(np.arange(episodes), [seeding.np_random(FRESH_SEED + i)[0] for i in range(episodes)])
     grid = torch.as_tensor(GRID, dtype=torch.float32)
@@ -33,7 +35,11 @@ def critic_pick(run: Path, agent: int, seed: int, sac, episodes: int) -> tuple[f
     for _ in range(MAX_EPISODE_STEPS):
         obs = env.observation()
         mean = torch.as_tensor(np.clip(policy.act(obs), -1.0, 1.0), dtype=torch.float32)
-        candidates = torch.cat([mean[:, None], grid[None].expand(episodes, -1, -1)], dim=1)  # (E, K, 3)
+        if samples:
+            drawn = torch.as_tensor(np.stack([sampler.act(obs) for _ in range(samples)], axis=1))
+        else:
+            drawn = grid[None].expand(episodes, -1, -1)
+        candidates = torch.cat([mean[:, None], drawn], dim=1)  # (E, K, 3)
         k = candidates.shape[1]
         states = torch.as_tensor(obs)[:, None].expand(-1, k, -1).reshape(1, episodes * k, -1)
         p = sac.num_agents
@@ -54,13 +60,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("run", type=Path)
     parser.add_argument("--episodes", type=int, default=300)
+    parser.add_argument("--samples", type=int, default=0, help="policy draws instead of the grid")
     args = parser.parse_args()
     seeds = json.loads((args.run / "config.json").read_text())["seeds"]
     sac = last_critics(args.run)
     for agent, seed in enumerate(seeds):
-        rate, timeouts = critic_pick(args.run, agent, seed, sac, args.episodes)
+        rate, timeouts = critic_pick(args.run, agent, seed, sac, args.episodes, args.samples)
         print(
-            f"seed {seed}: the critics' pick over the mean action + 11^3 grid: "
+            f"seed {seed}: the critics' pick over the mean action + "
+            f"{f'{args.samples} policy draws' if args.samples else '11^3 grid'}: "
             f"success {rate:.3f}, time-outs {timeouts}"
         )
 
