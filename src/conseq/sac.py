@@ -57,7 +57,8 @@ class SACConfig:
     #: The critics also see the flange step the action causes under exact kinematics
     #: (conseq.step_features): the action's consequence as an input of the value.
     step_features: bool = False
-    #: Actor search: uniform candidate actions scored by the critic, per searched state (0: off).
+    #: Actor search: candidate actions (:meth:`PopulationSAC.search_candidates`) scored by the
+    #: critic, this many per searched state (0: off).
     #: Where one beats the policy's mean action by more than ``search_margin``, the actor's loss
     #: also pulls the mean towards it (:func:`search_targets`): a way out of a local optimum the
     #: actor's gradient cannot leave, such as a slow arrival next to a fast one.
