@@ -162,7 +162,7 @@ CASES = [
     (
         "render",
         ["--policy", "{d}/run", "--selection", "def3"],
-        "unknown --selection 'def3'; valid: none, def1",
+        "unknown --selection 'def3'; valid: none, def1, critic",
     ),
     ("render", ["--selection", "def1"], "--selection def1 applies to a trained policy"),
     ("demo", ["--backend", "x"], "unknown backend 'x'"),

@@ -66,7 +66,7 @@ def test_observation_of_the_wrong_size_names_the_missing_option(tmp_path):
 
 def test_unknown_deployment_selection_names_the_valid_ones(tmp_path):
     path = _write_policy(tmp_path / "policy.pt")
-    with pytest.raises(ValueError, match="unknown deployment selection 'def3'; valid: none, def1"):
+    with pytest.raises(ValueError, match="unknown deployment selection 'def3'; valid: none, def1, critic"):
         TrainedPolicy(path, selection="def3")
 
 
@@ -113,3 +113,50 @@ def test_render_runs_a_policy_in_the_environment_it_was_trained_for_with_def1(tm
     assert out.stat().st_size > 10_000
     wrong = CliRunner().invoke(app, [*args[:2], "reach", *args[3:]])
     assert wrong.exit_code == 2 and "trained on task 'via_point'" in wrong.output
+
+
+def _trained_run(tmp_path, *extra):
+    from conseq.config import load_config
+    from conseq.train import train
+
+    config = load_config(
+        assignments=[
+            "task=velocity",
+            "episodes=4",
+            "seeds=[0, 1]",
+            "sac.hidden=[16,16]",
+            "sac.batch_size=16",
+            "sac.warmup_steps=20",
+            "eval_episodes=0",
+            "log_steps=false",
+            "tensorboard=false",
+            *extra,
+        ]
+    )
+    train(config, tmp_path / "run")
+    return tmp_path / "run"
+
+
+@pytest.mark.parametrize("extra", [[], ["sac.quantiles=5", "sac.drop_quantiles=1", "sac.step_features=true"]])
+def test_critic_selection_takes_the_candidate_its_critics_value_most(tmp_path, extra):
+    """The pick is never worse, by the agent's own critics, than the mean action (candidate 0),
+    and is better where a sample is; the critics are each agent's own, saved with its actor."""
+    run = _trained_run(tmp_path, *extra)
+    blob = torch.load(run / "policy.pt", weights_only=True)
+    assert blob["critic"]["weights.0"].shape[0] == 4  # 2 agents x twin critics
+    env = TaskBatch("velocity", 32)
+    env.reset(np.arange(32), [np.random.default_rng(s) for s in range(32)])
+    obs = env.observation()
+    plain = TrainedPolicy(run, seed=1)
+    picked = TrainedPolicy(run, seed=1, selection="critic", num_draws=16)
+    mean_action, choice = torch.from_numpy(plain.act(obs)), torch.from_numpy(picked.act(obs))
+    values = picked.critic_values(obs, torch.stack([mean_action, choice], dim=1)).detach()
+    assert (values[:, 1] >= values[:, 0] - 1e-6).all()
+    assert (values[:, 1] > values[:, 0] + 1e-4).any()
+    assert not torch.allclose(mean_action, choice)
+
+
+def test_critic_selection_needs_a_policy_saved_with_its_critics(tmp_path):
+    path = _write_policy(tmp_path / "policy.pt")  # the layout before critics were saved
+    with pytest.raises(ValueError, match="holds no critics"):
+        TrainedPolicy(path, selection="critic")

@@ -5,7 +5,10 @@ definition 1 at deployment: the mean action is kept where the exact kinematics p
 moves the flange at least the consequential threshold (0.05 m); otherwise the first of
 ``num_draws - 1`` policy samples that does is taken, or, if none does, the candidate that moves
 most. A policy whose mean action has fixed points (the arm stops short of its target) then keeps
-moving instead of stalling.
+moving instead of stalling. With ``selection="critic"`` it takes, of the mean action and the same
+policy samples, the one the agent's own twin critics (saved with its actor) value most: candidates
+near the data the critics learned from, where their values are right (docs/recipe.md, "Velocity's
+last 2%").
 """
 
 from __future__ import annotations
@@ -18,10 +21,10 @@ import torch
 
 import conseq
 from conseq.robot import ACTION_DIM
-from conseq.sac import LOG_STD_MAX, LOG_STD_MIN, StackedMLP
+from conseq.sac import LOG_STD_MAX, LOG_STD_MIN, PopulationSAC, SACConfig, StackedMLP
 
 #: Selections a trained policy can apply at deployment.
-DEPLOYMENT_SELECTIONS = ("none", "def1")
+DEPLOYMENT_SELECTIONS = ("none", "def1", "critic")
 
 
 class TrainedPolicy:
@@ -30,9 +33,11 @@ class TrainedPolicy:
     Args:
         path: a run directory or its ``policy.pt``.
         seed: the agent (its training seed; default: the first).
-        selection: ``"none"`` (the mean action) or ``"def1"`` (definition 1 at deployment).
-        num_draws: candidates per step with ``def1``: the mean action, then policy samples.
-        noise_seed: seed of the policy samples that ``def1`` (or ``stochastic``) draws.
+        selection: ``"none"`` (the mean action), ``"def1"`` (definition 1 at deployment) or
+            ``"critic"`` (the candidate the agent's critics value most).
+        num_draws: candidates per step with ``def1`` or ``critic``: the mean action, then policy
+            samples.
+        noise_seed: seed of the policy samples that ``def1``, ``critic`` or ``stochastic`` draws.
         stochastic: act with a Gaussian sample through tanh (as in training) instead of the mean.
 
     Call it with one observation (obs_dim,) to get an action (3,), or use :meth:`act` on a
@@ -79,6 +84,16 @@ class TrainedPolicy:
         self.num_draws = num_draws
         self.noise = torch.Generator().manual_seed(noise_seed)
         self._selector = None
+        self._critics: PopulationSAC | None = None
+        if selection == "critic":
+            if "critic" not in blob:
+                raise ValueError(
+                    f"{str(path)!r} holds no critics (it was saved before policies kept them); "
+                    "selection='critic' needs a run trained since"
+                )
+            config = SACConfig(**{**blob["sac"], "hidden": tuple(blob["sac"]["hidden"])})
+            self._critics = PopulationSAC(self.obs_dim, self.act_dim, seeds, config)
+            self._critics.critic.load_state_dict(blob["critic"])
         if selection == "def1":
             from conseq.approx import make_approximator
             from conseq.selection import NonBrownianSelector
@@ -115,15 +130,31 @@ class TrainedPolicy:
         std = out[:, self.act_dim :].clamp(LOG_STD_MIN, LOG_STD_MAX).exp()
         if self.stochastic:
             mean = mean + std * torch.randn(mean.shape, generator=self.noise)
-        if self._selector is None:
+        if self.selection == "none":
             return torch.tanh(mean).numpy()
-        from conseq.selection import SelectionContext
-
         eps = torch.randn((n, self.num_draws - 1, self.act_dim), generator=self.noise)
         candidates = torch.tanh(torch.cat([mean[:, None], mean[:, None] + std[:, None] * eps], dim=1))
+        if self._critics is not None:
+            return self._critics_pick(obs, candidates).numpy()
+        from conseq.selection import SelectionContext
+
         obs64 = obs.astype(np.float64)
         context = SelectionContext(obs, obs64[:, 3:6], obs64[:, 3:6], np.zeros(n, dtype=np.int64))
         return self._selector.select(candidates.numpy().astype(np.float64), context).action.astype(np.float32)
+
+    def critic_values(self, obs: np.ndarray, candidates: torch.Tensor) -> torch.Tensor:
+        """The agent's critic value (N, K) of candidate actions (N, K, act_dim) in observations
+        (N, obs_dim): the smaller twin, or the mean of the quantiles (TQC)."""
+        n, k = candidates.shape[:2]
+        states = torch.zeros(self._critics.num_agents, n * k, self.obs_dim)
+        states[self.agent] = torch.from_numpy(obs).repeat_interleave(k, dim=0)
+        actions = torch.zeros(self._critics.num_agents, n * k, self.act_dim)
+        actions[self.agent] = candidates.reshape(n * k, self.act_dim)
+        return self._critics.q_value(states, actions)[self.agent].view(n, k)
+
+    def _critics_pick(self, obs: np.ndarray, candidates: torch.Tensor) -> torch.Tensor:
+        best = self.critic_values(obs, candidates).argmax(dim=1)
+        return candidates[torch.arange(len(obs)), best]
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs)

@@ -11,6 +11,7 @@ optimisers, replay buffers, random states, environment state, logs) and resume b
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -84,7 +85,9 @@ class Trainer:
         self.episode = np.zeros(p, dtype=np.int64)
         self.clock = EpisodeClock(p)
         self.done = np.zeros(p, dtype=bool)
+        # Each agent's actor and twin critics as they were when it finished its episodes.
         self.final_actor = {k: v.detach().clone() for k, v in self.sac.actor.state_dict().items()}
+        self.final_critic = {k: v.detach().clone() for k, v in self.sac.critic.state_dict().items()}
         self.log = EpisodeLog(config.seeds, config.selection.name != "none", config.log_steps)
         self.board = TrainingBoard(self.run.tensorboard, config.seeds, enabled=config.tensorboard)
 
@@ -135,6 +138,7 @@ class Trainer:
             "done": torch.from_numpy(self.done.copy()),
             "exploration": self.exploration.sequences.clone(),
             "final_actor": self.final_actor,
+            "final_critic": self.final_critic,
             **self.log.state_dict(),
         }
         assert tuple(state) == CHECKPOINT_KEYS, "CHECKPOINT_KEYS lists what a checkpoint holds"
@@ -163,6 +167,8 @@ class Trainer:
         if "exploration" in state:
             self.exploration.sequences = state["exploration"].clone()
         self.final_actor = state["final_actor"]
+        if "final_critic" in state:
+            self.final_critic = state["final_critic"]
         self.log.load_state_dict(state)
 
     def save(self, finished: bool = False) -> None:
@@ -177,6 +183,8 @@ class Trainer:
                 lambda tmp: torch.save(
                     {
                         "actor": self.final_actor,
+                        "critic": self.final_critic,  # for TrainedPolicy(selection="critic")
+                        "sac": dataclasses.asdict(self.config.sac),
                         "obs_dim": self.obs_dim,
                         "act_dim": self.sac.act_dim,
                         "hidden": list(self.config.sac.hidden),
@@ -302,6 +310,9 @@ class Trainer:
         if len(finished_now):
             for name, value in self.sac.actor.state_dict().items():
                 self.final_actor[name][finished_now] = value[finished_now]
+            twins = np.concatenate([2 * finished_now, 2 * finished_now + 1])  # critic 2a + k of agent a
+            for name, value in self.sac.critic.state_dict().items():
+                self.final_critic[name][twins] = value[twins]
             self.done[finished_now] = True
         self.env.reset(rows, [self.env_rngs[i] for i in rows])
         self.exploration.restart(rows, self.sac.generators)
@@ -370,10 +381,11 @@ CHECKPOINT_KEYS = (
     "done",
     "exploration",
     "final_actor",
+    "final_critic",
     *EPISODE_LOG_KEYS,
 )
 #: Entries older checkpoints may lack.
-_OPTIONAL_KEYS = ("exploration",)
+_OPTIONAL_KEYS = ("exploration", "final_critic")
 
 
 def train(config: TrainConfig, out: Path, force: bool = False, progress=None) -> Trainer:

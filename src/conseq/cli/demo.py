@@ -132,7 +132,9 @@ def register(app: typer.Typer) -> None:
         ),
         agent_seed: int = typer.Option(None, help="Which agent of the run (its seed; default the first)."),
         selection: str = typer.Option(
-            "none", help="With --policy: none (the mean action) or def1 (definition 1 at deployment)."
+            "none",
+            help="With --policy: none (the mean action), def1 (definition 1 at deployment) or "
+            "critic (the candidate the agent's critics value most).",
         ),
     ) -> None:
         """Save a rollout of one task (random, or a trained policy) as a GIF or a PNG strip."""
