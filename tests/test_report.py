@@ -357,7 +357,11 @@ def test_fresh_episode_table_shows_def1_beside_the_deterministic_policy_and_the_
         (fresh.task == "reach") & (fresh.variant == "sac") & (fresh.metric == "fresh_success_deterministic")
     ]
     assert got.value.item() == pytest.approx(np.mean([r.success_rate for r in direct.values()]))
-    assert {"fresh_success_deterministic", "fresh_success_deterministic_def1"} <= set(fresh.metric)
+    assert {
+        "fresh_success_deterministic",
+        "fresh_success_deterministic_def1",
+        "fresh_success_deterministic_critic",
+    } <= set(fresh.metric)
 
 
 def test_ablation_runs_get_the_section_solving_the_tasks(tmp_path):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from gymnasium.utils import seeding
@@ -90,21 +91,32 @@ POLICY_MODES = {
     "deterministic": {},
     "stochastic": {"stochastic": True},
     "deterministic + def1": {"selection": "def1"},
+    "deterministic + critic": {"selection": "critic"},
 }
+
+
+def available_modes(run_dir) -> tuple[str, ...]:
+    """The :data:`POLICY_MODES` the run's ``policy.pt`` supports: the critic's pick needs the
+    critics, which policies saved before them lack."""
+    import torch
+
+    blob = torch.load(Path(run_dir) / "policy.pt", weights_only=True)
+    return tuple(m for m, kw in POLICY_MODES.items() if kw.get("selection") != "critic" or "critic" in blob)
 
 
 def evaluate_run(
     run_dir, episodes: int, seed: int = FRESH_SEED, noise_seed: int = 0, modes: tuple[str, ...] | None = None
 ) -> dict[str, dict[int, Rollout]]:
     """Every agent of the finished run in ``run_dir`` on the same ``episodes`` fresh episodes, in
-    each of ``modes`` (names of :data:`POLICY_MODES`; default all): mode -> agent seed -> Rollout.
+    each of ``modes`` (names of :data:`POLICY_MODES`; default all the run's policy supports,
+    :func:`available_modes`): mode -> agent seed -> Rollout.
     The environment is the run's (task, task options, backend)."""
     from conseq.policy import TrainedPolicy
     from conseq.rundir import RunDir
 
     config = RunDir(run_dir).read_config()
     out: dict[str, dict[int, Rollout]] = {}
-    for mode in modes or tuple(POLICY_MODES):
+    for mode in modes or available_modes(run_dir):
         out[mode] = {}
         for agent_seed in config["seeds"]:
             policy = TrainedPolicy(run_dir, agent_seed, noise_seed=noise_seed, **POLICY_MODES[mode])

@@ -15,20 +15,24 @@ from conseq import planner
 from conseq.analysis import stats as S
 from conseq.analysis.reportparts import ReportParts, Table, variant_label
 from conseq.analysis.tables import Recorder, percent, task_label
-from conseq.evaluation import FRESH_SEED, evaluate_run
+from conseq.evaluation import FRESH_SEED, available_modes, evaluate_run
 
 #: Modes of the trained policies the table shows (names of conseq.evaluation.POLICY_MODES).
-MODES = ("deterministic", "deterministic + def1")
+MODES = ("deterministic", "deterministic + def1", "deterministic + critic")
 
 
 def _policy_row(parts: ReportParts, task: str, variant: str) -> list[str] | None:
     run = parts.study.get(task, variant)
     if run is None or not run.finished or not (run.root / "policy.pt").exists():
         return None
-    results = evaluate_run(run.root, parts.fresh_episodes, FRESH_SEED, modes=MODES)
+    modes = tuple(m for m in MODES if m in available_modes(run.root))
+    results = evaluate_run(run.root, parts.fresh_episodes, FRESH_SEED, modes=modes)
     rec = Recorder(parts, "fresh", task, variant)
     cells = []
     for mode in MODES:
+        if mode not in results:  # a policy saved without its critics
+            cells.append("–")
+            continue
         per_seed = np.array([r.success_rate for r in results[mode].values()])
         cells.append(percent(rec.ci(f"fresh_success_{mode.replace(' + ', '_')}", per_seed)))
     return [task_label(task), variant_label(variant), *cells]
@@ -40,7 +44,7 @@ def _planner_row(parts: ReportParts, task: str) -> list[str]:
     # The planner is deterministic: no interval over seeds.
     parts.record("fresh", task, "planner", "fresh_success", S.Estimate(rate, rate, rate, n))
     share = f"{100 * rate:.1f}% ({solved} / {n})"
-    return [task_label(task), "planner with exact kinematics", share, "–"]
+    return [task_label(task), "planner with exact kinematics", share, "–", "–"]
 
 
 def table_fresh(parts: ReportParts) -> None:
@@ -65,10 +69,12 @@ def table_fresh(parts: ReportParts) -> None:
             f"(episode i seeded {FRESH_SEED} + i: not the training evaluations' episodes), as the "
             "deterministic policy (tanh of the Gaussian mean) and with definition 1 applied at "
             "deployment (the mean action where it moves the flange more than 0.05 m, else the first "
-            "policy sample that does; TrainedPolicy(..., selection='def1')). Mean over seeds [95% "
+            "policy sample that does; TrainedPolicy(..., selection='def1')), and with the agent's "
+            "own critics choosing among the mean action and 9 policy samples (selection='critic'; "
+            "– for policies saved without their critics). Mean over seeds [95% "
             "bootstrap interval]. The planner (conseq oracle) knows the exact kinematics and solves "
             "the same episodes: the ceiling for every row above it.",
-            ["task", "policy", "deterministic", "deterministic + def1"],
+            ["task", "policy", "deterministic", "deterministic + def1", "deterministic + critic"],
             rows,
         )
     )
