@@ -2,9 +2,11 @@
 
 Runs every agent of each finished run given (its ``policy.pt``) on the same ``--episodes`` fresh
 episodes (seeded from ``--eval-seed``, default 2,000,000: not the training evaluations' seeds)
-three times: the deterministic policy (tanh of the Gaussian mean, as the training evaluations);
-the stochastic one (a Gaussian sample through tanh, as in training); and the deterministic policy
-with definition 1 at deployment (``TrainedPolicy(..., selection="def1")``). For each it prints
+in each mode of ``conseq.evaluation.POLICY_MODES`` its policy supports: the deterministic policy
+(tanh of the Gaussian mean, as the training evaluations); the stochastic one (a Gaussian sample
+through tanh, as in training); the deterministic policy with definition 1 at deployment
+(``TrainedPolicy(..., selection="def1")``); and, where policy.pt kept the critics, the critics'
+pick among the mean action and 9 policy samples (``selection="critic"``). For each it prints
 the success rate per seed and overall, the fraction of episodes that reach the time limit, and,
 of those, the fraction in which the arm has stalled (the flange moved less than 5 mm over the
 last 5 steps). ``--json FILE`` also writes the numbers.
@@ -65,7 +67,7 @@ def main() -> None:
         for mode, r in result["modes"].items():
             per_seed = " ".join(f"{s:.3f}" for s in r["per_seed"].values())
             print(
-                f"{mode:>22}: success {r['success']:.3f} (per seed {per_seed}); "
+                f"{mode:>24}: success {r['success']:.3f} (per seed {per_seed}); "
                 f"timed out {r['timed_out']:.3f}, of which stalled {r['stalled_of_timed_out']:.3f}"
             )
     if args.json is not None:
