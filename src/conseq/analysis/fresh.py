@@ -25,7 +25,8 @@ def _policy_row(parts: ReportParts, task: str, variant: str) -> list[str] | None
     run = parts.study.get(task, variant)
     if run is None or not run.finished or not (run.root / "policy.pt").exists():
         return None
-    modes = tuple(m for m in MODES if m in available_modes(run.root))
+    supported = available_modes(run.root)  # reads policy.pt once
+    modes = tuple(m for m in MODES if m in supported)
     results = evaluate_run(run.root, parts.fresh_episodes, FRESH_SEED, modes=modes)
     rec = Recorder(parts, "fresh", task, variant)
     cells = []
