@@ -1,6 +1,6 @@
-"""The strong recipe's ingredients, each switched on and off: goal-relative observations,
-hindsight relabeling, n-step returns, colored noise, critic layer norm, several updates per step,
-quantile critics (TQC)."""
+"""The strong recipe's ingredients, each switched on and off: goal-relative observations, corner
+steps in the observation, hindsight relabeling, n-step returns, colored noise, critic layer norm,
+several updates per step, quantile critics (TQC)."""
 
 import itertools
 
@@ -37,13 +37,13 @@ def _rollout(task, options, seed, actions):
     return env, np.array(obs), np.array(next_obs), np.array(rewards), np.array(terminated), np.array(phases)
 
 
-@pytest.mark.parametrize("goal_relative", [False, True])
+@pytest.mark.parametrize("goal_relative, corners", [(False, False), (True, False), (True, True)])
 @pytest.mark.parametrize("task", list(tasks.TASKS))
-def test_relabeled_transitions_match_stepping_the_environment(task, goal_relative):
+def test_relabeled_transitions_match_stepping_the_environment(task, goal_relative, corners):
     """Relabel an episode with a goal it passed; stepping an environment whose goal is that
     goal, from the same start with the same actions, gives the same observations, rewards and
     terminations (via phase and velocity condition included)."""
-    options = {**TASK_OPTIONS[task], "goal_relative": goal_relative}
+    options = {**TASK_OPTIONS[task], "goal_relative": goal_relative, "corner_steps": corners}
     rng = np.random.default_rng(3)
     checked = 0
     for seed in range(12):
@@ -100,6 +100,30 @@ def test_goal_relative_columns_and_phase_flag_are_in_the_observation():
     low, high = env.observation_bounds()
     assert ((obs >= low) & (obs <= high)).all()
     assert TaskBatch("reach", 1).observation().shape == (1, 9)
+
+
+@pytest.mark.parametrize("task", list(tasks.TASKS))
+def test_corner_steps_preview_the_steps_the_corner_actions_take(task):
+    """The 24 last columns are, corner by corner, the flange step that action takes when the
+    environment is stepped with it, joint limits included; without the option they are absent."""
+    options = {**TASK_OPTIONS[task], "goal_relative": True}
+    plain = TaskBatch(task, 1, task_options=options).task.observation_dim
+    starts = [np.random.default_rng(s) for s in range(4)]
+    env = TaskBatch(task, 4, task_options={**options, "corner_steps": True})
+    env.reset(np.arange(4), starts)
+    env.backend.move_to(np.array([robot.JOINT_HIGH, robot.JOINT_LOW, *env.q[2:]]))  # two at the limits
+    obs = env.observation()
+    assert obs.shape == (4, plain + 24) and env.task.observation_dim == plain + 24
+    low, high = env.observation_bounds()
+    assert ((obs >= low) & (obs <= high)).all()
+    previews = obs[:, plain:].reshape(4, 8, 3)
+    assert np.abs(previews[:2]).min(axis=(1, 2)).max() < 1e-9  # some corners cannot move at the limits
+    for k, corner in enumerate(tasks.ACTION_CORNERS):
+        moved = TaskBatch(task, 4, task_options=options)
+        moved.backend.reset(np.arange(4), env.q.copy())
+        before = moved.ee_pos.copy()
+        moved.step(np.tile(corner, (4, 1)))
+        np.testing.assert_allclose(previews[:, k], moved.ee_pos - before, atol=1e-6)
 
 
 def _replay_with(rewards, ended, obs_dim=9):
