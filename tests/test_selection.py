@@ -3,6 +3,7 @@
 import numpy as np
 import pandas as pd
 import pytest
+import torch
 from typer.testing import CliRunner
 
 from conseq.approx import FKApproximator
@@ -10,6 +11,7 @@ from conseq.batch import TaskBatch
 from conseq.cli import app
 from conseq.config import load_config
 from conseq.selection import (
+    CriticSelector,
     GoalAwareSelector,
     NonBrownianSelector,
     PlainSelector,
@@ -197,8 +199,55 @@ def test_training_logs_selection_statistics_counted_correctly(tmp_path):
     assert episodes.brownian_fraction.mean() < 0.15
 
 
+def test_critic_selector_takes_the_best_valued_draw():
+    values = np.array([[0.0, 3.0, 1.0], [5.0, -1.0, 4.9]])
+    candidates = np.arange(2 * 3 * 3, dtype=float).reshape(2, 3, 3)
+    chosen = CriticSelector(lambda obs, cands: values, num_draws=3).select(candidates, _context(2))
+    np.testing.assert_array_equal(chosen.action, [candidates[0, 1], candidates[1, 0]])
+    assert chosen.draws.tolist() == [3, 3] and chosen.qualified.all()
+
+
+def test_training_with_the_critic_selector_executes_the_draw_its_critics_value_most(tmp_path):
+    """``selection.name=critic`` needs no approximator; after warm-up, every executed action is
+    the draw of highest value under that agent's own critics at that moment."""
+    cfg = load_config(
+        assignments=[
+            "episodes=3",
+            'seeds="0-1"',
+            "sac.hidden=[16]",
+            "sac.warmup_steps=20",
+            "selection.name=critic",
+            "selection.num_draws=4",
+            "eval_episodes=0",
+        ]
+    )
+    trainer = Trainer(cfg, tmp_path / "run")
+    trainer.start()
+    checked = []
+    real_select = trainer.selector.select
+
+    def spy(candidates, context):
+        chosen = real_select(candidates, context)
+        obs = torch.from_numpy(context.obs)
+        for agent in (0, 1):
+            values = [
+                trainer.sac.candidate_values(obs, torch.from_numpy(candidates[:, [k]]).float())[agent, 0]
+                for k in range(4)
+            ]
+            best = int(np.argmax([float(v) for v in values]))
+            np.testing.assert_array_equal(chosen.action[agent], candidates[agent, best])
+            checked.append(best)
+        return chosen
+
+    trainer.selector.select = spy
+    trainer.run_until_done()
+    assert len(checked) > 40 and len(set(checked)) > 1  # not always the first draw
+    episodes = pd.read_parquet(tmp_path / "run" / "episodes.parquet")
+    assert (episodes.mean_draws == 4).all()
+
+
 def test_make_selector_errors():
-    with pytest.raises(ValueError, match="valid selections: none, def1, def2"):
+    with pytest.raises(ValueError, match="valid selections: none, def1, def2, critic"):
         make_selector("def3")
     with pytest.raises(ValueError, match="needs a state approximator"):
         make_selector("def1")

@@ -24,7 +24,7 @@ from typing import Any
 from conseq.approx.registry import APPROXIMATORS
 from conseq.robot import BROWNIAN_STEP
 from conseq.sac import SACConfig
-from conseq.selection import SELECTORS
+from conseq.selection import MODEL_SELECTORS, SELECTORS
 from conseq.sim import BACKENDS
 from conseq.tasks import TASKS
 
@@ -114,7 +114,7 @@ class TrainConfig:
                 f"unknown approximator {sel.approx!r}; valid: {', '.join(APPROXIMATORS)}",
             ),
             (
-                sel.name == "none" or sel.approx == "fk" or sel.approx_path,
+                sel.name not in MODEL_SELECTORS or sel.approx == "fk" or sel.approx_path,
                 f"approximator {sel.approx!r} must be fitted first: give selection.approx_path "
                 "(conseq approx fit writes one)",
             ),

@@ -258,6 +258,12 @@ class PopulationSAC(torch.nn.Module):
         q = self._twin_q(self.critic, obs, action, detach_params)
         return q.mean(dim=(1, 3)) if self.config.quantiles else q[..., 0].min(dim=1).values
 
+    @torch.no_grad()
+    def candidate_values(self, obs: Tensor, candidates: Tensor) -> Tensor:
+        """:meth:`q_value` (P, K) of K candidate actions (P, K, act_dim) in one observation per
+        agent (P, obs_dim): what the ``critic`` selector ranks the policy's draws by."""
+        return self.q_value(obs[:, None, :].expand(-1, candidates.shape[1], -1), candidates)
+
     def search_candidates(self, mean_action: Tensor) -> Tensor:
         """The actor search's candidates (P, S, 1 + K, a) for mean actions (P, S, a): the mean
         action first, then K = ``search_actions`` draws, uniform over the action box or, with

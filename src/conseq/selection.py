@@ -4,12 +4,14 @@ A selector gets K candidate actions per agent, drawn from the current policy (or
 warm-up), and picks one per agent. Drawing the K candidates at once and taking the first that
 qualifies is the thesis's rejection sampling ("draw again while not consequential, at most K
 draws") with the same distribution; if no draw qualifies, the one with the largest predicted
-displacement is taken. All arrays are batched over P agents; distances are metres.
+displacement is taken. The ``critic`` selector takes instead the draw the agent's own critics
+value most. All arrays are batched over P agents; distances are metres.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Protocol
 
@@ -160,15 +162,47 @@ class GoalAwareSelector(_RejectionSelector):
         return omega(context.episode, self.omega_start, self.omega_decay_episodes)
 
 
-SELECTORS = {"none": PlainSelector, "def1": NonBrownianSelector, "def2": GoalAwareSelector}
+class CriticSelector:
+    """``critic``: of the policy's draws, the one the agent's own twin critics value most.
+
+    The thesis's device (choose among the policy's draws) with the learned value in place of the
+    predicted step: no model of the arm, and no threshold. ``values(obs, candidates)`` gives the
+    critic value (P, K) of candidates (P, K, 3) in observations (P, o); the trainer passes its
+    agents' critics (:meth:`conseq.sac.PopulationSAC.candidate_values`). Every chosen action
+    counts as qualified.
+    """
+
+    name = "critic"
+
+    def __init__(self, values: Callable[[np.ndarray, np.ndarray], np.ndarray], num_draws: int = 10) -> None:
+        self.values = values
+        self.num_draws = num_draws
+
+    def select(self, candidates: np.ndarray, context: SelectionContext) -> Selection:
+        p, k = candidates.shape[:2]
+        best = self.values(context.obs, candidates).argmax(axis=1)
+        return Selection(candidates[np.arange(p), best], np.full(p, k), np.ones(p, dtype=bool))
+
+
+SELECTORS = {
+    "none": PlainSelector,
+    "def1": NonBrownianSelector,
+    "def2": GoalAwareSelector,
+    "critic": CriticSelector,
+}
+#: The selectors that score draws with a model of the arm (a state approximator).
+MODEL_SELECTORS = ("def1", "def2")
 
 
 def make_selector(name: str, approximator: Approximator | None = None, **options) -> Selector:
-    """Build a selector by name ('none', 'def1', 'def2'); def1/def2 need an approximator."""
+    """Build a selector by name ('none', 'def1', 'def2', 'critic'); def1/def2 need an
+    approximator, critic the ``values`` of the agents' critics."""
     if name not in SELECTORS:
         raise ValueError(f"unknown selection {name!r}; valid selections: {', '.join(SELECTORS)}")
     if name == "none":
         return PlainSelector()
+    if name == "critic":
+        return CriticSelector(**options)
     if approximator is None:
         raise ValueError(f"selection {name!r} needs a state approximator")
     return SELECTORS[name](approximator, **options)

@@ -41,11 +41,14 @@ class TrainingDiverged(RuntimeError):
     """A loss became NaN or infinite; the last good checkpoint is kept."""
 
 
-def _make_selector(config: TrainConfig):
-    """The config's action selector, with its state approximator loaded (ConfigError if bad)."""
+def _make_selector(config: TrainConfig, critic_values):
+    """The config's action selector, with its state approximator loaded (ConfigError if bad);
+    ``critic_values`` is what the ``critic`` selector ranks draws by."""
     sel = config.selection
     if sel.name == "none":
         return make_selector("none")
+    if sel.name == "critic":
+        return make_selector("critic", values=critic_values, num_draws=sel.num_draws)
     from conseq.approx import make_approximator
 
     try:
@@ -79,7 +82,7 @@ class Trainer:
             self.replay, self.env.task, sac.gamma, sac.n_step, sac.her_ratio, sac.bootstrap_at_goal
         )
         self.exploration = EpisodeNoise(sac.noise_beta, p, MAX_EPISODE_STEPS, ACTION_DIM)
-        self.selector = _make_selector(config)
+        self.selector = _make_selector(config, self._critic_values)
         # Counters and per-episode accumulators, one entry per agent.
         self.step_count = 0
         self.episode = np.zeros(p, dtype=np.int64)
@@ -234,6 +237,14 @@ class Trainer:
         self.board.losses(
             self.step_count, losses["critic_loss"], losses["actor_loss"], self.sac.alpha, ~self.done
         )
+
+    def _critic_values(self, obs: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+        """The agents' critic values (P, K) of candidate actions (P, K, 3) in observations (P, o),
+        in float32 (the ranking should not hinge on bfloat16 rounding)."""
+        values = self.sac.candidate_values(
+            torch.from_numpy(obs).to(self.device), torch.from_numpy(candidates).float().to(self.device)
+        )
+        return values.cpu().numpy()
 
     def env_step(self) -> None:
         """One environment step of every agent, with logging and episode ends."""

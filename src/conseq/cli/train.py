@@ -44,7 +44,9 @@ def register(app: typer.Typer) -> None:
         out: Path = typer.Option(None, help="Run directory."),
         backend: str = typer.Option(None, help="Simulator: kinematic or mujoco."),
         device: str = typer.Option(None, help="cpu or cuda."),
-        selection: str = typer.Option(None, help="Action selection: none, def1 or def2."),
+        selection: str = typer.Option(
+            None, help="Action selection: none, def1, def2 or critic (the draw its critics rate best)."
+        ),
         approx: str = typer.Option(None, help="State approximator for def1/def2: fk, mlp or learned."),
         approx_path: Path = typer.Option(None, help="Saved approximator model (for mlp / learned)."),
         config: Path = typer.Option(None, help="TOML or JSON config file."),
