@@ -230,6 +230,29 @@ def test_updates_per_step_takes_that_many_gradient_steps(tmp_path):
     assert counts == {1: 10, 3: 30}  # 30 steps, the first 20 warm-up
 
 
+def test_policy_average_follows_the_actor_and_is_what_the_run_deploys(tmp_path):
+    """With ``sac.policy_average`` = r the averaged weights move by r towards the actor's at each
+    gradient step; evaluations and the saved policy use the average, exploration the actor."""
+    trainer = _tiny(tmp_path, "sac.policy_average=0.1", "eval_episodes=2", "eval_every=3")
+    trainer.start()
+    sac = trainer.sac
+    for _ in range(21):  # warm-up, then the first gradient step
+        trainer.train_step()
+    before = [w.clone() for w in sac.actor_average.parameters()]
+    trainer.train_step()
+    for w_avg, w_old, w in zip(sac.actor_average.parameters(), before, sac.actor.parameters()):
+        torch.testing.assert_close(w_avg, w_old + 0.1 * (w - w_old))
+    assert not torch.equal(sac.actor_average.weights[0], sac.actor.weights[0])
+    obs = torch.zeros(1, 4, 9)
+    torch.testing.assert_close(sac.deterministic_action(obs), torch.tanh(sac.actor_average(obs)[..., :3]))
+    trainer.run_until_done()
+    saved = torch.load(tmp_path / "run" / "policy.pt", weights_only=True)["actor"]["weights.0"]
+    # taken when the agent ended its last episode, one gradient step before the run's end
+    to_average = (saved - sac.actor_average.weights[0]).abs().max()
+    assert to_average < 1e-3 < (saved - sac.actor.weights[0]).abs().max()
+    assert _tiny(tmp_path / "off").sac.actor_average is None
+
+
 def test_pink_noise_run_draws_correlated_actions(tmp_path):
     """With noise_beta=1 the executed actions of a fresh policy move in runs (correlated)."""
     lags = {}

@@ -165,6 +165,10 @@ class TrainConfig:
             (sac.search_states >= 1, f"sac.search_states must be at least 1, got {sac.search_states}"),
             (sac.search_margin >= 0, f"sac.search_margin must not be negative, got {sac.search_margin}"),
             (sac.search_spread >= 0, f"sac.search_spread must not be negative, got {sac.search_spread}"),
+            (
+                0 <= sac.policy_average <= 1,
+                f"sac.policy_average must be in [0, 1], got {sac.policy_average}",
+            ),
         ]
         for ok, message in checks:
             if not ok:

@@ -70,6 +70,11 @@ class SACConfig:
     #: Where the candidates come from: 0 uniform over the action box; > 0 the mean action plus
     #: Gaussian steps of this standard deviation, clipped to the box (a local search).
     search_spread: float = 0.0
+    #: Rate [per gradient step] of an exponential moving average of the actor's weights (0: off).
+    #: With it, the deterministic policy (training evaluations, ``policy.pt``) is the average,
+    #: while exploration uses the live actor: the average evens out the step-to-step swings of
+    #: a policy whose last updates happened to make it worse somewhere.
+    policy_average: float = 0.0
 
 
 def td_target(
@@ -198,6 +203,11 @@ class PopulationSAC(torch.nn.Module):
         self.critic_target = StackedMLP(2 * p, (inputs, *h, outputs), twin_gens, layer_norm=norm)
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.requires_grad_(False)
+        self.actor_average: StackedMLP | None = None
+        if config.policy_average > 0:
+            self.actor_average = StackedMLP(p, (obs_dim, *h, 2 * act_dim), init_generators)
+            self.actor_average.load_state_dict(self.actor.state_dict())
+            self.actor_average.requires_grad_(False)
         self.log_alpha = torch.nn.Parameter(torch.full((p, 1, 1), math.log(config.alpha)))
         self.to(device)
         self.actor_optim = torch.optim.Adam(self.actor.parameters(), lr=config.lr)
@@ -210,6 +220,16 @@ class PopulationSAC(torch.nn.Module):
         out = self.actor(obs)
         mean, log_std = out[..., : self.act_dim], out[..., self.act_dim :]
         return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+
+    @property
+    def deployed_actor(self) -> StackedMLP:
+        """The actor whose mean is the deterministic policy: the weight average where
+        ``policy_average`` is on, else the actor itself."""
+        return self.actor if self.actor_average is None else self.actor_average
+
+    def deterministic_action(self, obs: Tensor) -> Tensor:
+        """The deterministic policy (P, B, act_dim): tanh of the :attr:`deployed_actor`'s mean."""
+        return torch.tanh(self.deployed_actor(obs)[..., : self.act_dim])
 
     def noise(self, shape_per_agent: tuple[int, ...]) -> Tensor:
         """Standard normal noise (P, *shape) drawn from each agent's own generator."""
@@ -352,6 +372,9 @@ class PopulationSAC(torch.nn.Module):
         with torch.no_grad():
             for target_p, p in zip(self.critic_target.parameters(), self.critic.parameters()):
                 target_p.lerp_(p, cfg.tau)
+            if self.actor_average is not None:
+                for average_p, p in zip(self.actor_average.parameters(), self.actor.parameters()):
+                    average_p.lerp_(p, cfg.policy_average)
         return {
             "critic_loss": critic_loss.detach(),
             "actor_loss": actor_loss.detach(),

@@ -89,7 +89,7 @@ class Trainer:
         self.clock = EpisodeClock(p)
         self.done = np.zeros(p, dtype=bool)
         # Each agent's actor and twin critics as they were when it finished its episodes.
-        self.final_actor = {k: v.detach().clone() for k, v in self.sac.actor.state_dict().items()}
+        self.final_actor = {k: v.detach().clone() for k, v in self.sac.deployed_actor.state_dict().items()}
         self.final_critic = {k: v.detach().clone() for k, v in self.sac.critic.state_dict().items()}
         self.log = EpisodeLog(config.seeds, config.selection.name != "none", config.log_steps)
         self.board = TrainingBoard(self.run.tensorboard, config.seeds, enabled=config.tensorboard)
@@ -319,7 +319,7 @@ class Trainer:
         if len(due) and self.config.eval_episodes:
             self._evaluate(due)
         if len(finished_now):
-            for name, value in self.sac.actor.state_dict().items():
+            for name, value in self.sac.deployed_actor.state_dict().items():
                 self.final_actor[name][finished_now] = value[finished_now]
             twins = np.concatenate([2 * finished_now, 2 * finished_now + 1])  # critic 2a + k of agent a
             for name, value in self.sac.critic.state_dict().items():
@@ -344,8 +344,8 @@ def evaluate_policy(sac: PopulationSAC, config: TrainConfig, device: torch.devic
     p, e = sac.num_agents, config.eval_episodes
 
     def act(obs: np.ndarray) -> np.ndarray:  # (P * E, obs) -> (P * E, 3): agent a acts on rows a*E...
-        mean, _ = sac.policy(torch.from_numpy(obs).to(device).view(p, e, -1))
-        return torch.tanh(mean).reshape(p * e, -1).cpu().numpy()
+        action = sac.deterministic_action(torch.from_numpy(obs).to(device).view(p, e, -1))
+        return action.reshape(p * e, -1).cpu().numpy()
 
     seeds = [config.eval_seed + j for _ in range(p) for j in range(e)]
     result = rollout(
