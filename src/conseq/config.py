@@ -166,6 +166,15 @@ class TrainConfig:
             (sac.search_margin >= 0, f"sac.search_margin must not be negative, got {sac.search_margin}"),
             (sac.search_spread >= 0, f"sac.search_spread must not be negative, got {sac.search_spread}"),
             (
+                sac.actor_components >= 1,
+                f"sac.actor_components must be at least 1, got {sac.actor_components}",
+            ),
+            (
+                sac.actor_components == 1 or (sac.search_actions == 0 and sac.noise_beta == 0),
+                "sac.actor_components > 1 (a mixture actor) works without the actor search and "
+                "with white noise: set sac.search_actions=0 and sac.noise_beta=0",
+            ),
+            (
                 0 <= sac.policy_average <= 1,
                 f"sac.policy_average must be in [0, 1], got {sac.policy_average}",
             ),

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 import conseq
+from conseq import mixture
 from conseq.robot import ACTION_DIM
 from conseq.sac import LOG_STD_MAX, LOG_STD_MIN, PopulationSAC, SACConfig, StackedMLP
 
@@ -76,7 +77,9 @@ class TrainedPolicy:
         self.task: str | None = blob.get("task")
         self.task_options: dict = dict(blob.get("task_options", {}))
         self.act_dim = int(blob.get("act_dim", ACTION_DIM))
-        sizes = (self.obs_dim, *blob["hidden"], 2 * self.act_dim)
+        #: Gaussians in the actor (1 unless it was trained with ``sac.actor_components``).
+        self.components = int(blob.get("sac", {}).get("actor_components", 1))
+        sizes = (self.obs_dim, *blob["hidden"], mixture.output_size(self.act_dim, self.components))
         self.actor = StackedMLP(len(seeds), sizes, [torch.Generator() for _ in seeds])
         self.actor.load_state_dict(blob["actor"])
         self.selection = selection
@@ -126,6 +129,8 @@ class TrainedPolicy:
         x = torch.zeros(groups, n, self.obs_dim)
         x[self.agent] = torch.from_numpy(obs)
         out = self.actor(x)[self.agent]
+        if self.components > 1:
+            return self._act_mixture(obs, out)
         mean = out[:, : self.act_dim]
         std = out[:, self.act_dim :].clamp(LOG_STD_MIN, LOG_STD_MAX).exp()
         if self.stochastic:
@@ -134,6 +139,25 @@ class TrainedPolicy:
             return torch.tanh(mean).numpy()
         eps = torch.randn((n, self.num_draws - 1, self.act_dim), generator=self.noise)
         candidates = torch.tanh(torch.cat([mean[:, None], mean[:, None] + std[:, None] * eps], dim=1))
+        return self._select(obs, candidates)
+
+    def _act_mixture(self, obs: np.ndarray, out: torch.Tensor) -> np.ndarray:
+        """:meth:`act` for a mixture actor: the heaviest component's mean, a sample of the
+        mixture (``stochastic``), or the selection among the mean and mixture samples."""
+        means, log_stds, log_weights = mixture.split(
+            out, self.act_dim, self.components, (LOG_STD_MIN, LOG_STD_MAX)
+        )
+        draws = self.num_draws - 1 if self.selection != "none" else 0
+        noise = torch.randn((len(obs), 1 + draws, self.act_dim + 1), generator=self.noise)
+        samples = mixture.sample(means[:, None], log_stds[:, None], log_weights[:, None], noise)
+        mean = samples[:, 0] if self.stochastic else mixture.heaviest_mean(means, log_weights)
+        if self.selection == "none":
+            return torch.tanh(mean).numpy()
+        return self._select(obs, torch.tanh(torch.cat([mean[:, None], samples[:, 1:]], dim=1)))
+
+    def _select(self, obs: np.ndarray, candidates: torch.Tensor) -> np.ndarray:
+        """The deployment selection's pick (N, 3) among candidates (N, K, 3), the mean first."""
+        n = len(obs)
         if self._critics is not None:
             return self._critics_pick(obs, candidates).numpy()
         from conseq.selection import SelectionContext

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from conseq import mixture
 from conseq.step_features import NUM_STEP_FEATURES, step_features
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
@@ -75,6 +76,9 @@ class SACConfig:
     #: while exploration uses the live actor: the average evens out the step-to-step swings of
     #: a policy whose last updates happened to make it worse somewhere.
     policy_average: float = 0.0
+    #: Gaussians in the actor's tanh-squashed mixture (1: SAC's single Gaussian; conseq.mixture).
+    #: The deterministic policy is then the tanh of the heaviest component's mean.
+    actor_components: int = 1
 
 
 def td_target(
@@ -194,7 +198,9 @@ class PopulationSAC(torch.nn.Module):
         )
         p, h = self.num_agents, config.hidden
         # Actor trunk ends in one layer producing mean and log-std (the two heads on hidden 3).
-        self.actor = StackedMLP(p, (obs_dim, *h, 2 * act_dim), init_generators)
+        self.components = config.actor_components
+        actor_sizes = (obs_dim, *h, mixture.output_size(act_dim, self.components))
+        self.actor = StackedMLP(p, actor_sizes, init_generators)
         # Critic k of agent a is group 2a + k: twin critics interleaved per agent.
         twin_gens = [g for g in init_generators for _ in range(2)]
         norm, outputs = config.critic_layer_norm, config.quantiles or 1
@@ -205,7 +211,7 @@ class PopulationSAC(torch.nn.Module):
         self.critic_target.requires_grad_(False)
         self.actor_average: StackedMLP | None = None
         if config.policy_average > 0:
-            self.actor_average = StackedMLP(p, (obs_dim, *h, 2 * act_dim), init_generators)
+            self.actor_average = StackedMLP(p, actor_sizes, init_generators)
             self.actor_average.load_state_dict(self.actor.state_dict())
             self.actor_average.requires_grad_(False)
         self.log_alpha = torch.nn.Parameter(torch.full((p, 1, 1), math.log(config.alpha)))
@@ -228,8 +234,29 @@ class PopulationSAC(torch.nn.Module):
         return self.actor if self.actor_average is None else self.actor_average
 
     def deterministic_action(self, obs: Tensor) -> Tensor:
-        """The deterministic policy (P, B, act_dim): tanh of the :attr:`deployed_actor`'s mean."""
-        return torch.tanh(self.deployed_actor(obs)[..., : self.act_dim])
+        """The deterministic policy (P, B, act_dim): tanh of the :attr:`deployed_actor`'s mean
+        (of its heaviest component, for a mixture)."""
+        out = self.deployed_actor(obs)
+        if self.components == 1:
+            return torch.tanh(out[..., : self.act_dim])
+        means, _, log_weights = self._split(out)
+        return torch.tanh(mixture.heaviest_mean(means, log_weights))
+
+    def _split(self, out: Tensor):
+        return mixture.split(out, self.act_dim, self.components, (LOG_STD_MIN, LOG_STD_MAX))
+
+    def _mixture_actions(self, obs: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """One reparameterised action per component (P, B, M, a), each one's log-probability
+        under the whole mixture (P, B, M) and the components' weights (P, B, M): the actor loss
+        then takes the exact expectation over which component acts."""
+        means, log_stds, log_weights = self._split(self.actor(obs))
+        u = means + log_stds.exp() * self.noise((obs.shape[1], 1, self.act_dim))
+        action = torch.tanh(u)
+        log_prob = mixture.log_prob(
+            means[..., None, :, :], log_stds[..., None, :, :], log_weights[..., None, :], u
+        )
+        log_prob = log_prob - torch.log(1 - action.pow(2) + TANH_EPS).sum(-1)
+        return action, log_prob, log_weights.exp()
 
     def noise(self, shape_per_agent: tuple[int, ...]) -> Tensor:
         """Standard normal noise (P, *shape) drawn from each agent's own generator."""
@@ -238,7 +265,15 @@ class PopulationSAC(torch.nn.Module):
         )
 
     def sample_actions(self, obs: Tensor, noise: Tensor) -> tuple[Tensor, Tensor]:
-        """Reparameterised tanh-Gaussian actions and their log-probabilities (P, B, 1)."""
+        """Reparameterised tanh-Gaussian actions and their log-probabilities (P, B, 1); for a
+        mixture ``noise`` has one more column (the component's pick) and the pick is not
+        differentiable (the TD target's next actions)."""
+        if self.components > 1:
+            means, log_stds, log_weights = self._split(self.actor(obs))
+            u = mixture.sample(means, log_stds, log_weights, noise)
+            action = torch.tanh(u)
+            log_prob = mixture.log_prob(means, log_stds, log_weights, u)[..., None]
+            return action, log_prob - torch.log(1 - action.pow(2) + TANH_EPS).sum(-1, keepdim=True)
         mean, log_std = self.policy(obs)
         std = log_std.exp()
         u = mean + std * noise
@@ -254,9 +289,14 @@ class PopulationSAC(torch.nn.Module):
         """Actions (P, K, act_dim) for one observation per agent (P, obs_dim): K policy draws
         (or the tanh of the mean, repeated, when ``deterministic``). ``first_noise`` (P, act_dim),
         if given, replaces the standard normal noise of the first draw (colored exploration)."""
-        mean, log_std = self.policy(obs[:, None, :])
         if deterministic:
-            return torch.tanh(mean).expand(-1, num_draws, -1)
+            return self.deterministic_action(obs[:, None, :]).expand(-1, num_draws, -1)
+        if self.components > 1:
+            means, log_stds, log_weights = self._split(self.actor(obs[:, None, :]))
+            return torch.tanh(
+                mixture.sample(means, log_stds, log_weights, self.noise((num_draws, self.act_dim + 1)))
+            )
+        mean, log_std = self.policy(obs[:, None, :])
         noise = self.noise((num_draws, self.act_dim))
         if first_noise is not None:
             noise[:, 0] = first_noise.to(noise.device)
@@ -327,19 +367,25 @@ class PopulationSAC(torch.nn.Module):
         cfg = self.config
         obs, action = batch["obs"], batch["action"]
         b = obs.shape[1]
-        pi_action, log_prob = self.sample_actions(obs, self.noise((b, self.act_dim)))
+        if self.components == 1:
+            pi_action, log_prob = self.sample_actions(obs, self.noise((b, self.act_dim)))
+            entropy_sample = log_prob
+        else:
+            pi_action, log_prob, weights = self._mixture_actions(obs)  # one action per component
+            entropy_sample = (weights * log_prob).sum(dim=-1, keepdim=True)  # its expectation
 
         alpha = self.alpha  # this step uses the coefficient from before its own update, as SB3 does
         alpha_loss = torch.zeros(self.num_agents)
         if cfg.auto_alpha:
-            per_agent = -(self.log_alpha * (log_prob.detach() + cfg.target_entropy)).mean(dim=(1, 2))
+            per_agent = -(self.log_alpha * (entropy_sample.detach() + cfg.target_entropy)).mean(dim=(1, 2))
             self.alpha_optim.zero_grad(set_to_none=True)
             per_agent.sum().backward()
             self.alpha_optim.step()
             alpha_loss = per_agent.detach()
 
         with torch.no_grad():
-            next_action, next_log_prob = self.sample_actions(batch["next_obs"], self.noise((b, self.act_dim)))
+            noise_width = self.act_dim + (self.components > 1)
+            next_action, next_log_prob = self.sample_actions(batch["next_obs"], self.noise((b, noise_width)))
             next_z = self._twin_q(self.critic_target, batch["next_obs"], next_action)  # (P, 2, B, M)
             if cfg.quantiles:
                 next_q = truncated_target(next_z, cfg.drop_quantiles)  # (P, B, T)
@@ -361,8 +407,14 @@ class PopulationSAC(torch.nn.Module):
         critic_loss.sum().backward()
         self.critic_optim.step()
 
-        q_pi = self.q_value(obs, pi_action, detach_params=True)
-        actor_loss = policy_loss(alpha[:, :, 0], log_prob[..., 0], q_pi)
+        if self.components == 1:
+            q_pi = self.q_value(obs, pi_action, detach_params=True)
+            actor_loss = policy_loss(alpha[:, :, 0], log_prob[..., 0], q_pi)
+        else:
+            m = self.components
+            states = obs[:, :, None].expand(-1, -1, m, -1).reshape(self.num_agents, b * m, -1)
+            q_pi = self.q_value(states, pi_action.reshape(self.num_agents, b * m, -1), detach_params=True)
+            actor_loss = (weights * (alpha * log_prob - q_pi.view(self.num_agents, b, m))).sum(-1).mean(1)
         if cfg.search_actions:
             actor_loss = actor_loss + self._search_loss(obs[:, : cfg.search_states])
         self.actor_optim.zero_grad(set_to_none=True)

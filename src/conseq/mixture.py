@@ -1,0 +1,66 @@
+"""The mixture actor (``sac.actor_components`` > 1): a tanh-squashed mixture of M Gaussians.
+
+A single Gaussian's mean is one action per state. Where the value has two separate peaks (on
+velocity: enter the goal region now at speed, or set up the entry first) that mean may settle
+between them. A mixture can hold one component on each peak, and its deterministic action is the
+mean of the heaviest component, which is one of the peaks rather than a blend of them.
+
+The actor's last layer gives, per state, M means, M log-stds (each ``act_dim`` long) and M
+logits: ``[means | log_stds | logits]``. Everything here works on that raw output, batched over
+any leading dimensions, in the pre-tanh space (the caller applies tanh and its correction).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+
+def output_size(act_dim: int, components: int) -> int:
+    """Width of the actor's last layer: 2 x act_dim for one Gaussian (mean, log-std), else
+    ``components`` x (2 x act_dim + 1) (means, log-stds, logits)."""
+    return 2 * act_dim if components == 1 else components * (2 * act_dim + 1)
+
+
+def split(out: Tensor, act_dim: int, components: int, log_std_bounds: tuple[float, float]):
+    """Means and log-stds (..., M, act_dim) and log-weights (..., M) of the mixture in ``out``."""
+    m, a = components, act_dim
+    means = out[..., : m * a].unflatten(-1, (m, a))
+    log_stds = out[..., m * a : 2 * m * a].unflatten(-1, (m, a)).clamp(*log_std_bounds)
+    log_weights = torch.log_softmax(out[..., 2 * m * a :], dim=-1)
+    return means, log_stds, log_weights
+
+
+def heaviest_mean(means: Tensor, log_weights: Tensor) -> Tensor:
+    """The mean (..., act_dim) of the component with the largest weight: the deterministic
+    policy's pre-tanh action."""
+    index = log_weights.argmax(dim=-1, keepdim=True)[..., None].expand(*means.shape[:-2], 1, means.shape[-1])
+    return means.gather(-2, index).squeeze(-2)
+
+
+def sample(means: Tensor, log_stds: Tensor, log_weights: Tensor, noise: Tensor) -> Tensor:
+    """Pre-tanh samples (..., act_dim) from standard normal ``noise`` (..., act_dim + 1): the
+    last entry picks the component (through its normal CDF, by the weights' cumulative sum), the
+    others are the Gaussian step of that component. The mixture's parameters broadcast against
+    ``noise``'s leading dimensions."""
+    batch = torch.broadcast_shapes(means.shape[:-2], noise.shape[:-1])
+    means = means.expand(*batch, *means.shape[-2:])
+    log_stds = log_stds.expand(*batch, *log_stds.shape[-2:])
+    log_weights = log_weights.expand(*batch, log_weights.shape[-1])
+    uniform = torch.special.ndtr(noise[..., -1:])  # (..., 1), uniform on (0, 1)
+    cumulative = log_weights.exp().cumsum(dim=-1)
+    index = (cumulative < uniform).sum(dim=-1, keepdim=True).clamp(max=means.shape[-2] - 1)
+    index = index[..., None].expand(*means.shape[:-2], 1, means.shape[-1])
+    mean = means.gather(-2, index).squeeze(-2)
+    std = log_stds.gather(-2, index).squeeze(-2).exp()
+    return mean + std * noise[..., :-1]
+
+
+def log_prob(means: Tensor, log_stds: Tensor, log_weights: Tensor, u: Tensor) -> Tensor:
+    """The mixture's log-density (...,) of pre-tanh actions ``u`` (..., act_dim); the mixture's
+    parameters broadcast against ``u``'s leading dimensions with the component axis added."""
+    z = (u[..., None, :] - means) / log_stds.exp()
+    per_component = (-0.5 * z.pow(2) - log_stds - 0.5 * math.log(2 * math.pi)).sum(dim=-1)
+    return torch.logsumexp(log_weights + per_component, dim=-1)
