@@ -5,17 +5,35 @@ velocity: enter the goal region now at speed, or set up the entry first) that me
 between them. A mixture can hold one component on each peak, and its deterministic action is the
 mean of the heaviest component, which is one of the peaks rather than a blend of them.
 
-The actor's last layer gives, per state, M means, M log-stds (each ``act_dim`` long) and M
-logits: ``[means | log_stds | logits]``. Everything here works on that raw output, batched over
-any leading dimensions, in the pre-tanh space (the caller applies tanh and its correction).
+The components' means start apart (:func:`start_means`). The actor's last layer gives, per
+state, M means, M log-stds (each ``act_dim`` long) and M logits: ``[means | log_stds | logits]``.
+Everything here works on that raw output, batched over any leading dimensions, in the pre-tanh
+space (the caller applies tanh and its correction).
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import torch
 from torch import Tensor
+
+#: Pre-tanh starting point of each component's mean [action units before tanh]: component k
+#: starts at corner k of this order of the action box's corners (each pair opposite), scaled by
+#: this much (tanh(1) = 0.76). Started at one point, all components follow the same gradient
+#: and end on the same peak; started apart, they can settle on different ones.
+START_SPREAD = 1.0
+_CORNER_ORDER = (0, 7, 3, 4, 1, 6, 2, 5)
+
+
+def start_means(act_dim: int, components: int) -> Tensor:
+    """The components' starting means (M, act_dim): spread over the action box's corners
+    (and over those of a smaller box once the corners run out)."""
+    corners = torch.tensor(list(itertools.product((-1.0, 1.0), repeat=act_dim)))
+    order = [i for i in _CORNER_ORDER if i < len(corners)] if act_dim == 3 else list(range(len(corners)))
+    rows = [corners[order[k % len(order)]] * START_SPREAD / (1 + k // len(order)) for k in range(components)]
+    return torch.stack(rows)
 
 
 def output_size(act_dim: int, components: int) -> int:

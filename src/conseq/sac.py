@@ -201,6 +201,10 @@ class PopulationSAC(torch.nn.Module):
         self.components = config.actor_components
         actor_sizes = (obs_dim, *h, mixture.output_size(act_dim, self.components))
         self.actor = StackedMLP(p, actor_sizes, init_generators)
+        if self.components > 1:
+            with torch.no_grad():  # the components' means start apart (conseq.mixture)
+                spread = mixture.start_means(act_dim, self.components).flatten()
+                self.actor.biases[-1][:, 0, : spread.numel()] += spread
         # Critic k of agent a is group 2a + k: twin critics interleaved per agent.
         twin_gens = [g for g in init_generators for _ in range(2)]
         norm, outputs = config.critic_layer_norm, config.quantiles or 1
