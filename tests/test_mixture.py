@@ -127,9 +127,10 @@ def test_trained_mixture_policy_deploys(tmp_path):
     trainer.start()
     trainer.run_until_done()
     obs = trainer.env.observation()
+    trainer.sac.actor.load_state_dict(trainer.final_actor)  # what policy.pt holds
     for agent, seed in enumerate((0, 1)):
         policy = TrainedPolicy(tmp_path / "run", seed=seed)
-        expected = trainer.sac.deterministic_action(torch.from_numpy(obs)[:, None])[agent, 0].numpy()
+        expected = trainer.sac.deterministic_action(torch.from_numpy(obs)[:, None])[agent, 0].detach().numpy()
         np.testing.assert_allclose(policy.act(obs[agent : agent + 1])[0], expected, atol=1e-6)
         for selection in ("def1", "critic"):
             action = TrainedPolicy(tmp_path / "run", seed=seed, selection=selection).act(obs)
