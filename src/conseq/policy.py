@@ -1,6 +1,7 @@
 """Trained policies: load an agent's actor from a run's ``policy.pt`` and act with it.
 
-The deterministic policy is the tanh of the Gaussian mean. With ``selection="def1"`` it applies
+The deterministic policy is the tanh of the Gaussian mean (for a mixture actor,
+``sac.actor_components`` > 1: of its heaviest component's mean). With ``selection="def1"`` it applies
 definition 1 at deployment: the mean action is kept where the exact kinematics predict that it
 moves the flange at least the consequential threshold (0.05 m); otherwise the first of
 ``num_draws - 1`` policy samples that does is taken, or, if none does, the candidate that moves
