@@ -135,3 +135,10 @@ def test_trained_mixture_policy_deploys(tmp_path):
         for selection in ("def1", "critic"):
             action = TrainedPolicy(tmp_path / "run", seed=seed, selection=selection).act(obs)
             assert action.shape == (2, 3) and np.abs(action).max() <= 1
+
+
+def test_parameter_penalty_is_the_mean_square_of_means_and_log_stds():
+    means = torch.full((2, 3, 4, 3), 2.0)
+    log_stds = torch.full((2, 3, 4, 3), -1.0)
+    penalty = mixture.parameter_penalty(means, log_stds)
+    torch.testing.assert_close(penalty, torch.full((2,), mixture.PARAMETER_PENALTY * (4.0 + 1.0)))

@@ -25,6 +25,16 @@ from torch import Tensor
 #: and end on the same peak; started apart, they can settle on different ones.
 START_SPREAD = 1.0
 _CORNER_ORDER = (0, 7, 3, 4, 1, 6, 2, 5)
+#: Weight of the penalty on the components' pre-tanh means and log-stds in the actor loss (the
+#: original SAC implementation's 1e-3): without it the unused components' means drift without
+#: bound, and the mixture collapses (docs/recipe.md).
+PARAMETER_PENALTY = 1e-3
+
+
+def parameter_penalty(means: Tensor, log_stds: Tensor) -> Tensor:
+    """:data:`PARAMETER_PENALTY` x the mean square of every component's pre-tanh mean and
+    log-std, per agent (P,) for parameters (P, B, M, act_dim)."""
+    return PARAMETER_PENALTY * (means.pow(2).mean(dim=(1, 2, 3)) + log_stds.pow(2).mean(dim=(1, 2, 3)))
 
 
 def start_means(act_dim: int, components: int) -> Tensor:

@@ -249,10 +249,10 @@ class PopulationSAC(torch.nn.Module):
     def _split(self, out: Tensor):
         return mixture.split(out, self.act_dim, self.components, (LOG_STD_MIN, LOG_STD_MAX))
 
-    def _mixture_actions(self, obs: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    def _mixture_actions(self, obs: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """One reparameterised action per component (P, B, M, a), each one's log-probability
-        under the whole mixture (P, B, M) and the components' weights (P, B, M): the actor loss
-        then takes the exact expectation over which component acts."""
+        under the whole mixture (P, B, M), the components' weights (P, B, M) and the parameter
+        penalty (P,): the actor loss then takes the exact expectation over which component acts."""
         means, log_stds, log_weights = self._split(self.actor(obs))
         u = means + log_stds.exp() * self.noise((obs.shape[1], 1, self.act_dim))
         action = torch.tanh(u)
@@ -260,7 +260,7 @@ class PopulationSAC(torch.nn.Module):
             means[..., None, :, :], log_stds[..., None, :, :], log_weights[..., None, :], u
         )
         log_prob = log_prob - torch.log(1 - action.pow(2) + TANH_EPS).sum(-1)
-        return action, log_prob, log_weights.exp()
+        return action, log_prob, log_weights.exp(), mixture.parameter_penalty(means, log_stds)
 
     def noise(self, shape_per_agent: tuple[int, ...]) -> Tensor:
         """Standard normal noise (P, *shape) drawn from each agent's own generator."""
@@ -375,7 +375,7 @@ class PopulationSAC(torch.nn.Module):
             pi_action, log_prob = self.sample_actions(obs, self.noise((b, self.act_dim)))
             entropy_sample = log_prob
         else:
-            pi_action, log_prob, weights = self._mixture_actions(obs)  # one action per component
+            pi_action, log_prob, weights, penalty = self._mixture_actions(obs)  # one action per component
             entropy_sample = (weights * log_prob).sum(dim=-1, keepdim=True)  # its expectation
 
         alpha = self.alpha  # this step uses the coefficient from before its own update, as SB3 does
@@ -419,6 +419,7 @@ class PopulationSAC(torch.nn.Module):
             states = obs[:, :, None].expand(-1, -1, m, -1).reshape(self.num_agents, b * m, -1)
             q_pi = self.q_value(states, pi_action.reshape(self.num_agents, b * m, -1), detach_params=True)
             actor_loss = (weights * (alpha * log_prob - q_pi.view(self.num_agents, b, m))).sum(-1).mean(1)
+            actor_loss = actor_loss + penalty
         if cfg.search_actions:
             actor_loss = actor_loss + self._search_loss(obs[:, : cfg.search_states])
         self.actor_optim.zero_grad(set_to_none=True)
