@@ -64,8 +64,7 @@ def split(out: Tensor, act_dim: int, components: int, log_std_bounds: tuple[floa
 def heaviest_mean(means: Tensor, log_weights: Tensor) -> Tensor:
     """The mean (..., act_dim) of the component with the largest weight: the deterministic
     policy's pre-tanh action."""
-    index = log_weights.argmax(dim=-1, keepdim=True)[..., None].expand(*means.shape[:-2], 1, means.shape[-1])
-    return means.gather(-2, index).squeeze(-2)
+    return _component(means, log_weights.argmax(dim=-1, keepdim=True))
 
 
 def sample(means: Tensor, log_stds: Tensor, log_weights: Tensor, noise: Tensor) -> Tensor:
@@ -80,10 +79,13 @@ def sample(means: Tensor, log_stds: Tensor, log_weights: Tensor, noise: Tensor) 
     uniform = torch.special.ndtr(noise[..., -1:])  # (..., 1), uniform on (0, 1)
     cumulative = log_weights.exp().cumsum(dim=-1)
     index = (cumulative < uniform).sum(dim=-1, keepdim=True).clamp(max=means.shape[-2] - 1)
-    index = index[..., None].expand(*means.shape[:-2], 1, means.shape[-1])
-    mean = means.gather(-2, index).squeeze(-2)
-    std = log_stds.gather(-2, index).squeeze(-2).exp()
-    return mean + std * noise[..., :-1]
+    return _component(means, index) + _component(log_stds, index).exp() * noise[..., :-1]
+
+
+def _component(values: Tensor, index: Tensor) -> Tensor:
+    """Row ``index`` (..., 1) of per-component ``values`` (..., M, act_dim): (..., act_dim)."""
+    index = index[..., None].expand(*values.shape[:-2], 1, values.shape[-1])
+    return values.gather(-2, index).squeeze(-2)
 
 
 def log_prob(means: Tensor, log_stds: Tensor, log_weights: Tensor, u: Tensor) -> Tensor:

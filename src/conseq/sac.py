@@ -129,6 +129,12 @@ def twin_critic_loss(q: Tensor, target: Tensor) -> Tensor:
     return 0.5 * (q - target[:, None, :]).pow(2).mean(dim=2).sum(dim=1)
 
 
+def tanh_log_det(action: Tensor) -> Tensor:
+    """log |det d tanh(u)/du| (...,) of squashed actions (..., act_dim): what the tanh takes off
+    a pre-tanh log-density."""
+    return torch.log(1 - action.pow(2) + TANH_EPS).sum(-1)
+
+
 def policy_loss(alpha: Tensor, log_prob: Tensor, q_pi: Tensor) -> Tensor:
     """Eq 2.6 per agent (P,): mean over the batch of alpha log pi(a|s) - min Q(s, a)."""
     return (alpha * log_prob - q_pi).mean(dim=1)
@@ -259,7 +265,7 @@ class PopulationSAC(torch.nn.Module):
         log_prob = mixture.log_prob(
             means[..., None, :, :], log_stds[..., None, :, :], log_weights[..., None, :], u
         )
-        log_prob = log_prob - torch.log(1 - action.pow(2) + TANH_EPS).sum(-1)
+        log_prob = log_prob - tanh_log_det(action)
         return action, log_prob, log_weights.exp(), mixture.parameter_penalty(means, log_stds)
 
     def noise(self, shape_per_agent: tuple[int, ...]) -> Tensor:
@@ -277,13 +283,13 @@ class PopulationSAC(torch.nn.Module):
             u = mixture.sample(means, log_stds, log_weights, noise)
             action = torch.tanh(u)
             log_prob = mixture.log_prob(means, log_stds, log_weights, u)[..., None]
-            return action, log_prob - torch.log(1 - action.pow(2) + TANH_EPS).sum(-1, keepdim=True)
+            return action, log_prob - tanh_log_det(action)[..., None]
         mean, log_std = self.policy(obs)
         std = log_std.exp()
         u = mean + std * noise
         action = torch.tanh(u)
         log_prob = (-0.5 * noise.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1, keepdim=True)
-        log_prob = log_prob - torch.log(1 - action.pow(2) + TANH_EPS).sum(-1, keepdim=True)
+        log_prob = log_prob - tanh_log_det(action)[..., None]
         return action, log_prob
 
     @torch.no_grad()
