@@ -253,6 +253,30 @@ def test_policy_average_follows_the_actor_and_is_what_the_run_deploys(tmp_path):
     assert _tiny(tmp_path / "off").sac.actor_average is None
 
 
+def test_lr_end_lowers_every_learning_rate_linearly_over_the_run(tmp_path):
+    """With ``sac.lr_end`` = 0.1 the actor's, critics' and α's step sizes fall from lr to lr / 10
+    as the agents' episodes go from 0 to the run's count; by default they stay at lr."""
+    trainer = _tiny(tmp_path, "sac.lr_end=0.1", "sac.lr=1e-3", "episodes=4", "sac.warmup_steps=0")
+    trainer.start()
+    sac = trainer.sac
+
+    def rates():
+        return [g["lr"] for o in (sac.actor_optim, sac.critic_optim, sac.alpha_optim) for g in o.param_groups]
+
+    trainer.train_step()
+    assert rates() == pytest.approx([1e-3] * 3)
+    while trainer.episode[0] < 2:
+        trainer.train_step()
+    trainer.train_step()
+    assert rates() == pytest.approx([1e-3 * (1 - 0.5 * 0.9)] * 3)
+    sac.set_progress(1.0)
+    assert rates() == pytest.approx([1e-4] * 3)
+    constant = _tiny(tmp_path / "off", "sac.warmup_steps=0")
+    constant.start()
+    constant.sac.set_progress(0.9)
+    assert {g["lr"] for g in constant.sac.actor_optim.param_groups} == {3e-4}
+
+
 def test_pink_noise_run_draws_correlated_actions(tmp_path):
     """With noise_beta=1 the executed actions of a fresh policy move in runs (correlated)."""
     lags = {}

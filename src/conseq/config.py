@@ -143,6 +143,7 @@ class TrainConfig:
             ),
             (sac.lr > 0, f"sac.lr must be positive, got {sac.lr}"),
             (sac.batch_size > 0, f"sac.batch_size must be positive, got {sac.batch_size}"),
+            (0 <= sac.lr_end <= 1, f"sac.lr_end must be in [0, 1], got {sac.lr_end}"),
             (0 < sac.gamma <= 1, f"sac.gamma must be in (0, 1], got {sac.gamma}"),
             (0 < sac.tau <= 1, f"sac.tau must be in (0, 1], got {sac.tau}"),
             (sac.alpha >= 0, f"sac.alpha must not be negative, got {sac.alpha}"),

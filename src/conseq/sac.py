@@ -79,6 +79,10 @@ class SACConfig:
     #: Gaussians in the actor's tanh-squashed mixture (1: SAC's single Gaussian; conseq.mixture).
     #: The deterministic policy is then the tanh of the heaviest component's mean.
     actor_components: int = 1
+    #: The learning rates (actor, critics, α) fall linearly from ``lr`` to ``lr * lr_end`` over
+    #: the run's episodes (1: constant, the thesis's). A smaller step late in training keeps the
+    #: policy from swinging between updates in the episodes that final success is measured on.
+    lr_end: float = 1.0
 
 
 def td_target(
@@ -229,6 +233,14 @@ class PopulationSAC(torch.nn.Module):
         self.actor_optim = torch.optim.Adam(self.actor.parameters(), lr=config.lr)
         self.critic_optim = torch.optim.Adam(self.critic.parameters(), lr=config.lr)
         self.alpha_optim = torch.optim.Adam([self.log_alpha], lr=config.lr)
+
+    def set_progress(self, fraction: float) -> None:
+        """Set the learning rates for a run ``fraction`` (0-1) done: ``lr`` falling linearly to
+        ``lr * lr_end`` (:attr:`SACConfig.lr_end`)."""
+        lr = self.config.lr * (1.0 - min(max(fraction, 0.0), 1.0) * (1.0 - self.config.lr_end))
+        for optim in (self.actor_optim, self.critic_optim, self.alpha_optim):
+            for group in optim.param_groups:
+                group["lr"] = lr
 
     # ----- policy -------------------------------------------------------------------------
     def policy(self, obs: Tensor) -> tuple[Tensor, Tensor]:

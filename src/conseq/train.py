@@ -224,6 +224,7 @@ class Trainer:
         self.env_step()
         if self.step_count <= self.config.sac.warmup_steps:
             return
+        self.sac.set_progress(float(self.episode.mean()) / self.config.episodes)
         for _ in range(self.config.sac.updates_per_step):
             with self._autocast():
                 losses = self.sac.update(self.sampler.sample(self.config.sac.batch_size, self.sac.generators))
