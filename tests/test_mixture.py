@@ -142,3 +142,24 @@ def test_parameter_penalty_is_the_mean_square_of_means_and_log_stds():
     log_stds = torch.full((2, 3, 4, 3), -1.0)
     penalty = mixture.parameter_penalty(means, log_stds)
     torch.testing.assert_close(penalty, torch.full((2,), mixture.PARAMETER_PENALTY * (4.0 + 1.0)))
+
+
+def test_mixture_floor_trains_a_component_the_weights_have_left():
+    """With its weight near 0, a component's means get (almost) only the parameter penalty's
+    gradient from the exact expectation; with ``sac.mixture_floor`` they get the critic's too."""
+    gen = torch.Generator().manual_seed(0)
+    batch = {
+        "obs": torch.randn(1, 64, 5, generator=gen),
+        "action": torch.rand(1, 64, 3, generator=gen) * 2 - 1,
+        "reward": torch.randn(1, 64, generator=gen),
+        "next_obs": torch.randn(1, 64, 5, generator=gen),
+        "done": torch.zeros(1, 64),
+    }
+    gradient = {}
+    for floor in (0.0, 0.25):
+        sac = PopulationSAC(5, 3, [0], SACConfig(hidden=(16,), actor_components=2, mixture_floor=floor))
+        with torch.no_grad():
+            sac.actor.biases[-1][..., 2 * 2 * 3 + 1] = -30.0  # component 1's logit: weight ~ 1e-13
+        sac.update(batch)
+        gradient[floor] = sac.actor.weights[-1].grad[0, :, 3:6].abs().sum()  # component 1's means
+    assert gradient[0.25] > 100 * gradient[0.0] > 0

@@ -166,6 +166,7 @@ class TrainConfig:
             (sac.search_states >= 1, f"sac.search_states must be at least 1, got {sac.search_states}"),
             (sac.search_margin >= 0, f"sac.search_margin must not be negative, got {sac.search_margin}"),
             (sac.search_spread >= 0, f"sac.search_spread must not be negative, got {sac.search_spread}"),
+            (sac.mixture_floor >= 0, f"sac.mixture_floor must not be negative, got {sac.mixture_floor}"),
             (
                 sac.actor_components >= 1,
                 f"sac.actor_components must be at least 1, got {sac.actor_components}",

@@ -79,6 +79,10 @@ class SACConfig:
     #: Gaussians in the actor's tanh-squashed mixture (1: SAC's single Gaussian; conseq.mixture).
     #: The deterministic policy is then the tanh of the heaviest component's mean.
     actor_components: int = 1
+    #: Mixture only: every component's loss term gets this much weight on top of its mixture
+    #: weight, so that a component the weights have left in some states is still trained there
+    #: (and the weights are pulled a little towards an even spread). 0: the exact expectation.
+    mixture_floor: float = 0.0
     #: The learning rates (actor, critics, α) fall linearly from ``lr`` to ``lr * lr_end`` over
     #: the run's episodes (1: constant, the thesis's). A smaller step late in training keeps the
     #: policy from swinging between updates in the episodes that final success is measured on.
@@ -436,8 +440,8 @@ class PopulationSAC(torch.nn.Module):
             m = self.components
             states = obs[:, :, None].expand(-1, -1, m, -1).reshape(self.num_agents, b * m, -1)
             q_pi = self.q_value(states, pi_action.reshape(self.num_agents, b * m, -1), detach_params=True)
-            actor_loss = (weights * (alpha * log_prob - q_pi.view(self.num_agents, b, m))).sum(-1).mean(1)
-            actor_loss = actor_loss + penalty
+            per_component = alpha * log_prob - q_pi.view(self.num_agents, b, m)
+            actor_loss = ((weights + cfg.mixture_floor) * per_component).sum(-1).mean(1) + penalty
         if cfg.search_actions:
             actor_loss = actor_loss + self._search_loss(obs[:, : cfg.search_states])
         self.actor_optim.zero_grad(set_to_none=True)
