@@ -79,9 +79,9 @@ class SACConfig:
     #: Gaussians in the actor's tanh-squashed mixture (1: SAC's single Gaussian; conseq.mixture).
     #: The deterministic policy is then the tanh of the heaviest component's mean.
     actor_components: int = 1
-    #: Mixture only: every component's loss term gets this much weight on top of its mixture
-    #: weight, so that a component the weights have left in some states is still trained there
-    #: (and the weights are pulled a little towards an even spread). 0: the exact expectation.
+    #: Mixture only: the weight of a second actor loss in which every component is trained as a
+    #: policy of its own (its own entropy, not the mixture's), so that a component the weights
+    #: have left in some states is still trained there. 0: the exact expectation alone.
     mixture_floor: float = 0.0
     #: The learning rates (actor, critics, α) fall linearly from ``lr`` to ``lr * lr_end`` over
     #: the run's episodes (1: constant, the thesis's). A smaller step late in training keeps the
@@ -271,18 +271,22 @@ class PopulationSAC(torch.nn.Module):
     def _split(self, out: Tensor):
         return mixture.split(out, self.act_dim, self.components, (LOG_STD_MIN, LOG_STD_MAX))
 
-    def _mixture_actions(self, obs: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    def _mixture_actions(self, obs: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
         """One reparameterised action per component (P, B, M, a), each one's log-probability
-        under the whole mixture (P, B, M), the components' weights (P, B, M) and the parameter
-        penalty (P,): the actor loss then takes the exact expectation over which component acts."""
+        under the whole mixture and under its own component alone (P, B, M), the components'
+        weights (P, B, M) and the parameter penalty (P,): the actor loss then takes the exact
+        expectation over which component acts."""
         means, log_stds, log_weights = self._split(self.actor(obs))
-        u = means + log_stds.exp() * self.noise((obs.shape[1], 1, self.act_dim))
+        noise = self.noise((obs.shape[1], 1, self.act_dim))
+        u = means + log_stds.exp() * noise
         action = torch.tanh(u)
         log_prob = mixture.log_prob(
             means[..., None, :, :], log_stds[..., None, :, :], log_weights[..., None, :], u
         )
-        log_prob = log_prob - tanh_log_det(action)
-        return action, log_prob, log_weights.exp(), mixture.parameter_penalty(means, log_stds)
+        log_det = tanh_log_det(action)
+        own_log_prob = mixture.own_log_prob(log_stds, noise) - log_det
+        penalty = mixture.parameter_penalty(means, log_stds)
+        return action, log_prob - log_det, own_log_prob, log_weights.exp(), penalty
 
     def noise(self, shape_per_agent: tuple[int, ...]) -> Tensor:
         """Standard normal noise (P, *shape) drawn from each agent's own generator."""
@@ -397,7 +401,7 @@ class PopulationSAC(torch.nn.Module):
             pi_action, log_prob = self.sample_actions(obs, self.noise((b, self.act_dim)))
             entropy_sample = log_prob
         else:
-            pi_action, log_prob, weights, penalty = self._mixture_actions(obs)  # one action per component
+            pi_action, log_prob, own_log_prob, weights, penalty = self._mixture_actions(obs)  # per component
             entropy_sample = (weights * log_prob).sum(dim=-1, keepdim=True)  # its expectation
 
         alpha = self.alpha  # this step uses the coefficient from before its own update, as SB3 does
@@ -440,8 +444,11 @@ class PopulationSAC(torch.nn.Module):
             m = self.components
             states = obs[:, :, None].expand(-1, -1, m, -1).reshape(self.num_agents, b * m, -1)
             q_pi = self.q_value(states, pi_action.reshape(self.num_agents, b * m, -1), detach_params=True)
-            per_component = alpha * log_prob - q_pi.view(self.num_agents, b, m)
-            actor_loss = ((weights + cfg.mixture_floor) * per_component).sum(-1).mean(1) + penalty
+            q_pi = q_pi.view(self.num_agents, b, m)
+            actor_loss = (weights * (alpha * log_prob - q_pi)).sum(-1).mean(1) + penalty
+            if cfg.mixture_floor:  # each component also trained as a policy of its own
+                own_loss = (alpha * own_log_prob - q_pi).sum(-1).mean(1)
+                actor_loss = actor_loss + cfg.mixture_floor * own_loss
         if cfg.search_actions:
             actor_loss = actor_loss + self._search_loss(obs[:, : cfg.search_states])
         self.actor_optim.zero_grad(set_to_none=True)
