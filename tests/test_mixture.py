@@ -163,3 +163,10 @@ def test_mixture_floor_trains_a_component_the_weights_have_left():
         sac.update(batch)
         gradient[floor] = sac.actor.weights[-1].grad[0, :, 3:6].abs().sum()  # component 1's means
     assert gradient[0.25] > 100 * gradient[0.0] > 0
+
+
+def test_own_log_prob_is_each_components_density_of_its_own_draw():
+    means, log_stds, _ = _two_components()
+    noise = torch.tensor([[0.3, -1.2], [2.0, 0.1]])
+    expected = torch.distributions.Normal(means, log_stds.exp()).log_prob(means + log_stds.exp() * noise)
+    torch.testing.assert_close(mixture.own_log_prob(log_stds, noise), expected.sum(-1))
