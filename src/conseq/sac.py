@@ -83,6 +83,9 @@ class SACConfig:
     #: policy of its own (its own entropy, not the mixture's), so that a component the weights
     #: have left in some states is still trained there. 0: the exact expectation alone.
     mixture_floor: float = 0.0
+    #: Mixture only: the share of the training draws that pick their component evenly rather than
+    #: by weight, so that the critics see data near every component (0: by weight alone).
+    mixture_explore: float = 0.0
     #: The learning rates (actor, critics, α) fall linearly from ``lr`` to ``lr * lr_end`` over
     #: the run's episodes (1: constant, the thesis's). A smaller step late in training keeps the
     #: policy from swinging between updates in the episodes that final success is measured on.
@@ -323,6 +326,7 @@ class PopulationSAC(torch.nn.Module):
             return self.deterministic_action(obs[:, None, :]).expand(-1, num_draws, -1)
         if self.components > 1:
             means, log_stds, log_weights = self._split(self.actor(obs[:, None, :]))
+            log_weights = mixture.with_even_share(log_weights, self.config.mixture_explore)
             return torch.tanh(
                 mixture.sample(means, log_stds, log_weights, self.noise((num_draws, self.act_dim + 1)))
             )
