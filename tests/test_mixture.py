@@ -20,6 +20,17 @@ def _two_components():
     return means, log_stds, log_weights
 
 
+def _random_batch(gen, agents, size):
+    """A replay batch for ``agents`` agents of a 5-value observation and 3-value action."""
+    return {
+        "obs": torch.randn(agents, size, 5, generator=gen),
+        "action": torch.rand(agents, size, 3, generator=gen) * 2 - 1,
+        "reward": torch.randn(agents, size, generator=gen),
+        "next_obs": torch.randn(agents, size, 5, generator=gen),
+        "done": torch.zeros(agents, size),
+    }
+
+
 def test_log_prob_is_the_mixture_density():
     means, log_stds, log_weights = _two_components()
     u = torch.tensor([[0.3, -0.2], [2.1, 0.9], [-1.5, 0.4]])
@@ -64,13 +75,7 @@ def test_mixture_sac_updates_every_part_and_acts_with_its_heaviest_mean():
     sac = PopulationSAC(5, 3, [0, 1], config)
     assert sac.actor.weights[-1].shape[-1] == 3 * 7
     gen = torch.Generator().manual_seed(0)
-    batch = {
-        "obs": torch.randn(2, 32, 5, generator=gen),
-        "action": torch.rand(2, 32, 3, generator=gen) * 2 - 1,
-        "reward": torch.randn(2, 32, generator=gen),
-        "next_obs": torch.randn(2, 32, 5, generator=gen),
-        "done": torch.zeros(2, 32),
-    }
+    batch = _random_batch(gen, 2, 32)
     before = sac.actor.weights[-1].clone()
     losses = sac.update(batch)
     assert all(torch.isfinite(v).all() for v in losses.values())
@@ -148,13 +153,7 @@ def test_mixture_floor_trains_a_component_the_weights_have_left():
     """With its weight near 0, a component's means get (almost) only the parameter penalty's
     gradient from the exact expectation; with ``sac.mixture_floor`` they get the critic's too."""
     gen = torch.Generator().manual_seed(0)
-    batch = {
-        "obs": torch.randn(1, 64, 5, generator=gen),
-        "action": torch.rand(1, 64, 3, generator=gen) * 2 - 1,
-        "reward": torch.randn(1, 64, generator=gen),
-        "next_obs": torch.randn(1, 64, 5, generator=gen),
-        "done": torch.zeros(1, 64),
-    }
+    batch = _random_batch(gen, 1, 64)
     gradient = {}
     for floor in (0.0, 0.25):
         sac = PopulationSAC(5, 3, [0], SACConfig(hidden=(16,), actor_components=2, mixture_floor=floor))
@@ -165,11 +164,11 @@ def test_mixture_floor_trains_a_component_the_weights_have_left():
     assert gradient[0.25] > 100 * gradient[0.0] > 0
 
 
-def test_own_log_prob_is_each_components_density_of_its_own_draw():
+def test_gaussian_log_prob_is_each_components_density_of_its_own_draw():
     means, log_stds, _ = _two_components()
     noise = torch.tensor([[0.3, -1.2], [2.0, 0.1]])
     expected = torch.distributions.Normal(means, log_stds.exp()).log_prob(means + log_stds.exp() * noise)
-    torch.testing.assert_close(mixture.own_log_prob(log_stds, noise), expected.sum(-1))
+    torch.testing.assert_close(mixture.gaussian_log_prob(log_stds, noise), expected.sum(-1))
 
 
 def test_with_even_share_mixes_the_weights_with_an_even_spread():

@@ -97,15 +97,15 @@ def _component(values: Tensor, index: Tensor) -> Tensor:
     return values.gather(-2, index).squeeze(-2)
 
 
-def own_log_prob(log_stds: Tensor, noise: Tensor) -> Tensor:
-    """Each component's log-density (..., M) of its own reparameterised draw ``mean + std *
-    noise`` (``noise`` (..., M, act_dim), standard normal), without the other components."""
-    return (-0.5 * noise.pow(2) - log_stds - 0.5 * math.log(2 * math.pi)).sum(dim=-1)
+def gaussian_log_prob(log_stds: Tensor, z: Tensor) -> Tensor:
+    """The log-density (...) of a diagonal Gaussian at ``mean + std * z`` (``z`` and ``log_stds``
+    (..., act_dim), broadcasting): for one Gaussian's own reparameterised draw, ``z`` is its
+    standard normal noise; per component of a mixture, the last axis but one is the component."""
+    return (-0.5 * z.pow(2) - log_stds - 0.5 * math.log(2 * math.pi)).sum(dim=-1)
 
 
 def log_prob(means: Tensor, log_stds: Tensor, log_weights: Tensor, u: Tensor) -> Tensor:
     """The mixture's log-density (...,) of pre-tanh actions ``u`` (..., act_dim); the mixture's
     parameters broadcast against ``u``'s leading dimensions with the component axis added."""
     z = (u[..., None, :] - means) / log_stds.exp()
-    per_component = (-0.5 * z.pow(2) - log_stds - 0.5 * math.log(2 * math.pi)).sum(dim=-1)
-    return torch.logsumexp(log_weights + per_component, dim=-1)
+    return torch.logsumexp(log_weights + gaussian_log_prob(log_stds, z), dim=-1)

@@ -243,7 +243,9 @@ class PopulationSAC(torch.nn.Module):
 
     def set_progress(self, fraction: float) -> None:
         """Set the learning rates for a run ``fraction`` (0-1) done: ``lr`` falling linearly to
-        ``lr * lr_end`` (:attr:`SACConfig.lr_end`)."""
+        ``lr * lr_end`` (:attr:`SACConfig.lr_end`); nothing to do when it is constant."""
+        if self.config.lr_end == 1:
+            return
         lr = self.config.lr * (1.0 - min(max(fraction, 0.0), 1.0) * (1.0 - self.config.lr_end))
         for optim in (self.actor_optim, self.critic_optim, self.alpha_optim):
             for group in optim.param_groups:
@@ -287,7 +289,7 @@ class PopulationSAC(torch.nn.Module):
             means[..., None, :, :], log_stds[..., None, :, :], log_weights[..., None, :], u
         )
         log_det = tanh_log_det(action)
-        own_log_prob = mixture.own_log_prob(log_stds, noise) - log_det
+        own_log_prob = mixture.gaussian_log_prob(log_stds, noise) - log_det
         penalty = mixture.parameter_penalty(means, log_stds)
         return action, log_prob - log_det, own_log_prob, log_weights.exp(), penalty
 
@@ -311,9 +313,8 @@ class PopulationSAC(torch.nn.Module):
         std = log_std.exp()
         u = mean + std * noise
         action = torch.tanh(u)
-        log_prob = (-0.5 * noise.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1, keepdim=True)
-        log_prob = log_prob - tanh_log_det(action)[..., None]
-        return action, log_prob
+        log_prob = mixture.gaussian_log_prob(log_std, noise) - tanh_log_det(action)
+        return action, log_prob[..., None]
 
     @torch.no_grad()
     def act(
