@@ -164,6 +164,25 @@ def test_mixture_floor_trains_a_component_the_weights_have_left():
     assert gradient[0.25] > 100 * gradient[0.0] > 0
 
 
+def test_mixture_weight_penalty_pulls_back_a_weight_that_has_fallen_to_nothing():
+    """A logit 30 below the other's (weight ~ 1e-13) gets almost no gradient from the exact
+    expectation, whose gradient on a weight is proportional to it; with
+    ``sac.mixture_weight_penalty`` it gets a push back up (its gradient lowers the loss by
+    raising the logit)."""
+    gen = torch.Generator().manual_seed(0)
+    batch = _random_batch(gen, 1, 64)
+    gradient = {}
+    for coefficient in (0.0, 1e-3):
+        config = SACConfig(hidden=(16,), actor_components=2, mixture_weight_penalty=coefficient)
+        sac = PopulationSAC(5, 3, [0], config)
+        with torch.no_grad():
+            sac.actor.biases[-1][..., 2 * 2 * 3 + 1] = -30.0
+        sac.update(batch)
+        gradient[coefficient] = sac.actor.biases[-1].grad[0, 0, 2 * 2 * 3 + 1]
+    assert abs(gradient[0.0]) < 1e-9
+    assert gradient[1e-3] < -1e-3  # descent raises the left component's logit
+
+
 def test_gaussian_log_prob_is_each_components_density_of_its_own_draw():
     means, log_stds, _ = _two_components()
     noise = torch.tensor([[0.3, -1.2], [2.0, 0.1]])

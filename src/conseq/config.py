@@ -168,6 +168,10 @@ class TrainConfig:
             (sac.search_spread >= 0, f"sac.search_spread must not be negative, got {sac.search_spread}"),
             (sac.mixture_floor >= 0, f"sac.mixture_floor must not be negative, got {sac.mixture_floor}"),
             (
+                sac.mixture_weight_penalty >= 0,
+                f"sac.mixture_weight_penalty must not be negative, got {sac.mixture_weight_penalty}",
+            ),
+            (
                 0 <= sac.mixture_explore < 1,
                 f"sac.mixture_explore must be in [0, 1), got {sac.mixture_explore}",
             ),

@@ -86,6 +86,12 @@ class SACConfig:
     #: Mixture only: the share of the training draws that pick their component evenly rather than
     #: by weight, so that the critics see data near every component (0: by weight alone).
     mixture_explore: float = 0.0
+    #: Mixture only: the coefficient of a penalty on the mean square of the components'
+    #: log-weights in the actor loss (0: none). The exact expectation's gradient on a weight
+    #: is proportional to the weight, so a component whose weight has fallen to ~e^-70 never
+    #: gets it back, however much better the critics rate it; this penalty's gradient grows
+    #: with -log w instead, and bounds how far the weights can concentrate.
+    mixture_weight_penalty: float = 0.0
     #: The learning rates (actor, critics, α) fall linearly from ``lr`` to ``lr * lr_end`` over
     #: the run's episodes (1: constant, the thesis's). A smaller step late in training keeps the
     #: policy from swinging between updates in the episodes that final success is measured on.
@@ -291,6 +297,8 @@ class PopulationSAC(torch.nn.Module):
         log_det = tanh_log_det(action)
         own_log_prob = mixture.gaussian_log_prob(log_stds, noise) - log_det
         penalty = mixture.parameter_penalty(means, log_stds)
+        if self.config.mixture_weight_penalty:
+            penalty = penalty + self.config.mixture_weight_penalty * log_weights.pow(2).mean(dim=(1, 2))
         return action, log_prob - log_det, own_log_prob, log_weights.exp(), penalty
 
     def noise(self, shape_per_agent: tuple[int, ...]) -> Tensor:
