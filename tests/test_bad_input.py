@@ -73,6 +73,7 @@ CASES = [
         ["--set", "sac.mixture_weight_penalty=-1"],
         "sac.mixture_weight_penalty must not be negative, got -1.0",
     ),
+    ("train", ["--set", "sac.mixture_weight_bound=0"], "sac.mixture_weight_bound must be in (0, 1], got 0.0"),
     ("train", ["--set", "sac.quantiles=5", "--set", "sac.drop_quantiles=5"], "sac.drop_quantiles must be in"),
     ("train", ["--set", "seeds=[0, 0.5]"], "config key 'seeds': expected a list of integers, got [0, 0.5]"),
     ("train", ["--set", "seeds=[-1]"], "seeds must be between 0 and"),

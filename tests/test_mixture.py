@@ -164,6 +164,17 @@ def test_mixture_floor_trains_a_component_the_weights_have_left():
     assert gradient[0.25] > 100 * gradient[0.0] > 0
 
 
+def test_weight_penalty_acts_only_below_its_bound():
+    log_weights = torch.log(torch.tensor([[[0.5, 0.5 - 1e-3, 1e-3 - 1e-9, 1e-9]]]))  # (P=1, B=1, M=4)
+    bound = 1e-6
+    expected = (math.log(bound) - math.log(1e-9)) ** 2 / 4  # only the last weight is below
+    torch.testing.assert_close(
+        mixture.weight_penalty(log_weights, 2.0, bound), torch.tensor([2.0 * expected])
+    )
+    everywhere = mixture.weight_penalty(log_weights, 1.0, 1.0)  # bound 1: every log-weight's square
+    torch.testing.assert_close(everywhere, log_weights.pow(2).mean(dim=(1, 2)))
+
+
 def test_mixture_weight_penalty_pulls_back_a_weight_that_has_fallen_to_nothing():
     """A logit 30 below the other's (weight ~ 1e-13) gets almost no gradient from the exact
     expectation, whose gradient on a weight is proportional to it; with

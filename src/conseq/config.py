@@ -172,6 +172,10 @@ class TrainConfig:
                 f"sac.mixture_weight_penalty must not be negative, got {sac.mixture_weight_penalty}",
             ),
             (
+                0 < sac.mixture_weight_bound <= 1,
+                f"sac.mixture_weight_bound must be in (0, 1], got {sac.mixture_weight_bound}",
+            ),
+            (
                 0 <= sac.mixture_explore < 1,
                 f"sac.mixture_explore must be in [0, 1), got {sac.mixture_explore}",
             ),

@@ -37,6 +37,16 @@ def parameter_penalty(means: Tensor, log_stds: Tensor) -> Tensor:
     return PARAMETER_PENALTY * (means.pow(2).mean(dim=(1, 2, 3)) + log_stds.pow(2).mean(dim=(1, 2, 3)))
 
 
+def weight_penalty(log_weights: Tensor, coefficient: float, bound: float) -> Tensor:
+    """``coefficient`` x the mean square of how far each log-weight is below ``log(bound)``,
+    per agent (P,) for log-weights (P, B, M): 0 for every weight at or above ``bound``.
+
+    The exact expectation's gradient on a weight is proportional to the weight, so without it a
+    weight that has fallen to ~e^-70 stays there (docs/recipe.md, fourth round)."""
+    below = (math.log(bound) - log_weights).clamp(min=0)
+    return coefficient * below.pow(2).mean(dim=(1, 2))
+
+
 def start_means(act_dim: int, components: int) -> Tensor:
     """The components' starting means (M, act_dim): spread over the action box's corners
     (and over those of a smaller box once the corners run out)."""

@@ -86,12 +86,16 @@ class SACConfig:
     #: Mixture only: the share of the training draws that pick their component evenly rather than
     #: by weight, so that the critics see data near every component (0: by weight alone).
     mixture_explore: float = 0.0
-    #: Mixture only: the coefficient of a penalty on the mean square of the components'
-    #: log-weights in the actor loss (0: none). The exact expectation's gradient on a weight
-    #: is proportional to the weight, so a component whose weight has fallen to ~e^-70 never
-    #: gets it back, however much better the critics rate it; this penalty's gradient grows
-    #: with -log w instead, and bounds how far the weights can concentrate.
+    #: Mixture only: the coefficient of a penalty in the actor loss on the mean square of how
+    #: far each component's log-weight is below log(``mixture_weight_bound``) (0: none). The
+    #: exact expectation's gradient on a weight is proportional to the weight, so a component
+    #: whose weight has fallen to ~e^-70 never gets it back (its gradients are far below
+    #: Adam's epsilon), however much better the critics rate it; this penalty's gradient grows
+    #: with the distance below the bound instead.
     mixture_weight_penalty: float = 0.0
+    #: Mixture only: the weight below which ``mixture_weight_penalty`` acts, in (0, 1]
+    #: (1: on every log-weight, which spreads the weights).
+    mixture_weight_bound: float = 1.0
     #: The learning rates (actor, critics, α) fall linearly from ``lr`` to ``lr * lr_end`` over
     #: the run's episodes (1: constant, the thesis's). A smaller step late in training keeps the
     #: policy from swinging between updates in the episodes that final success is measured on.
@@ -298,7 +302,9 @@ class PopulationSAC(torch.nn.Module):
         own_log_prob = mixture.gaussian_log_prob(log_stds, noise) - log_det
         penalty = mixture.parameter_penalty(means, log_stds)
         if self.config.mixture_weight_penalty:
-            penalty = penalty + self.config.mixture_weight_penalty * log_weights.pow(2).mean(dim=(1, 2))
+            penalty = penalty + mixture.weight_penalty(
+                log_weights, self.config.mixture_weight_penalty, self.config.mixture_weight_bound
+            )
         return action, log_prob - log_det, own_log_prob, log_weights.exp(), penalty
 
     def noise(self, shape_per_agent: tuple[int, ...]) -> Tensor:
