@@ -194,6 +194,25 @@ def test_mixture_weight_penalty_pulls_back_a_weight_that_has_fallen_to_nothing()
     assert gradient[1e-3] < -1e-3  # descent raises the left component's logit
 
 
+def test_mixture_weight_target_gives_a_left_component_its_weight_back():
+    """A logit 30 below the other's gets no gradient through the exact expectation; fitted to
+    the components' soft values (``sac.mixture_weight_target``), its gradient is the batch
+    mean of (weight - target), here about minus the component's target share."""
+    gen = torch.Generator().manual_seed(0)
+    batch = _random_batch(gen, 1, 64)
+    gradient = {}
+    for fitted in (False, True):
+        sac = PopulationSAC(
+            5, 3, [0], SACConfig(hidden=(16,), actor_components=2, mixture_weight_target=fitted)
+        )
+        with torch.no_grad():
+            sac.actor.biases[-1][..., 2 * 2 * 3 + 1] = -30.0
+        sac.update(batch)
+        gradient[fitted] = sac.actor.biases[-1].grad[0, 0, 2 * 2 * 3 + 1]
+    assert abs(gradient[False]) < 1e-9
+    assert gradient[True] < -1e-2  # descent raises the left component's logit
+
+
 def test_gaussian_log_prob_is_each_components_density_of_its_own_draw():
     means, log_stds, _ = _two_components()
     noise = torch.tensor([[0.3, -1.2], [2.0, 0.1]])

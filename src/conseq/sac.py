@@ -96,6 +96,12 @@ class SACConfig:
     #: Mixture only: the weight below which ``mixture_weight_penalty`` acts, in (0, 1]
     #: (1: on every log-weight, which spreads the weights).
     mixture_weight_bound: float = 1.0
+    #: Mixture only: fit the weights by cross-entropy to the softmax over components of
+    #: (Q(s, a_k) - α log π_k(a_k)) / α, each component's own soft value at its draw a_k (the
+    #: entropy-regularised optimum for components apart), instead of through the exact
+    #: expectation. Its gradient on a logit is (weight - target), which does not vanish with
+    #: the weight: a component the critics come to prefer gets its weight back.
+    mixture_weight_target: bool = False
     #: The learning rates (actor, critics, α) fall linearly from ``lr`` to ``lr * lr_end`` over
     #: the run's episodes (1: constant, the thesis's). A smaller step late in training keeps the
     #: policy from swinging between updates in the episodes that final success is measured on.
@@ -289,14 +295,16 @@ class PopulationSAC(torch.nn.Module):
     def _mixture_actions(self, obs: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
         """One reparameterised action per component (P, B, M, a), each one's log-probability
         under the whole mixture and under its own component alone (P, B, M), the components'
-        weights (P, B, M) and the parameter penalty (P,): the actor loss then takes the exact
-        expectation over which component acts."""
+        log-weights (P, B, M) and the parameter penalty (P,): the actor loss then takes the exact
+        expectation over which component acts. With ``mixture_weight_target`` the weights in
+        the mixture's log-probability are detached (the weights have a loss of their own)."""
         means, log_stds, log_weights = self._split(self.actor(obs))
+        in_expectation = log_weights.detach() if self.config.mixture_weight_target else log_weights
         noise = self.noise((obs.shape[1], 1, self.act_dim))
         u = means + log_stds.exp() * noise
         action = torch.tanh(u)
         log_prob = mixture.log_prob(
-            means[..., None, :, :], log_stds[..., None, :, :], log_weights[..., None, :], u
+            means[..., None, :, :], log_stds[..., None, :, :], in_expectation[..., None, :], u
         )
         log_det = tanh_log_det(action)
         own_log_prob = mixture.gaussian_log_prob(log_stds, noise) - log_det
@@ -305,7 +313,7 @@ class PopulationSAC(torch.nn.Module):
             penalty = penalty + mixture.weight_penalty(
                 log_weights, self.config.mixture_weight_penalty, self.config.mixture_weight_bound
             )
-        return action, log_prob - log_det, own_log_prob, log_weights.exp(), penalty
+        return action, log_prob - log_det, own_log_prob, log_weights, penalty
 
     def noise(self, shape_per_agent: tuple[int, ...]) -> Tensor:
         """Standard normal noise (P, *shape) drawn from each agent's own generator."""
@@ -420,7 +428,10 @@ class PopulationSAC(torch.nn.Module):
             pi_action, log_prob = self.sample_actions(obs, self.noise((b, self.act_dim)))
             entropy_sample = log_prob
         else:
-            pi_action, log_prob, own_log_prob, weights, penalty = self._mixture_actions(obs)  # per component
+            pi_action, log_prob, own_log_prob, log_weights, penalty = self._mixture_actions(
+                obs
+            )  # per component
+            weights = log_weights.exp()
             entropy_sample = (weights * log_prob).sum(dim=-1, keepdim=True)  # its expectation
 
         alpha = self.alpha  # this step uses the coefficient from before its own update, as SB3 does
@@ -464,7 +475,13 @@ class PopulationSAC(torch.nn.Module):
             states = obs[:, :, None].expand(-1, -1, m, -1).reshape(self.num_agents, b * m, -1)
             q_pi = self.q_value(states, pi_action.reshape(self.num_agents, b * m, -1), detach_params=True)
             q_pi = q_pi.view(self.num_agents, b, m)
-            actor_loss = (weights * (alpha * log_prob - q_pi)).sum(-1).mean(1) + penalty
+            if cfg.mixture_weight_target:  # the weights fitted to the components' soft values
+                weight_target = torch.softmax((q_pi - alpha * own_log_prob).detach() / alpha, dim=-1)
+                weight_loss = -(weight_target * log_weights).sum(-1).mean(1)
+                actor_loss = (weights.detach() * (alpha * log_prob - q_pi)).sum(-1).mean(1) + weight_loss
+            else:
+                actor_loss = (weights * (alpha * log_prob - q_pi)).sum(-1).mean(1)
+            actor_loss = actor_loss + penalty
             if cfg.mixture_floor:  # each component also trained as a policy of its own
                 own_loss = (alpha * own_log_prob - q_pi).sum(-1).mean(1)
                 actor_loss = actor_loss + cfg.mixture_floor * own_loss
