@@ -295,9 +295,10 @@ class PopulationSAC(torch.nn.Module):
     def _mixture_actions(self, obs: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
         """One reparameterised action per component (P, B, M, a), each one's log-probability
         under the whole mixture and under its own component alone (P, B, M), the components'
-        log-weights (P, B, M) and the parameter penalty (P,): the actor loss then takes the exact
-        expectation over which component acts. With ``mixture_weight_target`` the weights in
-        the mixture's log-probability are detached (the weights have a loss of their own)."""
+        log-weights (P, B, M) and the penalties of conseq.mixture (P,): the actor loss then
+        takes the exact expectation over which component acts. With ``mixture_weight_target``
+        the weights in the mixture's log-probability are detached (the weights have a loss of
+        their own)."""
         means, log_stds, log_weights = self._split(self.actor(obs))
         in_expectation = log_weights.detach() if self.config.mixture_weight_target else log_weights
         noise = self.noise((obs.shape[1], 1, self.act_dim))
@@ -428,9 +429,8 @@ class PopulationSAC(torch.nn.Module):
             pi_action, log_prob = self.sample_actions(obs, self.noise((b, self.act_dim)))
             entropy_sample = log_prob
         else:
-            pi_action, log_prob, own_log_prob, log_weights, penalty = self._mixture_actions(
-                obs
-            )  # per component
+            # per component: its draw, log-probabilities and log-weight
+            pi_action, log_prob, own_log_prob, log_weights, penalty = self._mixture_actions(obs)
             weights = log_weights.exp()
             entropy_sample = (weights * log_prob).sum(dim=-1, keepdim=True)  # its expectation
 
