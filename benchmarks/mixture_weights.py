@@ -21,18 +21,14 @@ from pathlib import Path
 import torch
 
 from conseq import mixture
-from conseq.config import config_from_dict
 from conseq.rundir import RunDir
 from conseq.sac import LOG_STD_MAX, LOG_STD_MIN
-from conseq.train import Trainer
+from conseq.train import Trainer, run_config
 
 
 def load_trainer(run: Path, scratch: Path) -> Trainer:
     """The run's trainer at its last checkpoint (writing nothing into ``run``)."""
-    values = RunDir(run).read_config()
-    values.pop("conseq_version", None)
-    values.pop("git_commit", None)
-    trainer = Trainer(config_from_dict(values), scratch)
+    trainer = Trainer(run_config(RunDir(run)), scratch)
     trainer.load_state_dict(RunDir(run).load_checkpoint())
     return trainer
 

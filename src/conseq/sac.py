@@ -475,13 +475,11 @@ class PopulationSAC(torch.nn.Module):
             states = obs[:, :, None].expand(-1, -1, m, -1).reshape(self.num_agents, b * m, -1)
             q_pi = self.q_value(states, pi_action.reshape(self.num_agents, b * m, -1), detach_params=True)
             q_pi = q_pi.view(self.num_agents, b, m)
+            in_expectation = weights.detach() if cfg.mixture_weight_target else weights
+            actor_loss = (in_expectation * (alpha * log_prob - q_pi)).sum(-1).mean(1) + penalty
             if cfg.mixture_weight_target:  # the weights fitted to the components' soft values
                 weight_target = torch.softmax((q_pi - alpha * own_log_prob).detach() / alpha, dim=-1)
-                weight_loss = -(weight_target * log_weights).sum(-1).mean(1)
-                actor_loss = (weights.detach() * (alpha * log_prob - q_pi)).sum(-1).mean(1) + weight_loss
-            else:
-                actor_loss = (weights * (alpha * log_prob - q_pi)).sum(-1).mean(1)
-            actor_loss = actor_loss + penalty
+                actor_loss = actor_loss - (weight_target * log_weights).sum(-1).mean(1)
             if cfg.mixture_floor:  # each component also trained as a policy of its own
                 own_loss = (alpha * own_log_prob - q_pi).sum(-1).mean(1)
                 actor_loss = actor_loss + cfg.mixture_floor * own_loss

@@ -419,6 +419,15 @@ def train(config: TrainConfig, out: Path, force: bool = False, progress=None) ->
     return trainer
 
 
+def run_config(run: RunDir) -> TrainConfig:
+    """The training config a run directory's ``config.json`` holds (without the version and
+    commit it was written with); raises ConfigError if it is not one."""
+    values = run.read_config()
+    values.pop("conseq_version", None)
+    values.pop("git_commit", None)
+    return config_from_dict(values)
+
+
 def resume(out: Path, progress=None) -> Trainer:
     """Continue the run in ``out`` from its last checkpoint (or from the start if it has none).
 
@@ -436,11 +445,8 @@ def resume(out: Path, progress=None) -> Trainer:
             else " (no config.json)"
         )
         raise RunDirError(f"{str(out)!r} holds no run to resume{hint}")
-    values = run.read_config()
-    values.pop("conseq_version", None)
-    values.pop("git_commit", None)
     try:
-        config = config_from_dict(values)
+        config = run_config(run)
     except ConfigError as exc:
         raise RunDirError(f"{str(run.config)!r} is not a training run's config: {exc}") from None
     state = run.status()
