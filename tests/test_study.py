@@ -11,9 +11,19 @@ import torch
 from typer.testing import CliRunner
 
 from conseq import variants as V
+from conseq.analysis.report import build_report
+from conseq.analysis.studydata import load_study
 from conseq.cli import app
 from conseq.config import ConfigError
-from conseq.study import every, expand_grid, load_preset, parse_preset, progress_line, run_study
+from conseq.study import (
+    every,
+    expand_grid,
+    load_preset,
+    parse_preset,
+    progress_line,
+    run_study,
+    split_seeds,
+)
 from conseq.train import train
 
 TINY = {
@@ -78,6 +88,11 @@ def test_the_selection_preset_asks_the_thesis_question_with_ten_seeds_on_the_str
         ({"variants": ["sac", "def7"]}, "unknown variant 'def7'"),
         ({"episodes": {"reach": 3}}, "needs a count for task 'velocity'"),
         ({"train": {"sac": {"lr_typo": 1}}}, "unknown config key 'sac.lr_typo'"),
+        ({"populations": {"via_point": 2}}, "names task 'via_point', which the preset does not run"),
+        ({"populations": {"reach": 3}}, r"populations.reach must be between 1 and the 2 seeds, got 3"),
+        ({"populations": {"reach": 0}}, r"populations.reach must be between 1 and the 2 seeds, got 0"),
+        ({"populations": {"reach": True}}, "'populations.reach': expected an integer, got True"),
+        ({"populations": 2}, "'populations': expected a table"),
     ],
 )
 def test_bad_presets_name_the_bad_value(change, message):
@@ -141,6 +156,55 @@ def test_study_runs_resumes_and_skips_finished(tmp_path):
         pd.testing.assert_frame_equal(
             frame, pd.read_parquet(run / f"{name}.parquet"), check_exact=True, obj=name
         )
+
+
+def test_split_seeds_gives_consecutive_groups_the_larger_first():
+    assert split_seeds((0, 1, 2, 3, 4), 2) == [(0, 1, 2), (3, 4)]
+    assert split_seeds((0, 1, 2, 3, 4), 5) == [(0,), (1,), (2,), (3,), (4,)]
+    assert split_seeds((7, 3, 9), 1) == [(7, 3, 9)]
+
+
+def test_a_task_split_over_populations_trains_the_same_agents_and_reports_as_one_run(tmp_path):
+    one = {**TINY, "seeds": "0-2", "tasks": ["reach"], "variants": ["sac"]}
+    split = {**one, "populations": {"reach": 2}}
+    assert [j.name for j in expand_grid(parse_preset(split), tmp_path)] == [
+        "reach__sac__seeds0-1",
+        "reach__sac__seeds2-2",
+    ]
+    for name, raw in (("one", one), ("split", split)):
+        run_study(parse_preset(raw), tmp_path / name, workers=2, log=lambda _: None, report=False)
+    listing = json.loads((tmp_path / "split" / "study.json").read_text())["runs"]
+    assert [r["seeds"] for r in listing] == [[0, 1], [2]]
+    # an agent's numbers do not depend on which agents share its population
+    whole = pd.read_parquet(tmp_path / "one" / "runs" / "reach__sac" / "episodes.parquet")
+    parts = [pd.read_parquet(tmp_path / "split" / "runs" / r["name"] / "episodes.parquet") for r in listing]
+    together = pd.concat(parts)
+    for seed in (0, 1, 2):  # (column "agent" is the index within the population)
+        ours = together.loc[together.seed == seed].drop(columns="agent").reset_index(drop=True)
+        theirs = whole.loc[whole.seed == seed].drop(columns="agent").reset_index(drop=True)
+        pd.testing.assert_frame_equal(ours, theirs, check_exact=True)
+    study = load_study(tmp_path / "split")
+    run = study.get("reach", "sac")
+    assert list(study.runs) == [("reach", "sac")] and run.finished
+    assert run.seeds == [0, 1, 2] and run.config["seeds"] == [0, 1, 2] and len(run.roots) == 2
+    # the fresh-episode table evaluates the agents of both populations
+    report = build_report(tmp_path / "split", fresh_episodes=3)
+    summary = pd.read_csv(report.parent / "summary.csv")
+    fresh = summary[(summary.table == "fresh") & (summary.variant == "sac")]
+    assert set(fresh.n) == {3}
+
+
+def test_a_split_task_with_a_population_not_started_is_not_finished(tmp_path):
+    raw = {**TINY, "seeds": "0-2", "tasks": ["reach"], "variants": ["sac"], "populations": {"reach": 2}}
+    preset = parse_preset(raw)
+    first = expand_grid(preset, tmp_path)[0]
+    train(first.config, tmp_path / "runs" / first.name)
+    listing = [j.listing() for j in expand_grid(preset, tmp_path)]
+    (tmp_path / "study.json").write_text(json.dumps({"preset": raw, "runs": listing}))
+    study = load_study(tmp_path)
+    run = study.get("reach", "sac")
+    assert run.seeds == [0, 1] and not run.finished
+    assert any("reach__sac__seeds2-2" in line and "not started" in line for line in study.problems)
 
 
 def test_every_calls_periodically_until_the_block_ends():

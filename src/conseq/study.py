@@ -3,7 +3,9 @@ an executor, resumable, ending in a report.
 
 A study directory holds ``study.json`` (the preset it runs), ``approx/<model>/`` (fitted state
 approximators with their loss curves and test errors) and ``runs/<task>__<variant>/`` (one run
-directory each, see :mod:`conseq.rundir`).
+directory each, see :mod:`conseq.rundir`). A task the preset splits over several populations
+(``[populations]``) has one run directory per group of seeds, ``runs/<task>__<variant>__seeds<a>-<b>/``;
+the report reads them as one run.
 """
 
 from __future__ import annotations
@@ -49,6 +51,7 @@ _PRESET_KEYS = {
     "config",
     "train",
     "approx",
+    "populations",
 }
 _APPROX_KEYS = {"samples", "test_samples", "seed"}
 
@@ -61,6 +64,15 @@ class Job:
     task: str
     variant: str
     config: TrainConfig
+
+    def listing(self) -> dict[str, Any]:
+        """Its entry in ``study.json``'s ``runs``."""
+        return {
+            "name": self.name,
+            "task": self.task,
+            "variant": self.variant,
+            "seeds": list(self.config.seeds),
+        }
 
 
 @dataclass
@@ -77,6 +89,10 @@ class Preset:
     config: str | None = None
     train: dict[str, Any] = field(default_factory=dict)
     approx: dict[str, Any] = field(default_factory=dict)
+    #: Task -> how many population runs its seeds are split over (default 1: one population of all
+    #: of them). One population is one process on one core; splitting a long task lets the local
+    #: executor's workers share it (the strong study's velocity runs as 3 + 2 seeds on 2 cores).
+    populations: dict[str, int] = field(default_factory=dict)
 
     def needs_fit(self) -> bool:
         """Whether a variant of the study runs on a fitted state approximator."""
@@ -172,6 +188,12 @@ def parse_preset(raw: dict[str, Any]) -> Preset:
     missing = [t for t in tasks if t not in episodes]
     if missing:
         raise ConfigError(f"[episodes] needs a count for task {missing[0]!r}")
+    populations = dict(raw.get("populations", {}))
+    for task, count in populations.items():
+        if task not in tasks:
+            raise ConfigError(f"[populations] names task {task!r}, which the preset does not run")
+        if not 1 <= count <= len(seeds):
+            raise ConfigError(f"populations.{task} must be between 1 and the {len(seeds)} seeds, got {count}")
     approx = dict(raw.get("approx", {}))
     bad = set(approx) - _APPROX_KEYS
     if bad:
@@ -193,6 +215,7 @@ def parse_preset(raw: dict[str, Any]) -> Preset:
         raw.get("config"),
         dict(raw.get("train", {})),
         approx,
+        populations,
     )
     expand_grid(preset, Path("."))  # builds every TrainConfig once: bad [train] keys fail here
     return preset
@@ -202,10 +225,23 @@ def approx_model_path(study_dir: Path, model: str) -> Path:
     return Path(study_dir) / "approx" / model / "model.pt"
 
 
+def split_seeds(seeds: tuple[int, ...], groups: int) -> list[tuple[int, ...]]:
+    """``seeds`` in ``groups`` consecutive groups whose sizes differ by at most one, the larger
+    first: (0, 1, 2, 3, 4) in 2 -> (0, 1, 2), (3, 4)."""
+    size, extra = divmod(len(seeds), groups)
+    out, start = [], 0
+    for g in range(groups):
+        end = start + size + (g < extra)
+        out.append(seeds[start:end])
+        start = end
+    return out
+
+
 def expand_grid(preset: Preset, study_dir: Path) -> list[Job]:
     """The study's runs: every task with every variant that runs on it (``Variant.tasks``), in the
-    preset's order; run ``<task>__<variant>``. A run's config is the preset's ``config`` (for its
-    task), then ``[train]``, then the variant's overrides."""
+    preset's order; run ``<task>__<variant>``, or ``<task>__<variant>__seeds<a>-<b>`` per group of
+    seeds where ``[populations]`` splits the task. A run's config is the preset's ``config`` (for
+    its task), then ``[train]``, then the variant's overrides."""
     jobs = []
     for task in preset.tasks:
         for name in preset.variants:
@@ -217,8 +253,12 @@ def expand_grid(preset: Preset, study_dir: Path) -> list[Job]:
             values = merge_values(
                 merge_values(base, preset.train), variant.config_overrides(approx_path=path)
             )
-            values.update(task=task, episodes=int(preset.episodes[task]), seeds=list(preset.seeds))
-            jobs.append(Job(f"{task}__{name}", task, name, config_from_dict(values)))
+            values.update(task=task, episodes=int(preset.episodes[task]))
+            groups = split_seeds(preset.seeds, preset.populations.get(task, 1))
+            for seeds in groups:
+                suffix = f"__seeds{seeds[0]}-{seeds[-1]}" if len(groups) > 1 else ""
+                config = config_from_dict({**values, "seeds": list(seeds)})
+                jobs.append(Job(f"{task}__{name}{suffix}", task, name, config))
     return jobs
 
 
@@ -351,7 +391,7 @@ def run_study(
         marker,
         {
             "preset": preset.raw,
-            "runs": [{"name": j.name, "task": j.task, "variant": j.variant} for j in jobs],
+            "runs": [j.listing() for j in jobs],
         },
     )
     if preset.needs_fit():
@@ -368,11 +408,14 @@ def run_study(
             last_progress[0] = line
             log(f"progress {line}  ({time.perf_counter() - started:.0f} s)")
 
+    # The longest runs first (episodes x seeds stands in for their cost), so that the short ones
+    # fill the workers' time at the end rather than a long one starting last.
+    queue = sorted(jobs, key=lambda j: -j.config.episodes * len(j.config.seeds))
     with every(progress_every_s, report_progress):
         for job, outcome in pool.map(
             run_job,
-            [(j.config.to_dict(), str(study_dir / "runs" / j.name)) for j in jobs],
-            labels=[j.name for j in jobs],
+            [(j.config.to_dict(), str(study_dir / "runs" / j.name)) for j in queue],
+            labels=[j.name for j in queue],
         ):
             log(f"{outcome:>8} {job}  ({time.perf_counter() - started:.0f} s)")
     if not report:

@@ -23,11 +23,14 @@ MODES = ("deterministic", "deterministic + def1", "deterministic + critic")
 
 def _policy_row(parts: ReportParts, task: str, variant: str) -> list[str] | None:
     run = parts.study.get(task, variant)
-    if run is None or not run.finished or not (run.root / "policy.pt").exists():
+    if run is None or not run.finished or not all((root / "policy.pt").exists() for root in run.roots):
         return None
-    supported = available_modes(run.root)  # reads policy.pt once
+    supported = set.intersection(*(set(available_modes(root)) for root in run.roots))
     modes = tuple(m for m in MODES if m in supported)
-    results = evaluate_run(run.root, parts.fresh_episodes, FRESH_SEED, modes=modes)
+    results: dict[str, dict] = {mode: {} for mode in modes}
+    for root in run.roots:  # one population run, or each of those that split the seeds
+        for mode, per_seed in evaluate_run(root, parts.fresh_episodes, FRESH_SEED, modes=modes).items():
+            results[mode].update(per_seed)
     rec = Recorder(parts, "fresh", task, variant)
     cells = []
     for mode in MODES:

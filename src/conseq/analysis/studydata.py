@@ -2,7 +2,8 @@
 
 A study directory holds ``study.json`` (listing the runs), ``runs/<name>/`` run directories written by
 :mod:`conseq.train` (episode, evaluation and step logs of every seed) and optional ``approx/<model>/``
-approximator outputs (training loss and test errors).
+approximator outputs (training loss and test errors). The run directories of one task and variant
+(a preset's ``[populations]`` splits a task's seeds over several) are read as one :class:`RunData`.
 """
 
 from __future__ import annotations
@@ -24,12 +25,13 @@ class StudyError(ValueError):
 
 @dataclass
 class RunData:
-    """One population run of the study: its config and logs, per seed."""
+    """One task and variant of the study: its config and logs, per seed, from one population run
+    directory or from several that split its seeds (``roots``)."""
 
     name: str
     task: str
     variant: str
-    root: Path
+    roots: tuple[Path, ...]
     config: dict
     status: str | None
     episodes: pd.DataFrame
@@ -67,8 +69,10 @@ class RunData:
         return int(self.episodes.groupby("seed")["episode"].count().min())
 
     def steps(self) -> pd.DataFrame | None:
-        path = RunDir(self.root).steps
-        return pd.read_parquet(path) if path.exists() else None
+        """The step logs of its run directories together (None where none has one)."""
+        paths = [RunDir(root).steps for root in self.roots]
+        frames = [pd.read_parquet(path) for path in paths if path.exists()]
+        return pd.concat(frames, ignore_index=True) if frames else None
 
 
 @dataclass
@@ -149,6 +153,67 @@ def _read_log(path: Path) -> pd.DataFrame:
         raise StudyError(f"{str(path)!r} is not a readable log ({first})") from None
 
 
+@dataclass
+class _Population:
+    """One run directory of the study, as read."""
+
+    name: str
+    root: Path
+    config: dict
+    status: str | None
+    episodes: pd.DataFrame
+    evals: pd.DataFrame | None
+
+
+def _read_population(root: Path, name: str, problems: list[str]) -> _Population | None:
+    """The run directory ``root`` (None, with a line in ``problems``, before its first episode)."""
+    run = RunDir(root)
+    if not run.episodes.exists():
+        problems.append(f"run {name!r} has no episodes yet (not started)")
+        return None
+    episodes = _read_log(run.episodes)
+    if episodes.empty:
+        problems.append(f"run {name!r} has no completed episodes yet")
+        return None
+    try:
+        config = run.read_config() if run.config.exists() else {}
+        status = run.status()
+    except RunDirError as exc:
+        raise StudyError(str(exc)) from None
+    if status != "finished":
+        problems.append(
+            f"run {name!r} is {status or 'not started'}: its unfinished curves are cut "
+            "to the episodes every seed completed"
+        )
+    evals = _read_log(run.evals) if run.evals.exists() else None
+    if evals is not None and evals.empty:
+        evals = None
+    return _Population(name, run.root, config, status, episodes, evals)
+
+
+def _joined(task: str, variant: str, parts: list[_Population], listed: int) -> RunData:
+    """The populations of one task and variant (``listed`` of them in study.json, ``parts`` those
+    started) as one RunData: their seeds' logs together, the first one's config with every seed,
+    finished when all listed are."""
+    if len(parts) == 1 and listed == 1:
+        p = parts[0]
+        return RunData(p.name, task, variant, (p.root,), p.config, p.status, p.episodes, p.evals)
+    seeds = [seed for p in parts for seed in p.config.get("seeds", [])]
+    config = {**parts[0].config, "seeds": seeds}
+    unfinished = [p.status for p in parts if p.status != "finished"] + [None] * (listed - len(parts))
+    evals = [p.evals for p in parts if p.evals is not None]
+    return RunData(
+        " + ".join(p.name for p in parts),
+        task,
+        variant,
+        tuple(p.root for p in parts),
+        config,
+        unfinished[0] if unfinished else "finished",
+        pd.concat([p.episodes for p in parts], ignore_index=True),
+        pd.concat(evals, ignore_index=True) if evals else None,
+    )
+
+
 def load_study(study_dir: Path) -> StudyData:
     """Read a study directory; raise :class:`StudyError` when it holds no study."""
     root = Path(study_dir)
@@ -162,32 +227,16 @@ def load_study(study_dir: Path) -> StudyData:
     entries = meta.get("runs")
     if not isinstance(entries, list):
         raise StudyError(f"{str(marker)!r} lists no runs")
-    runs: dict[tuple[str, str], RunData] = {}
+    populations: dict[tuple[str, str], list[_Population]] = {}
+    listed: dict[tuple[str, str], int] = {}
     problems: list[str] = []
     for entry in entries:
         name, task, variant = entry.get("name"), entry.get("task"), entry.get("variant")
-        run = RunDir(root / "runs" / str(name))
-        if not run.episodes.exists():
-            problems.append(f"run {name!r} has no episodes yet (not started)")
-            continue
-        episodes = _read_log(run.episodes)
-        if episodes.empty:
-            problems.append(f"run {name!r} has no completed episodes yet")
-            continue
-        try:
-            config = run.read_config() if run.config.exists() else {}
-            status = run.status()
-        except RunDirError as exc:
-            raise StudyError(str(exc)) from None
-        if status != "finished":
-            problems.append(
-                f"run {name!r} is {status or 'not started'}: its unfinished curves are cut "
-                "to the episodes every seed completed"
-            )
-        evals = _read_log(run.evals) if run.evals.exists() else None
-        if evals is not None and evals.empty:
-            evals = None
-        runs[(task, variant)] = RunData(str(name), task, variant, run.root, config, status, episodes, evals)
+        listed[(task, variant)] = listed.get((task, variant), 0) + 1
+        population = _read_population(root / "runs" / str(name), str(name), problems)
+        if population is not None:
+            populations.setdefault((task, variant), []).append(population)
+    runs = {key: _joined(*key, parts, listed[key]) for key, parts in populations.items()}
     if not runs:
         raise StudyError(f"{str(root)!r} holds a study but no run has completed an episode yet")
     return StudyData(root, meta, runs, load_approx(root), problems)
