@@ -95,3 +95,19 @@ def test_values_in_their_declared_forms(assignment, field, expected):
     for name in field:
         value = getattr(value, name)
     assert value == expected and type(value) is type(expected)
+
+
+def test_the_strong_config_resolves_per_task():
+    """Velocity gets the bounded mixture with the weight average, via point the phase flag; the
+    recipe's shared ingredients hold on every task (docs/recipe.md, "What it changes")."""
+    configs = {task: load_config("strong", {"task": task}) for task in ("reach", "via_point", "velocity")}
+    for config in configs.values():
+        assert config.sac.hidden == (128, 128) and config.sac.her_ratio == 0.8
+        assert config.task_options["goal_relative"] is True
+    velocity = configs["velocity"].sac
+    assert (velocity.actor_components, velocity.mixture_floor, velocity.policy_average) == (4, 0.5, 0.002)
+    assert (velocity.mixture_weight_penalty, velocity.mixture_weight_bound) == (0.1, 1e-6)
+    for task in ("reach", "via_point"):
+        assert configs[task].sac.actor_components == 1 and configs[task].sac.policy_average == 0
+    assert configs["via_point"].task_options.get("phase_in_obs") is True
+    assert "phase_in_obs" not in configs["reach"].task_options

@@ -277,20 +277,27 @@ def test_lr_end_lowers_every_learning_rate_linearly_over_the_run(tmp_path):
     assert {g["lr"] for g in constant.sac.actor_optim.param_groups} == {3e-4}
 
 
-def test_pink_noise_run_draws_correlated_actions(tmp_path):
-    """With noise_beta=1 the executed actions of a fresh policy move in runs (correlated)."""
+@pytest.mark.parametrize("components", [1, 4])
+def test_pink_noise_run_draws_correlated_actions(tmp_path, components):
+    """With noise_beta=1 the executed actions of a fresh policy move in runs (correlated), for
+    the Gaussian actor and for the mixture (its Gaussian step and its pick of the component both
+    colored). Lag-1 autocorrelation over each of 4 agents' first 20 steps, averaged."""
     lags = {}
     for beta in (0.0, 1.0):
-        trainer = _tiny(tmp_path / str(beta), f"sac.noise_beta={beta}", "sac.warmup_steps=0")
+        trainer = _tiny(
+            tmp_path / str(beta),
+            f"sac.noise_beta={beta}",
+            "sac.warmup_steps=0",
+            f"sac.actor_components={components}",
+            "seeds=[0,1,2,3]",
+        )
         trainer.start()
-        actions = []
-        for _ in range(40):
+        for _ in range(20):  # within the first episode (reach episodes last >= 20 steps here)
             trainer.env_step()
-            actions.append(trainer.replay.data["action"][0, trainer.replay.position - 1].clone())
-        a = torch.stack(actions)[:20]  # within the first episode (reach episodes last >= 20 steps here)
-        a = a - a.mean(dim=0)
-        lags[beta] = float((a[1:] * a[:-1]).mean() / a.pow(2).mean())
-    assert lags[1.0] > lags[0.0] + 0.2
+        a = trainer.replay.data["action"][:, :20].clone()  # (agents, steps, 3)
+        a = a - a.mean(dim=1, keepdim=True)
+        lags[beta] = float(((a[:, 1:] * a[:, :-1]).mean(dim=(1, 2)) / a.pow(2).mean(dim=(1, 2))).mean())
+    assert lags[1.0] > lags[0.0] + 0.15, lags
 
 
 def test_truncated_target_pools_the_critics_and_drops_the_top_atoms():

@@ -301,7 +301,7 @@ def test_recipe_variants_take_out_one_ingredient_of_the_strong_config(tmp_path):
     """The ablation's variants differ from the strong recipe (the preset's config, resolved per
     task) exactly in their own ingredient; every other variant registered is in a known group."""
     recipe = V.in_group("recipe")
-    tiny = {**TINY, "episodes": {"reach": 3, "via_point": 2}}
+    tiny = {**TINY, "episodes": {"reach": 3, "via_point": 2, "velocity": 2}}
     preset = parse_preset({**tiny, "tasks": ["via_point"], "config": "strong", "variants": ["sac", *recipe]})
     configs = {j.variant: j.config for j in expand_grid(preset, tmp_path)}
     base = configs["sac"]
@@ -330,7 +330,34 @@ def test_recipe_variants_take_out_one_ingredient_of_the_strong_config(tmp_path):
         "no_goal_relative": {"task_options": {"goal_relative": False, "phase_in_obs": True}},
         "no_phase_flag": {"task_options": {"goal_relative": True, "phase_in_obs": False}},
     }
-    assert set(recipe) == set(expected)
+    velocity_only = {
+        "no_mixture": {
+            "sac": {
+                "actor_components": 1,
+                "mixture_floor": 0.0,
+                "mixture_weight_penalty": 0.0,
+                "mixture_weight_bound": 1.0,
+            }
+        },
+        "no_policy_average": {"sac": {"policy_average": 0.0}},
+    }
+    assert set(recipe) == set(expected) | set(velocity_only)
+    assert not set(velocity_only) & set(configs)  # they run on velocity only
+    gaussian_only = {"plus_actor_search", "plus_features_search", "plus_local_search"}  # no mixture
+    velocity = parse_preset(
+        {
+            **tiny,
+            "tasks": ["velocity"],
+            "config": "strong",
+            "variants": ["sac", *(set(recipe) - gaussian_only)],
+        }
+    )
+    velocity_configs = {j.variant: j.config for j in expand_grid(velocity, tmp_path)}
+    velocity_base = velocity_configs["sac"]
+    assert velocity_base.sac.actor_components == 4 and velocity_base.sac.policy_average > 0
+    for name, change in velocity_only.items():
+        want = replace(velocity_base, sac=replace(velocity_base.sac, **change["sac"]))
+        assert velocity_configs[name] == want, name
     for name, change in expected.items():
         want = replace(
             base,

@@ -184,9 +184,9 @@ class TrainConfig:
                 f"sac.actor_components must be at least 1, got {sac.actor_components}",
             ),
             (
-                sac.actor_components == 1 or (sac.search_actions == 0 and sac.noise_beta == 0),
-                "sac.actor_components > 1 (a mixture actor) works without the actor search and "
-                "with white noise: set sac.search_actions=0 and sac.noise_beta=0",
+                sac.actor_components == 1 or sac.search_actions == 0,
+                "sac.actor_components > 1 (a mixture actor) works without the actor search: "
+                "set sac.search_actions=0",
             ),
             (
                 0 <= sac.policy_average <= 1,

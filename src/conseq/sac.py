@@ -316,6 +316,12 @@ class PopulationSAC(torch.nn.Module):
             )
         return action, log_prob - log_det, own_log_prob, log_weights, penalty
 
+    @property
+    def noise_width(self) -> int:
+        """Standard normal numbers per policy draw: the Gaussian step (act_dim), and for a
+        mixture one more that picks the component (:func:`conseq.mixture.sample`)."""
+        return self.act_dim + (self.components > 1)
+
     def noise(self, shape_per_agent: tuple[int, ...]) -> Tensor:
         """Standard normal noise (P, *shape) drawn from each agent's own generator."""
         return torch.stack(
@@ -344,20 +350,19 @@ class PopulationSAC(torch.nn.Module):
         self, obs: Tensor, num_draws: int = 1, deterministic: bool = False, first_noise: Tensor | None = None
     ) -> Tensor:
         """Actions (P, K, act_dim) for one observation per agent (P, obs_dim): K policy draws
-        (or the tanh of the mean, repeated, when ``deterministic``). ``first_noise`` (P, act_dim),
-        if given, replaces the standard normal noise of the first draw (colored exploration)."""
+        (or the tanh of the mean, repeated, when ``deterministic``). ``first_noise`` (P, width of
+        :meth:`noise_width`), if given, replaces the standard normal noise of the first draw
+        (colored exploration: for a mixture, its pick of the component too)."""
         if deterministic:
             return self.deterministic_action(obs[:, None, :]).expand(-1, num_draws, -1)
+        noise = self.noise((num_draws, self.noise_width))
+        if first_noise is not None:
+            noise[:, 0] = first_noise.to(noise.device)
         if self.components > 1:
             means, log_stds, log_weights = self._split(self.actor(obs[:, None, :]))
             log_weights = mixture.with_even_share(log_weights, self.config.mixture_explore)
-            return torch.tanh(
-                mixture.sample(means, log_stds, log_weights, self.noise((num_draws, self.act_dim + 1)))
-            )
+            return torch.tanh(mixture.sample(means, log_stds, log_weights, noise))
         mean, log_std = self.policy(obs[:, None, :])
-        noise = self.noise((num_draws, self.act_dim))
-        if first_noise is not None:
-            noise[:, 0] = first_noise.to(noise.device)
         u = mean + log_std.exp() * noise
         return torch.tanh(u)
 
@@ -444,8 +449,9 @@ class PopulationSAC(torch.nn.Module):
             alpha_loss = per_agent.detach()
 
         with torch.no_grad():
-            noise_width = self.act_dim + (self.components > 1)
-            next_action, next_log_prob = self.sample_actions(batch["next_obs"], self.noise((b, noise_width)))
+            next_action, next_log_prob = self.sample_actions(
+                batch["next_obs"], self.noise((b, self.noise_width))
+            )
             next_z = self._twin_q(self.critic_target, batch["next_obs"], next_action)  # (P, 2, B, M)
             if cfg.quantiles:
                 next_q = truncated_target(next_z, cfg.drop_quantiles)  # (P, B, T)

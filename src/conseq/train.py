@@ -81,7 +81,7 @@ class Trainer:
         self.sampler = BatchSampler(
             self.replay, self.env.task, sac.gamma, sac.n_step, sac.her_ratio, sac.bootstrap_at_goal
         )
-        self.exploration = EpisodeNoise(sac.noise_beta, p, MAX_EPISODE_STEPS, ACTION_DIM)
+        self.exploration = EpisodeNoise(sac.noise_beta, p, MAX_EPISODE_STEPS, self.sac.noise_width)
         self.selector = _make_selector(config, self._critic_values)
         # Counters and per-episode accumulators, one entry per agent.
         self.step_count = 0

@@ -222,6 +222,22 @@ _RECIPE = [
     ("plus_pink_noise", {"sac": {"noise_beta": 1.0}}, "+ pink noise", "#c5b0d5", None),
     ("one_update", {"sac": {"updates_per_step": 1}}, "- 2 updates per step (1)", "#c49c94", None),
     ("entropy_3", {"sac": {"target_entropy": -3.0}}, "- target entropy -6 (-3)", "#dbdb8d", None),
+    # Velocity's actor (configs/strong.toml [per_task.velocity.sac]; docs/recipe.md, fourth round).
+    (
+        "no_mixture",
+        {
+            "sac": {
+                "actor_components": 1,
+                "mixture_floor": 0.0,
+                "mixture_weight_penalty": 0.0,
+                "mixture_weight_bound": 1.0,
+            }
+        },
+        "- mixture actor (one Gaussian)",
+        "#5254a3",
+        ("velocity",),
+    ),
+    ("no_policy_average", {"sac": {"policy_average": 0.0}}, "- weight average", "#6b6ecf", ("velocity",)),
     # Tried against velocity's last failures (presets/velocity_screen.toml, docs/recipe.md).
     ("four_updates", {"sac": {"updates_per_step": 4}}, "+ 4 updates per step", "#17becf", None),
     ("plus_tqc", {"sac": {"quantiles": 10, "drop_quantiles": 1}}, "+ TQC critics", "#9edae5", None),
