@@ -62,9 +62,12 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     torch.set_flush_denormal(True)
-    gaussian = ms_per_step(args.agents, args.steps, SINGLE_GAUSSIAN)
-    mixture = ms_per_step(args.agents, args.steps, [])
-    print(f"velocity, strong recipe, {args.agents} agents, 1 thread: ms per population step")
+    # Interleaved, twice each, the faster of the two kept: the first timing in a process runs slow.
+    gaussian, mixture = float("inf"), float("inf")
+    for _ in range(2):
+        gaussian = min(gaussian, ms_per_step(args.agents, args.steps, SINGLE_GAUSSIAN))
+        mixture = min(mixture, ms_per_step(args.agents, args.steps, []))
+    print(f"velocity, strong recipe, {args.agents} agents, 1 thread: ms per population step (best of 2)")
     print(f"{'single Gaussian (the recipe before)':<40}{gaussian:>8.1f}")
     print(f"{'bounded 4-component mixture + average':<40}{mixture:>8.1f}   {mixture / gaussian:.2f}x")
 
