@@ -90,15 +90,21 @@ def bench_conseq(population: int, steps: int, warmup: int, precision: str, selec
             "selection.num_draws=10",
         ]
     )
+    return population / seconds_per_step(cfg, warmup + 20, steps)
+
+
+def seconds_per_step(config, untimed: int, steps: int) -> float:
+    """Seconds per population step of a fresh Trainer for ``config``: ``untimed`` steps (the
+    warm-up, then a few updates to settle), then ``steps`` timed ones."""
     with tempfile.TemporaryDirectory() as tmp:
-        trainer = Trainer(cfg, tmp)
+        trainer = Trainer(config, tmp)
         trainer.start()
-        for _ in range(warmup + 20):
+        for _ in range(untimed):
             trainer.train_step()
         start = time.perf_counter()
         for _ in range(steps):
             trainer.train_step()
-        return population * steps / (time.perf_counter() - start)
+        return (time.perf_counter() - start) / steps
 
 
 def main() -> None:

@@ -11,13 +11,11 @@ the ratio. The strong study runs velocity as populations of 3 and 2 agents, one 
 from __future__ import annotations
 
 import argparse
-import tempfile
-import time
 
 import torch
+from bench_sac_throughput import seconds_per_step
 
 from conseq.config import load_config
-from conseq.train import Trainer
 
 #: Takes velocity's actor out of configs/strong.toml: the single Gaussian without the average.
 SINGLE_GAUSSIAN = [
@@ -44,15 +42,7 @@ def ms_per_step(agents: int, steps: int, extra: list[str]) -> float:
             *extra,
         ],
     )
-    with tempfile.TemporaryDirectory() as tmp:
-        trainer = Trainer(config, tmp)
-        trainer.start()
-        for _ in range(WARMUP + 50):
-            trainer.train_step()
-        start = time.perf_counter()
-        for _ in range(steps):
-            trainer.train_step()
-        return 1000 * (time.perf_counter() - start) / steps
+    return 1000 * seconds_per_step(config, WARMUP + 50, steps)
 
 
 def main() -> None:

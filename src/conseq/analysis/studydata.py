@@ -153,20 +153,9 @@ def _read_log(path: Path) -> pd.DataFrame:
         raise StudyError(f"{str(path)!r} is not a readable log ({first})") from None
 
 
-@dataclass
-class _Population:
-    """One run directory of the study, as read."""
-
-    name: str
-    root: Path
-    config: dict
-    status: str | None
-    episodes: pd.DataFrame
-    evals: pd.DataFrame | None
-
-
-def _read_population(root: Path, name: str, problems: list[str]) -> _Population | None:
-    """The run directory ``root`` (None, with a line in ``problems``, before its first episode)."""
+def _read_population(root: Path, name: str, task: str, variant: str, problems: list[str]) -> RunData | None:
+    """The one run directory ``root`` (None, with a line in ``problems``, before its first
+    episode)."""
     run = RunDir(root)
     if not run.episodes.exists():
         problems.append(f"run {name!r} has no episodes yet (not started)")
@@ -188,26 +177,24 @@ def _read_population(root: Path, name: str, problems: list[str]) -> _Population 
     evals = _read_log(run.evals) if run.evals.exists() else None
     if evals is not None and evals.empty:
         evals = None
-    return _Population(name, run.root, config, status, episodes, evals)
+    return RunData(name, task, variant, (run.root,), config, status, episodes, evals)
 
 
-def _joined(task: str, variant: str, parts: list[_Population], listed: int) -> RunData:
-    """The populations of one task and variant (``listed`` of them in study.json, ``parts`` those
-    started) as one RunData: their seeds' logs together, the first one's config with every seed,
-    finished when all listed are."""
+def _joined(parts: list[RunData], listed: int) -> RunData:
+    """The population runs of one task and variant (``listed`` of them in study.json, ``parts``
+    those started) as one RunData: their seeds' logs together, the first one's config with every
+    seed, finished when all listed are."""
     if len(parts) == 1 and listed == 1:
-        p = parts[0]
-        return RunData(p.name, task, variant, (p.root,), p.config, p.status, p.episodes, p.evals)
+        return parts[0]
     seeds = [seed for p in parts for seed in p.config.get("seeds", [])]
-    config = {**parts[0].config, "seeds": seeds}
     unfinished = [p.status for p in parts if p.status != "finished"] + [None] * (listed - len(parts))
     evals = [p.evals for p in parts if p.evals is not None]
     return RunData(
         " + ".join(p.name for p in parts),
-        task,
-        variant,
-        tuple(p.root for p in parts),
-        config,
+        parts[0].task,
+        parts[0].variant,
+        tuple(root for p in parts for root in p.roots),
+        {**parts[0].config, "seeds": seeds},
         unfinished[0] if unfinished else "finished",
         pd.concat([p.episodes for p in parts], ignore_index=True),
         pd.concat(evals, ignore_index=True) if evals else None,
@@ -227,16 +214,16 @@ def load_study(study_dir: Path) -> StudyData:
     entries = meta.get("runs")
     if not isinstance(entries, list):
         raise StudyError(f"{str(marker)!r} lists no runs")
-    populations: dict[tuple[str, str], list[_Population]] = {}
+    populations: dict[tuple[str, str], list[RunData]] = {}
     listed: dict[tuple[str, str], int] = {}
     problems: list[str] = []
     for entry in entries:
         name, task, variant = entry.get("name"), entry.get("task"), entry.get("variant")
         listed[(task, variant)] = listed.get((task, variant), 0) + 1
-        population = _read_population(root / "runs" / str(name), str(name), problems)
+        population = _read_population(root / "runs" / str(name), str(name), task, variant, problems)
         if population is not None:
             populations.setdefault((task, variant), []).append(population)
-    runs = {key: _joined(*key, parts, listed[key]) for key, parts in populations.items()}
+    runs = {key: _joined(parts, listed[key]) for key, parts in populations.items()}
     if not runs:
         raise StudyError(f"{str(root)!r} holds a study but no run has completed an episode yet")
     return StudyData(root, meta, runs, load_approx(root), problems)
