@@ -194,50 +194,9 @@ def test_mixture_weight_penalty_pulls_back_a_weight_that_has_fallen_to_nothing()
     assert gradient[1e-3] < -1e-3  # descent raises the left component's logit
 
 
-def test_mixture_weight_target_gives_a_left_component_its_weight_back():
-    """A logit 30 below the other's gets no gradient through the exact expectation; fitted to
-    the components' soft values (``sac.mixture_weight_target``), its gradient is the batch
-    mean of (weight - target), here about minus the component's target share."""
-    gen = torch.Generator().manual_seed(0)
-    batch = _random_batch(gen, 1, 64)
-    gradient = {}
-    for fitted in (False, True):
-        sac = PopulationSAC(
-            5, 3, [0], SACConfig(hidden=(16,), actor_components=2, mixture_weight_target=fitted)
-        )
-        with torch.no_grad():
-            sac.actor.biases[-1][..., 2 * 2 * 3 + 1] = -30.0
-        sac.update(batch)
-        gradient[fitted] = sac.actor.biases[-1].grad[0, 0, 2 * 2 * 3 + 1]
-    assert abs(gradient[False]) < 1e-9
-    assert gradient[True] < -1e-2  # descent raises the left component's logit
-
-
 def test_gaussian_log_prob_is_each_components_density_of_its_own_draw():
     means, log_stds, _ = _two_components()
     noise = torch.tensor([[0.3, -1.2], [2.0, 0.1]])
     expected = torch.distributions.Normal(means, log_stds.exp()).log_prob(means + log_stds.exp() * noise)
     torch.testing.assert_close(mixture.gaussian_log_prob(log_stds, noise), expected.sum(-1))
 
-
-def test_with_even_share_mixes_the_weights_with_an_even_spread():
-    log_weights = torch.log(torch.tensor([0.7, 0.3, 0.0, 0.0]))
-    mixed = mixture.with_even_share(log_weights, 0.2).exp()
-    torch.testing.assert_close(mixed, torch.tensor([0.61, 0.29, 0.05, 0.05]))
-    assert mixture.with_even_share(log_weights, 0.0) is log_weights
-
-
-@pytest.mark.parametrize("share", [0.0, 0.5])
-def test_mixture_explore_draws_a_left_component_its_even_share(share):
-    """A component with no weight is never drawn for training, except for ``mixture_explore``'s
-    even share: with 2 components and 0.5, a quarter of the draws."""
-    sac = PopulationSAC(5, 3, [0], SACConfig(hidden=(16,), actor_components=2, mixture_explore=share))
-    with torch.no_grad():
-        bias = sac.actor.biases[-1]
-        bias[..., 6:12] = -5.0  # narrow components, at their starting means: opposite corners
-        bias[..., 13] = -30.0  # component 1's logit
-        sac.actor.weights[-1].zero_()
-    corner = torch.sign(mixture.start_means(3, 2)[1])
-    draws = sac.act(torch.zeros(1, 5), num_draws=4000)[0]
-    from_left = (torch.sign(draws) == corner).all(dim=-1).float().mean()
-    assert from_left == pytest.approx(share / 2, abs=0.03)

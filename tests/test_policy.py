@@ -137,7 +137,7 @@ def _trained_run(tmp_path, *extra):
     return tmp_path / "run"
 
 
-@pytest.mark.parametrize("extra", [[], ["sac.quantiles=5", "sac.drop_quantiles=1", "sac.step_features=true"]])
+@pytest.mark.parametrize("extra", [[], ["sac.actor_components=2"]])
 def test_critic_selection_takes_the_candidate_its_critics_value_most(tmp_path, extra):
     """The pick is never worse, by the agent's own critics, than the mean action (candidate 0),
     and is better where a sample is; the critics are each agent's own, saved with its actor."""

@@ -5,7 +5,8 @@ import math
 import pytest
 import torch
 
-from conseq.sac import PopulationSAC, SACConfig, policy_loss, td_target, twin_critic_loss
+from conseq.actor import Draw, GaussianHead
+from conseq.sac import PopulationSAC, SACConfig, td_target, twin_critic_loss
 
 SMALL = SACConfig(hidden=(16, 8), batch_size=4)
 
@@ -23,7 +24,7 @@ def _batch(p, b=4, obs_dim=5, seed=0):
 
 def test_shapes():
     sac = PopulationSAC(5, 3, [0, 1, 2], SMALL)
-    mean, log_std = sac.policy(torch.randn(3, 7, 5))
+    mean, log_std = sac.head.split(sac.actor(torch.randn(3, 7, 5)))
     assert mean.shape == log_std.shape == (3, 7, 3)
     actions = sac.act(torch.randn(3, 5), num_draws=10)
     assert actions.shape == (3, 10, 3) and actions.abs().max() < 1
@@ -54,7 +55,8 @@ def test_critic_and_policy_loss_by_hand():
     target = torch.tensor([[1.0, 1.0]])
     # twin 1 mse = (0 + 1) / 2 = 0.5, twin 2 mse = (1 + 9) / 2 = 5 -> 0.5 * 5.5
     assert torch.allclose(twin_critic_loss(q, target), torch.tensor([2.75]))
-    loss = policy_loss(torch.tensor([[0.2]]), torch.tensor([[-1.0, 1.0]]), torch.tensor([[3.0, 1.0]]))
+    draw = Draw(torch.zeros(1, 2, 1, 3), torch.tensor([[[-1.0], [1.0]]]))  # log pi (P=1, B=2, K=1)
+    loss = GaussianHead(3).loss(draw, torch.tensor([[[3.0], [1.0]]]), torch.tensor([[[0.2]]]))
     assert torch.allclose(loss, torch.tensor([(-0.2 - 3.0 + 0.2 - 1.0) / 2]))
 
 
@@ -62,8 +64,8 @@ def test_log_prob_matches_torch_distributions():
     sac = PopulationSAC(5, 3, [3], SMALL)
     obs = torch.randn(1, 6, 5)
     noise = torch.randn(1, 6, 3)
-    action, log_prob = sac.sample_actions(obs, noise)
-    mean, log_std = sac.policy(obs)
+    action, log_prob = sac.head.sample(sac.actor(obs), noise)
+    mean, log_std = sac.head.split(sac.actor(obs))
     u = mean + log_std.exp() * noise
     normal = torch.distributions.Normal(mean, log_std.exp())
     expected = normal.log_prob(u).sum(-1, keepdim=True) - torch.log(1 - torch.tanh(u) ** 2 + 1e-6).sum(
@@ -77,7 +79,7 @@ def test_log_std_is_clamped():
     sac = PopulationSAC(5, 3, [0], SMALL)
     with torch.no_grad():
         sac.actor.biases[-1][..., 3:] = 50.0
-    _, log_std = sac.policy(torch.randn(1, 2, 5))
+    _, log_std = sac.head.split(sac.actor(torch.randn(1, 2, 5)))
     assert log_std.max().item() == pytest.approx(2.0)
 
 

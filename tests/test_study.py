@@ -101,7 +101,7 @@ def test_bad_presets_name_the_bad_value(change, message):
 
 
 def test_unknown_preset_name_lists_the_builtins():
-    names = "ablation, paper, quick, selection, strong, velocity_screen"
+    names = "ablation, paper, quick, selection, strong"
     with pytest.raises(ConfigError, match=f"built-in presets: {names}"):
         load_preset("slow")
 
@@ -321,12 +321,6 @@ def test_recipe_variants_take_out_one_ingredient_of_the_strong_config(tmp_path):
         "plus_pink_noise": {"sac": {"noise_beta": 1.0}},
         "one_update": {"sac": {"updates_per_step": 1}},
         "entropy_3": {"sac": {"target_entropy": -3.0}},
-        "four_updates": {"sac": {"updates_per_step": 4}},
-        "plus_tqc": {"sac": {"quantiles": 10, "drop_quantiles": 1}},
-        "plus_step_features": {"sac": {"step_features": True}},
-        "plus_actor_search": {"sac": {"search_actions": 16}},
-        "plus_features_search": {"sac": {"step_features": True, "search_actions": 16}},
-        "plus_local_search": {"sac": {"search_actions": 16, "search_spread": 0.4}},
         "no_goal_relative": {"task_options": {"goal_relative": False, "phase_in_obs": True}},
         "no_phase_flag": {"task_options": {"goal_relative": True, "phase_in_obs": False}},
     }
@@ -343,13 +337,12 @@ def test_recipe_variants_take_out_one_ingredient_of_the_strong_config(tmp_path):
     }
     assert set(recipe) == set(expected) | set(velocity_only)
     assert not set(velocity_only) & set(configs)  # they run on velocity only
-    gaussian_only = {"plus_actor_search", "plus_features_search", "plus_local_search"}  # no mixture
     velocity = parse_preset(
         {
             **tiny,
             "tasks": ["velocity"],
             "config": "strong",
-            "variants": ["sac", *(set(recipe) - gaussian_only)],
+            "variants": ["sac", *recipe],
         }
     )
     velocity_configs = {j.variant: j.config for j in expand_grid(velocity, tmp_path)}

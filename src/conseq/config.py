@@ -21,6 +21,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from conseq import checks as ranges
+from conseq import precision as precisions
 from conseq.approx.registry import APPROXIMATORS
 from conseq.robot import BROWNIAN_STEP
 from conseq.sac import SACConfig
@@ -54,17 +56,18 @@ def parse_seeds(text: str) -> tuple[int, ...]:
 
 @dataclass(frozen=True)
 class SelectionConfig:
-    """Consequential action selection (SPEC section 5)."""
+    """Consequential action selection (SPEC section 5), each field with its range."""
 
     name: str = "none"
     approx: str = "fk"
     approx_path: str | None = None
-    num_draws: int = 10
-    threshold: float = BROWNIAN_STEP
+    num_draws: int = field(default=10, metadata=ranges.at_least(1))
+    #: def1's consequential flange travel [m].
+    threshold: float = field(default=BROWNIAN_STEP, metadata=ranges.non_negative())
     #: def1 only: episodes over which the threshold falls linearly to 0 (0: constant, the thesis's).
-    threshold_decay_episodes: float = 0.0
-    omega_start: float = 0.15
-    omega_decay_episodes: float = 1000.0
+    threshold_decay_episodes: float = field(default=0.0, metadata=ranges.non_negative())
+    omega_start: float = field(default=0.15, metadata=ranges.within(0, 1))
+    omega_decay_episodes: float = field(default=1000.0, metadata=ranges.positive())
 
 
 @dataclass(frozen=True)
@@ -72,31 +75,39 @@ class TrainConfig:
     """One population run: ``len(seeds)`` agents on one task with one setting."""
 
     task: str = "reach"
-    episodes: int = 1500
+    episodes: int = field(default=1500, metadata=ranges.positive())
     #: A list of integers, or a string such as "0-4" or "0,2,5" (:func:`parse_seeds`).
     seeds: tuple[int, ...] = field(default=(0,), metadata={"parse": parse_seeds})
     backend: str = "kinematic"
     device: str = "cpu"
+    #: Of the updates' matrix products: float32, bfloat16, or auto (bfloat16 where the device
+    #: has it natively, float32 elsewhere: conseq.precision). A run records the one it chose.
     precision: str = "float32"
     task_options: dict = field(default_factory=dict)
     backend_options: dict = field(default_factory=dict)
     sac: SACConfig = field(default_factory=SACConfig)
     selection: SelectionConfig = field(default_factory=SelectionConfig)
-    eval_every: int = 100
-    eval_episodes: int = 10
-    eval_seed: int = 1_000_000
-    checkpoint_every: int = 5000
+    eval_every: int = field(default=100, metadata=ranges.positive())
+    eval_episodes: int = field(default=10, metadata=ranges.non_negative())
+    #: Training evaluations reset episode e with seed eval_seed + e (fresh episodes start at 10**6 more).
+    eval_seed: int = field(
+        default=1_000_000,
+        metadata=ranges.check(
+            lambda v: 0 <= v <= MAX_SEED - 10**6, f"must be between 0 and {MAX_SEED - 10**6}"
+        ),
+    )
+    #: Environment steps between checkpoints.
+    checkpoint_every: int = field(default=5000, metadata=ranges.positive())
     log_steps: bool = True
     tensorboard: bool = True  # TensorBoard event files in <run dir>/tb/ (conseq.tensorboard)
 
     def validate(self) -> TrainConfig:
         """Raise ConfigError naming the first bad value; return self. (Types were checked when
         the config was built; these are the values' ranges and names.)"""
-        sac, sel = self.sac, self.selection
+        sel = self.selection
         checks = [
             (self.task in TASKS, f"unknown task {self.task!r}; valid tasks: {', '.join(TASKS)}"),
             (self.backend in BACKENDS, f"unknown backend {self.backend!r}; valid: {', '.join(BACKENDS)}"),
-            (self.episodes > 0, f"episodes must be positive, got {self.episodes}"),
             (len(self.seeds) > 0, "seeds must name at least one seed"),
             (
                 all(0 <= s <= MAX_SEED for s in self.seeds),
@@ -105,8 +116,8 @@ class TrainConfig:
             (len(set(self.seeds)) == len(self.seeds), f"seeds must be distinct, got {list(self.seeds)}"),
             (self.device in ("cpu", "cuda"), f"unknown device {self.device!r}; valid: cpu, cuda"),
             (
-                self.precision in ("float32", "bfloat16"),
-                f"unknown precision {self.precision!r}; valid: float32, bfloat16",
+                self.precision in precisions.PRECISIONS,
+                f"unknown precision {self.precision!r}; valid: {', '.join(precisions.PRECISIONS)}",
             ),
             (sel.name in SELECTORS, f"unknown selection {sel.name!r}; valid: {', '.join(SELECTORS)}"),
             (
@@ -118,84 +129,12 @@ class TrainConfig:
                 f"approximator {sel.approx!r} must be fitted first: give selection.approx_path "
                 "(conseq approx fit writes one)",
             ),
-            (sel.num_draws >= 1, f"selection.num_draws must be at least 1, got {sel.num_draws}"),
-            (sel.threshold >= 0, f"selection.threshold must not be negative, got {sel.threshold}"),
-            (
-                sel.threshold_decay_episodes >= 0,
-                "selection.threshold_decay_episodes must not be negative, got "
-                f"{sel.threshold_decay_episodes}",
-            ),
-            (0 <= sel.omega_start <= 1, f"selection.omega_start must be in [0, 1], got {sel.omega_start}"),
-            (
-                sel.omega_decay_episodes > 0,
-                f"selection.omega_decay_episodes must be positive, got {sel.omega_decay_episodes}",
-            ),
-            (self.eval_every > 0, f"eval_every must be positive, got {self.eval_every}"),
-            (self.eval_episodes >= 0, f"eval_episodes must not be negative, got {self.eval_episodes}"),
-            (
-                0 <= self.eval_seed <= MAX_SEED - 10**6,
-                f"eval_seed must be between 0 and {MAX_SEED - 10**6}, got {self.eval_seed}",
-            ),
-            (self.checkpoint_every > 0, f"checkpoint_every must be positive, got {self.checkpoint_every}"),
-            (
-                len(sac.hidden) > 0 and all(h > 0 for h in sac.hidden),
-                f"sac.hidden must list at least one positive layer width, got {list(sac.hidden)}",
-            ),
-            (sac.lr > 0, f"sac.lr must be positive, got {sac.lr}"),
-            (sac.batch_size > 0, f"sac.batch_size must be positive, got {sac.batch_size}"),
-            (0 <= sac.lr_end <= 1, f"sac.lr_end must be in [0, 1], got {sac.lr_end}"),
-            (0 < sac.gamma <= 1, f"sac.gamma must be in (0, 1], got {sac.gamma}"),
-            (0 < sac.tau <= 1, f"sac.tau must be in (0, 1], got {sac.tau}"),
-            (sac.alpha >= 0, f"sac.alpha must not be negative, got {sac.alpha}"),
-            (sac.replay_size > 0, f"sac.replay_size must be positive, got {sac.replay_size}"),
-            (sac.warmup_steps >= 0, f"sac.warmup_steps must not be negative, got {sac.warmup_steps}"),
-            (
-                sac.updates_per_step >= 1,
-                f"sac.updates_per_step must be at least 1, got {sac.updates_per_step}",
-            ),
-            (sac.n_step >= 1, f"sac.n_step must be at least 1, got {sac.n_step}"),
-            (0 <= sac.her_ratio <= 1, f"sac.her_ratio must be in [0, 1], got {sac.her_ratio}"),
-            (sac.noise_beta >= 0, f"sac.noise_beta must not be negative, got {sac.noise_beta}"),
-            (sac.quantiles >= 0, f"sac.quantiles must not be negative, got {sac.quantiles}"),
-            (
-                sac.quantiles == 0 or 0 <= sac.drop_quantiles < sac.quantiles,
-                f"sac.drop_quantiles must be in [0, sac.quantiles), got {sac.drop_quantiles} "
-                f"with sac.quantiles = {sac.quantiles}",
-            ),
-            (sac.search_actions >= 0, f"sac.search_actions must not be negative, got {sac.search_actions}"),
-            (sac.search_states >= 1, f"sac.search_states must be at least 1, got {sac.search_states}"),
-            (sac.search_margin >= 0, f"sac.search_margin must not be negative, got {sac.search_margin}"),
-            (sac.search_spread >= 0, f"sac.search_spread must not be negative, got {sac.search_spread}"),
-            (sac.mixture_floor >= 0, f"sac.mixture_floor must not be negative, got {sac.mixture_floor}"),
-            (
-                sac.mixture_weight_penalty >= 0,
-                f"sac.mixture_weight_penalty must not be negative, got {sac.mixture_weight_penalty}",
-            ),
-            (
-                0 < sac.mixture_weight_bound <= 1,
-                f"sac.mixture_weight_bound must be in (0, 1], got {sac.mixture_weight_bound}",
-            ),
-            (
-                0 <= sac.mixture_explore < 1,
-                f"sac.mixture_explore must be in [0, 1), got {sac.mixture_explore}",
-            ),
-            (
-                sac.actor_components >= 1,
-                f"sac.actor_components must be at least 1, got {sac.actor_components}",
-            ),
-            (
-                sac.actor_components == 1 or sac.search_actions == 0,
-                "sac.actor_components > 1 (a mixture actor) works without the actor search: "
-                "set sac.search_actions=0",
-            ),
-            (
-                0 <= sac.policy_average <= 1,
-                f"sac.policy_average must be in [0, 1], got {sac.policy_average}",
-            ),
         ]
         for ok, message in checks:
             if not ok:
                 raise ConfigError(message)
+        for message in ranges.problems(self):
+            raise ConfigError(message)
         _check_options(TASKS[self.task], self.task_options, "task_options", f"task {self.task!r}")
         if self.device == "cuda":
             import torch
@@ -208,6 +147,47 @@ class TrainConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+
+# ----- retired keys ------------------------------------------------------------------------
+#: The git tag of the last version that still has the research switches retired since.
+RETIRED_AT = "v0.1-research"
+#: Keys that lost their screening and left the product, with the value that switches each off:
+#: old runs' config.json and policy.pt hold them at that value, and are read without them.
+RETIRED_KEYS = {
+    "sac.quantiles": 0,
+    "sac.drop_quantiles": 2,
+    "sac.step_features": False,
+    "sac.search_actions": 0,
+    "sac.search_states": 64,
+    "sac.search_margin": 0.5,
+    "sac.search_spread": 0.0,
+    "sac.lr_end": 1.0,
+    "sac.mixture_explore": 0.0,
+    "sac.mixture_weight_target": False,
+    "task_options.corner_steps": False,
+}
+
+
+def without_retired(values: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """``values`` (the keys under ``prefix``, e.g. 'sac.') without the retired keys that hold
+    their off value; a retired key with another value raises ConfigError naming it and the tag
+    where it still exists."""
+    out = {}
+    for key, value in values.items():
+        name = prefix + str(key)
+        if name in RETIRED_KEYS:
+            off = RETIRED_KEYS[name]
+            if value != off or isinstance(value, bool) != isinstance(off, bool):
+                raise ConfigError(
+                    f"config key {name!r} = {_show(value)} was retired (only its off value {off!r} is "
+                    f"read); it still exists at git tag {RETIRED_AT}"
+                )
+            continue
+        if isinstance(value, dict) and any(r.startswith(name + ".") for r in RETIRED_KEYS):
+            value = without_retired(value, name + ".")
+        out[key] = value
+    return out
 
 
 # ----- type checking against the annotations ------------------------------------------------
@@ -337,6 +317,7 @@ def build(cls, values: Any, prefix: str = ""):
     fields = {f.name: f for f in dataclasses.fields(cls)}
     hints = typing.get_type_hints(cls)
     kwargs = {}
+    values = without_retired(values, prefix)
     for key, value in values.items():
         if key not in fields:
             raise ConfigError(f"unknown config key {prefix + str(key)!r}; valid keys: {', '.join(fields)}")

@@ -1,7 +1,8 @@
 """Trained policies: load an agent's actor from a run's ``policy.pt`` and act with it.
 
-The deterministic policy is the tanh of the Gaussian mean (for a mixture actor,
-``sac.actor_components`` > 1: of its heaviest component's mean). With ``selection="def1"`` it applies
+The deterministic policy is the actor head's deterministic action (conseq.actor): the tanh of
+the Gaussian mean (for a mixture actor, ``sac.actor_components`` > 1: of its heaviest component's
+mean). With ``selection="def1"`` it applies
 definition 1 at deployment: the mean action is kept where the exact kinematics predict that it
 moves the flange at least the consequential threshold (0.05 m); otherwise the first of
 ``num_draws - 1`` policy samples that does is taken, or, if none does, the candidate that moves
@@ -21,9 +22,10 @@ import numpy as np
 import torch
 
 import conseq
-from conseq import mixture
+from conseq.actor import make_head
+from conseq.config import build
 from conseq.robot import ACTION_DIM
-from conseq.sac import LOG_STD_MAX, LOG_STD_MIN, PopulationSAC, SACConfig, StackedMLP
+from conseq.sac import PopulationSAC, SACConfig, StackedMLP
 
 #: Selections a trained policy can apply at deployment.
 DEPLOYMENT_SELECTIONS = ("none", "def1", "critic")
@@ -40,7 +42,8 @@ class TrainedPolicy:
         num_draws: candidates per step with ``def1`` or ``critic``: the mean action, then policy
             samples.
         noise_seed: seed of the policy samples that ``def1``, ``critic`` or ``stochastic`` draws.
-        stochastic: act with a Gaussian sample through tanh (as in training) instead of the mean.
+        stochastic: act with a draw of the policy (as in training) instead of its deterministic
+            action.
 
     Call it with one observation (obs_dim,) to get an action (3,), or use :meth:`act` on a
     batch (N, obs_dim). :attr:`task` and :attr:`task_options` say which environment it expects:
@@ -78,9 +81,12 @@ class TrainedPolicy:
         self.task: str | None = blob.get("task")
         self.task_options: dict = dict(blob.get("task_options", {}))
         self.act_dim = int(blob.get("act_dim", ACTION_DIM))
-        #: Gaussians in the actor (1 unless it was trained with ``sac.actor_components``).
-        self.components = int(blob.get("sac", {}).get("actor_components", 1))
-        sizes = (self.obs_dim, *blob["hidden"], mixture.output_size(self.act_dim, self.components))
+        #: The training config's SAC part; retired keys at their off value are dropped (a
+        #: retired key with another value raises ConfigError, a ValueError).
+        self.sac_config = build(SACConfig, {**blob.get("sac", {}), "hidden": list(blob["hidden"])}, "sac.")
+        #: The actor's head (one Gaussian, or a mixture of ``sac.actor_components``).
+        self.head = make_head(self.act_dim, self.sac_config.actor_components)
+        sizes = (self.obs_dim, *self.sac_config.hidden, self.head.output_size)
         self.actor = StackedMLP(len(seeds), sizes, [torch.Generator() for _ in seeds])
         self.actor.load_state_dict(blob["actor"])
         self.selection = selection
@@ -95,8 +101,7 @@ class TrainedPolicy:
                     f"{str(path)!r} holds no critics (it was saved before policies kept them); "
                     "selection='critic' needs a run trained since"
                 )
-            config = SACConfig(**{**blob["sac"], "hidden": tuple(blob["sac"]["hidden"])})
-            self._critics = PopulationSAC(self.obs_dim, self.act_dim, seeds, config)
+            self._critics = PopulationSAC(self.obs_dim, self.act_dim, seeds, self.sac_config)
             self._critics.critic.load_state_dict(blob["critic"])
         if selection == "def1":
             from conseq.approx import make_approximator
@@ -130,31 +135,13 @@ class TrainedPolicy:
         x = torch.zeros(groups, n, self.obs_dim)
         x[self.agent] = torch.from_numpy(obs)
         out = self.actor(x)[self.agent]
-        if self.components > 1:
-            return self._act_mixture(obs, out)
-        mean = out[:, : self.act_dim]
-        std = out[:, self.act_dim :].clamp(LOG_STD_MIN, LOG_STD_MAX).exp()
-        if self.stochastic:
-            mean = mean + std * torch.randn(mean.shape, generator=self.noise)
-        if self.selection == "none":
-            return torch.tanh(mean).numpy()
-        eps = torch.randn((n, self.num_draws - 1, self.act_dim), generator=self.noise)
-        candidates = torch.tanh(torch.cat([mean[:, None], mean[:, None] + std[:, None] * eps], dim=1))
-        return self._select(obs, candidates)
-
-    def _act_mixture(self, obs: np.ndarray, out: torch.Tensor) -> np.ndarray:
-        """:meth:`act` for a mixture actor: the heaviest component's mean, a sample of the
-        mixture (``stochastic``), or the selection among the mean and mixture samples."""
-        means, log_stds, log_weights = mixture.split(
-            out, self.act_dim, self.components, (LOG_STD_MIN, LOG_STD_MAX)
-        )
         draws = self.num_draws - 1 if self.selection != "none" else 0
-        noise = torch.randn((len(obs), 1 + draws, self.act_dim + 1), generator=self.noise)
-        samples = mixture.sample(means[:, None], log_stds[:, None], log_weights[:, None], noise)
-        mean = samples[:, 0] if self.stochastic else mixture.heaviest_mean(means, log_weights)
+        noise = torch.randn((n, 1 + draws, self.head.noise_width), generator=self.noise)
+        samples = self.head.sample(out[:, None], noise)[0]  # (N, 1 + draws, act_dim)
+        first = samples[:, 0] if self.stochastic else self.head.deterministic(out)
         if self.selection == "none":
-            return torch.tanh(mean).numpy()
-        return self._select(obs, torch.tanh(torch.cat([mean[:, None], samples[:, 1:]], dim=1)))
+            return first.numpy()
+        return self._select(obs, torch.cat([first[:, None], samples[:, 1:]], dim=1))
 
     def _select(self, obs: np.ndarray, candidates: torch.Tensor) -> np.ndarray:
         """The deployment selection's pick (N, 3) among candidates (N, K, 3), the mean first."""
@@ -169,7 +156,7 @@ class TrainedPolicy:
 
     def critic_values(self, obs: np.ndarray, candidates: torch.Tensor) -> torch.Tensor:
         """The agent's critic value (N, K) of candidate actions (N, K, act_dim) in observations
-        (N, obs_dim): the smaller twin, or the mean of the quantiles (TQC)."""
+        (N, obs_dim): the smaller twin."""
         n, k = candidates.shape[:2]
         states = torch.zeros(self._critics.num_agents, n * k, self.obs_dim)
         states[self.agent] = torch.from_numpy(obs).repeat_interleave(k, dim=0)

@@ -10,7 +10,6 @@ optimisers, replay buffers, random states, environment state, logs) and resume b
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import time
 from collections.abc import Callable
@@ -21,6 +20,7 @@ import torch
 from gymnasium.utils import seeding
 
 import conseq
+from conseq import precision as precisions
 from conseq.batch import TaskBatch
 from conseq.config import ConfigError, TrainConfig, config_from_dict
 from conseq.episode_log import STATE_KEYS as EPISODE_LOG_KEYS
@@ -67,6 +67,8 @@ class Trainer:
     """One population run of ``config`` writing into ``run_dir``."""
 
     def __init__(self, config: TrainConfig, run_dir: Path) -> None:
+        # "auto" is decided here, once: config.json records the precision the run trains in.
+        config = dataclasses.replace(config, precision=precisions.resolve(config.precision, config.device))
         self.config = config
         self.run = RunDir(run_dir)
         self.device = torch.device(config.device)
@@ -81,7 +83,7 @@ class Trainer:
         self.sampler = BatchSampler(
             self.replay, self.env.task, sac.gamma, sac.n_step, sac.her_ratio, sac.bootstrap_at_goal
         )
-        self.exploration = EpisodeNoise(sac.noise_beta, p, MAX_EPISODE_STEPS, self.sac.noise_width)
+        self.exploration = EpisodeNoise(sac.noise_beta, p, MAX_EPISODE_STEPS, self.sac.head.noise_width)
         self.selector = _make_selector(config, self._critic_values)
         # Counters and per-episode accumulators, one entry per agent.
         self.step_count = 0
@@ -101,12 +103,6 @@ class Trainer:
     @property
     def eval_rows(self) -> list[dict]:
         return self.log.eval_rows
-
-    def _autocast(self):
-        """bfloat16 matrix products when the config asks for them (float32 otherwise)."""
-        if self.config.precision == "bfloat16":
-            return torch.autocast(self.device.type, dtype=torch.bfloat16)
-        return contextlib.nullcontext()
 
     # ----- setup and persistence ----------------------------------------------------------
     def start(self) -> None:
@@ -224,9 +220,8 @@ class Trainer:
         self.env_step()
         if self.step_count <= self.config.sac.warmup_steps:
             return
-        self.sac.set_progress(float(self.episode.mean()) / self.config.episodes)
         for _ in range(self.config.sac.updates_per_step):
-            with self._autocast():
+            with precisions.autocast(self.config.precision, self.device):
                 losses = self.sac.update(self.sampler.sample(self.config.sac.batch_size, self.sac.generators))
         bad = ~torch.isfinite(losses["critic_loss"] + losses["actor_loss"])
         if bad.any():

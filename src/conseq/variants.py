@@ -238,25 +238,6 @@ _RECIPE = [
         ("velocity",),
     ),
     ("no_policy_average", {"sac": {"policy_average": 0.0}}, "- weight average", "#6b6ecf", ("velocity",)),
-    # Tried against velocity's last failures (presets/velocity_screen.toml, docs/recipe.md).
-    ("four_updates", {"sac": {"updates_per_step": 4}}, "+ 4 updates per step", "#17becf", None),
-    ("plus_tqc", {"sac": {"quantiles": 10, "drop_quantiles": 1}}, "+ TQC critics", "#9edae5", None),
-    ("plus_step_features", {"sac": {"step_features": True}}, "+ step features", "#393b79", None),
-    ("plus_actor_search", {"sac": {"search_actions": 16}}, "+ actor search", "#637939", None),
-    (
-        "plus_features_search",
-        {"sac": {"step_features": True, "search_actions": 16}},
-        "+ step features + actor search",
-        "#8c6d31",
-        None,
-    ),
-    (
-        "plus_local_search",
-        {"sac": {"search_actions": 16, "search_spread": 0.4}},
-        "+ local actor search",
-        "#843c39",
-        None,
-    ),
 ]
 for _name, _overrides, _label, _color, _tasks in _RECIPE:
     register(Variant(_name, _overrides, _label, _color, "--", None, tasks=_tasks, group="recipe"))

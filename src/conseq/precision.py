@@ -1,0 +1,44 @@
+"""The precision of a run's matrix products: float32, bfloat16, or ``auto``.
+
+bfloat16 halves the bytes a matrix product moves, and on CPUs with native bfloat16 instructions
+(AVX-512 BF16 or AMX) it runs about twice as fast as float32. Elsewhere torch emulates it: on an
+AVX2-only CPU a 1024 x 1024 bfloat16 matrix product runs at about 0.8 GFLOP/s on one thread
+against about 50 GFLOP/s in float32 (docs/benchmarks.md), a 60-70x trap. ``auto`` therefore
+picks bfloat16 only where the device reports native support, and float32 everywhere else; the
+run's ``config.json`` records the precision that was chosen, never ``auto``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+
+import torch
+
+#: Precisions a config may name.
+PRECISIONS = ("auto", "float32", "bfloat16")
+
+
+def native_bfloat16(device: str | torch.device = "cpu") -> bool:
+    """Whether ``device`` computes bfloat16 matrix products natively (not emulated): a CPU with
+    AVX-512 BF16 or AMX-BF16, or a CUDA GPU that torch says supports bfloat16."""
+    device = torch.device(device)
+    if device.type == "cuda":
+        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+    capabilities = torch.cpu.get_capabilities()
+    return bool(capabilities.get("avx512_bf16") or capabilities.get("amx_bf16"))
+
+
+def resolve(precision: str, device: str | torch.device = "cpu") -> str:
+    """The concrete precision (``float32`` or ``bfloat16``) that ``precision`` stands for on
+    ``device``: ``auto`` becomes bfloat16 where it is native, float32 elsewhere."""
+    if precision != "auto":
+        return precision
+    return "bfloat16" if native_bfloat16(device) else "float32"
+
+
+def autocast(precision: str, device: torch.device):
+    """The context the learner's updates run in: bfloat16 autocast for ``bfloat16``, nothing
+    for ``float32`` (``precision`` must already be resolved)."""
+    if precision == "bfloat16":
+        return torch.autocast(device.type, dtype=torch.bfloat16)
+    return contextlib.nullcontext()
