@@ -64,7 +64,7 @@ def step_errors(steps: int, seed: int = 0, **options) -> dict[str, np.ndarray]:
         if i % 50 == 0:
             backend.reset(np.array([0]), robot.sample_joints([rng]))
         action = rng.uniform(-1.0, 1.0, size=(1, 3))
-        target = robot.clip_joints(backend.q + robot.ACTION_SCALE * action)
+        target = robot.joint_step(backend.q, action)
         lagged = backend.q + fraction * (target - backend.q)
         previous = backend.ee_pos
         backend.move_to(target)

@@ -1,4 +1,4 @@
-"""UR5e kinematics: forward kinematics, limits, workspace box and the valid-joint sampler."""
+"""UR5e kinematics: forward kinematics, the joint step, limits, workspace box and the valid-joint sampler."""
 
 import numpy as np
 import pytest
@@ -74,6 +74,41 @@ def test_clip_joints():
     np.testing.assert_array_equal(
         robot.clip_joints(q), [[-0.8, -0.2, 2.5], [1.3, -2.5, 0.0], [0.1, -1.0, 1.0]]
     )
+
+
+def _states_and_actions(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Joints within the limits (a third of them on a limit) and actions in [-1, 1] (a third of
+    them at a corner of the action box), so that many steps clip."""
+    rng = np.random.default_rng(seed)
+    q = robot.JOINT_LOW + (robot.JOINT_HIGH - robot.JOINT_LOW) * rng.random((n, 3))
+    on_limit = rng.random((n, 3)) < 1 / 3
+    q = np.where(on_limit, np.where(rng.random((n, 3)) < 0.5, robot.JOINT_LOW, robot.JOINT_HIGH), q)
+    a = rng.uniform(-1.0, 1.0, (n, 3))
+    a[: n // 3] = np.sign(a[: n // 3])
+    return q, a
+
+
+def test_joint_step_is_the_clipped_joint_update():
+    q, a = _states_and_actions(3000, 0)
+    old = robot.clip_joints(q + robot.ACTION_SCALE * a)
+    clipped = (q + robot.ACTION_SCALE * a < robot.JOINT_LOW) | (q + robot.ACTION_SCALE * a > robot.JOINT_HIGH)
+    assert clipped.any(axis=1).mean() > 0.3  # the clip is exercised
+    assert np.array_equal(robot.joint_step(q, a), old)  # bitwise
+    assert np.array_equal(robot.step_flange(q, a), robot.flange_position(old))
+    # float32 actions (as the environments receive them) give the same bits as the formula.
+    a32 = a.astype(np.float32)
+    assert np.array_equal(robot.joint_step(q, a32), robot.clip_joints(q + robot.ACTION_SCALE * a32))
+    # Broadcast: every state against a set of actions.
+    corners = np.array([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0], [1.0, -1.0, 0.5]])
+    old = robot.clip_joints(q[:, None, :] + robot.ACTION_SCALE * corners)
+    assert np.array_equal(robot.step_flange(q[:, None, :], corners), robot.flange_position(old))
+
+
+def test_joint_step_leaves_its_inputs_alone():
+    q, a = _states_and_actions(10, 1)
+    q_before, a_before = q.copy(), a.copy()
+    robot.joint_step(q, a)
+    assert np.array_equal(q, q_before) and np.array_equal(a, a_before)
 
 
 def test_in_workspace():

@@ -38,7 +38,6 @@ def check_action(action: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
 
 
 _ONE, _MINUS_ONE = np.array(1.0), np.array(-1.0)
-_ACTION_SCALE = np.array(robot.ACTION_SCALE)
 
 
 class TaskBatch:
@@ -78,17 +77,14 @@ class TaskBatch:
         self.step_distance[rows] = 0.0
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
-        """Apply clipped actions (N, 3) to all arms: q' = clip(q + 0.125 a, limits).
+        """Apply clipped actions (N, 3) to all arms: q' = :func:`conseq.robot.joint_step` (q, a).
 
         Returns ``(reward, terminated, is_success, info)``, arrays of length N; ``info`` holds
         ``distance``, ``error``, ``step_distance``, ``ee_pos`` and the task's own keys.
         """
         backend = self.backend
         previous = backend.ee_pos.copy()  # a backend may update ee_pos in place
-        target = backend.q + _ACTION_SCALE * action
-        np.maximum(target, robot.JOINT_LOW, out=target)  # robot.clip_joints, in place
-        np.minimum(target, robot.JOINT_HIGH, out=target)
-        backend.move_to(target)
+        backend.move_to(robot.joint_step(backend.q, action))
         ee_pos = backend.ee_pos
         self.step_distance = distance(ee_pos, previous)
         reward, terminated, success, info = self.task.evaluate(ee_pos, self.step_distance)

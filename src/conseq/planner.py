@@ -278,7 +278,7 @@ class _Planner:
         nearest = np.abs(q0[:, None] - targets).max(axis=-1).argmin(axis=1)
         straight = np.clip((targets[np.arange(r), nearest] - q0) / robot.ACTION_SCALE, -1.0, 1.0)
         cand = np.concatenate([np.broadcast_to(self.grid, (r,) + self.grid.shape), straight[:, None]], axis=1)
-        q1 = robot.clip_joints(q0[:, None] + robot.ACTION_SCALE * cand)
+        q1 = robot.joint_step(q0[:, None], cand)
         via0 = None
         if self.name == "via_point":
             via0 = np.broadcast_to(self.task.via_reached[rows][:, None], q1.shape[:2])
@@ -293,7 +293,7 @@ class _Planner:
                 sub = np.flatnonzero(near)
                 qs = q1[sub]
                 m, c = qs.shape[:2]
-                q2 = robot.clip_joints(qs[:, :, None] + robot.ACTION_SCALE * self.second)  # (m, C, S, 3)
+                q2 = robot.joint_step(qs[:, :, None], self.second)  # (m, C, S, 3)
                 s = q2.shape[2]
                 via1b = None if via1 is None else np.repeat(via1[sub], s, axis=1)
                 p1 = np.repeat(robot.flange_position(qs), s, axis=1)

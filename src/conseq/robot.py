@@ -1,4 +1,5 @@
-"""UR5e kinematics: DH parameters, joint limits, workspace box and batched forward kinematics.
+"""UR5e kinematics: DH parameters, joint limits, workspace box, the joint step and batched
+forward kinematics.
 
 All lengths are metres, all angles radians. Positions are expressed in the ROS ``base_link``
 frame (x forward), which is the DH base frame turned by pi about z:
@@ -7,6 +8,9 @@ frame (x forward), which is the DH base frame turned by pi about z:
 Only the first three joints (shoulder_pan, shoulder_lift, elbow) move. The three wrist joints
 are held at :data:`WRIST_POSE` = (0, 0, 0) rad, the pose of the check values in
 ``UR5E_FACTS.md``; with it the flange position has the closed form of :func:`flange_position`.
+
+One environment step moves the joints by :func:`joint_step`; :func:`step_flange` is where that
+step takes the flange.
 """
 
 from __future__ import annotations
@@ -54,6 +58,7 @@ _BASE_HEIGHT = DH_D[0]  # 0.1625 m
 _UPPER_ARM_0D, _FOREARM_0D = np.array(_UPPER_ARM), np.array(_FOREARM)
 _WRIST_DROP_0D, _LATERAL_0D = np.array(_WRIST_DROP), np.array(_LATERAL)
 _BASE_HEIGHT_0D = np.array(_BASE_HEIGHT)
+_ACTION_SCALE_0D = np.array(ACTION_SCALE)
 
 
 # Column by column rather than with reductions over the last axis: NumPy reduces a length-3 axis
@@ -123,8 +128,25 @@ def frame_positions(q: np.ndarray, wrist: np.ndarray = WRIST_POSE) -> np.ndarray
 
 
 def clip_joints(q: np.ndarray) -> np.ndarray:
-    """Joint angles clipped to the hard limits."""
+    """Joint angles [rad] clipped to the hard limits."""
     return np.minimum(np.maximum(q, JOINT_LOW), JOINT_HIGH)
+
+
+def joint_step(q: np.ndarray, action: np.ndarray) -> np.ndarray:
+    """The environment's joint update: targets [rad] ``clip_joints(q + ACTION_SCALE * action)``.
+
+    ``q`` [rad] and ``action`` (in [-1, 1]; not clipped here) broadcast against each other, last
+    axis 3. Returns a new array (float64 for float inputs) with the bits of that formula.
+    """
+    target = q + _ACTION_SCALE_0D * action
+    np.maximum(target, JOINT_LOW, out=target)  # clip_joints, in place
+    return np.minimum(target, JOINT_HIGH, out=target)
+
+
+def step_flange(q: np.ndarray, action: np.ndarray) -> np.ndarray:
+    """Where one environment step takes the flange: :func:`flange_position` [m] of
+    :func:`joint_step` ``(q, action)``, shape of the broadcast (..., 3)."""
+    return flange_position(joint_step(q, action))
 
 
 def in_workspace(p: np.ndarray) -> np.ndarray:

@@ -88,10 +88,9 @@ def distance_error(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray
 
 def corner_steps(q: np.ndarray) -> np.ndarray:
     """The flange step [m] (N, 24) that each of :data:`ACTION_CORNERS` would cause from joints
-    ``q`` (N, 3) [rad]: the environment's joint update ``clip(q + 0.125 a)``, then forward
-    kinematics, minus the flange now; corner by corner, x, y, z each."""
-    moved = robot.clip_joints(q[:, None, :] + robot.ACTION_SCALE * ACTION_CORNERS)
-    steps = robot.flange_position(moved.reshape(-1, 3)).reshape(len(q), len(ACTION_CORNERS), 3)
+    ``q`` (N, 3) [rad]: the environment's step (:func:`conseq.robot.step_flange`) minus the flange
+    now; corner by corner, x, y, z each."""
+    steps = robot.step_flange(q[:, None, :], ACTION_CORNERS)
     return (steps - robot.flange_position(q)[:, None, :]).reshape(len(q), -1)
 
 

@@ -9,8 +9,8 @@ xyz [m] at 3:6; every task's observation starts that way), so one model serves a
 Models (see :data:`APPROXIMATORS` and :func:`make_approximator`):
 
 ``fk``
-    Exact: ``flange_position(clip_joints(theta + 0.125 clip(a, -1, 1)))``, the environment's own
-    joint update on the kinematic backend. Nothing to fit.
+    Exact: ``step_flange(theta, clip(a, -1, 1))`` (:func:`conseq.robot.step_flange`), the
+    environment's own step on the kinematic backend. Nothing to fit.
 ``mlp``
     The thesis's network (Appendix C, Tables C.1 and C.2), reproduced with its flaws: input the 9
     raw numbers (theta, xyz, a), hidden layers 50-25-5 with ReLU, dropout 0.1 after hidden layers 2

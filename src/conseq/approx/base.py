@@ -59,10 +59,11 @@ class Approximator(ABC):
 
 
 def fk_next_position(theta: np.ndarray, action: np.ndarray) -> np.ndarray:
-    """The environment's joint update followed by forward kinematics, (..., 3) [m]."""
+    """The environment's step from joints ``theta`` [rad] (..., 3) with actions (..., 3), clipped
+    to [-1, 1]: :func:`conseq.robot.step_flange`, the next flange position (..., 3) [m]."""
     theta = np.asarray(theta, dtype=np.float64)
     action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
-    return robot.flange_position(robot.clip_joints(theta + robot.ACTION_SCALE * action))
+    return robot.step_flange(theta, action)
 
 
 class FKApproximator(Approximator):
