@@ -1,7 +1,9 @@
-"""UR5e kinematics: forward kinematics, the joint step, limits, workspace box and the valid-joint sampler."""
+"""UR5e kinematics: forward kinematics (NumPy and torch), the joint step, limits, workspace box
+and the valid-joint sampler."""
 
 import numpy as np
 import pytest
+import torch
 
 from conseq import robot
 
@@ -109,6 +111,33 @@ def test_joint_step_leaves_its_inputs_alone():
     q_before, a_before = q.copy(), a.copy()
     robot.joint_step(q, a)
     assert np.array_equal(q, q_before) and np.array_equal(a, a_before)
+
+
+def test_torch_kinematics_equal_the_numpy_ones():
+    q, a = _states_and_actions(3000, 2)
+    q_wide = np.random.default_rng(3).uniform(-2 * np.pi, 2 * np.pi, (3000, 3))
+    for joints in (q, q_wide, q.reshape(30, 100, 3)):
+        got = robot.flange_position_torch(torch.tensor(joints, dtype=torch.float64))
+        assert got.dtype == torch.float64
+        np.testing.assert_allclose(got.numpy(), robot.flange_position(joints), rtol=0, atol=1e-12)
+    got = robot.joint_step_torch(torch.tensor(q), torch.tensor(a))
+    assert got.dtype == torch.float64
+    np.testing.assert_allclose(got.numpy(), robot.joint_step(q, a), rtol=0, atol=1e-15)
+    # The step, composed in torch, lands where the NumPy step does.
+    landed = robot.flange_position_torch(robot.joint_step_torch(torch.tensor(q), torch.tensor(a)))
+    np.testing.assert_allclose(landed.numpy(), robot.step_flange(q, a), rtol=0, atol=1e-12)
+    # float32 stays float32.
+    assert robot.flange_position_torch(torch.tensor(q, dtype=torch.float32)).dtype == torch.float32
+
+
+def test_torch_kinematics_are_differentiable():
+    q = torch.tensor([[0.1, -1.0, 1.0], [0.5, -2.0, 1.0]], dtype=torch.float64, requires_grad=True)
+    a = torch.tensor([[0.3, -0.2, 0.9], [-0.5, 0.1, 0.4]], dtype=torch.float64, requires_grad=True)
+
+    def step(q, a):
+        return robot.flange_position_torch(robot.joint_step_torch(q, a))
+
+    assert torch.autograd.gradcheck(step, (q, a))
 
 
 def test_in_workspace():

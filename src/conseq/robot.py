@@ -1,5 +1,5 @@
-"""UR5e kinematics: DH parameters, joint limits, workspace box, the joint step and batched
-forward kinematics.
+"""UR5e kinematics: DH parameters, joint limits, workspace box, the joint step, forward kinematics
+(NumPy and torch).
 
 All lengths are metres, all angles radians. Positions are expressed in the ROS ``base_link``
 frame (x forward), which is the DH base frame turned by pi about z:
@@ -7,17 +7,22 @@ frame (x forward), which is the DH base frame turned by pi about z:
 
 Only the first three joints (shoulder_pan, shoulder_lift, elbow) move. The three wrist joints
 are held at :data:`WRIST_POSE` = (0, 0, 0) rad, the pose of the check values in
-``UR5E_FACTS.md``; with it the flange position has the closed form of :func:`flange_position`.
+``UR5E_FACTS.md``; with it the flange position has the closed form of :func:`flange_position`
+(:func:`flange_position_torch` in torch).
 
-One environment step moves the joints by :func:`joint_step`; :func:`step_flange` is where that
-step takes the flange.
+One environment step moves the joints by :func:`joint_step` (:func:`joint_step_torch`);
+:func:`step_flange` is where that step takes the flange.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from torch import Tensor
 
 #: Standard DH parameters (a [m], d [m], alpha [rad]) of the six joints, base to flange.
 DH_A = np.array([0.0, -0.425, -0.3922, 0.0, 0.0, 0.0])
@@ -101,6 +106,22 @@ def flange_position(q: np.ndarray) -> np.ndarray:
     return out
 
 
+def flange_position_torch(q: Tensor) -> Tensor:
+    """:func:`flange_position` in torch: flange xyz [m] (..., 3) for joint angles ``q`` [rad]
+    (..., 3), the same closed form in the same order of operations; differentiable."""
+    import torch
+
+    q1, q2 = q[..., 0], q[..., 1]
+    q23 = q2 + q[..., 2]
+    s1, s2, s23 = q1.sin(), q2.sin(), q23.sin()
+    c1, c2, c23 = q1.cos(), q2.cos(), q23.cos()
+    radial = _UPPER_ARM * c2 + _FOREARM * c23 - _WRIST_DROP * s23
+    x = c1 * radial - _LATERAL * s1
+    y = s1 * radial + _LATERAL * c1
+    z = _BASE_HEIGHT - _UPPER_ARM * s2 - _FOREARM * s23 - _WRIST_DROP * c23
+    return torch.stack([x, y, z], dim=-1)
+
+
 def frame_positions(q: np.ndarray, wrist: np.ndarray = WRIST_POSE) -> np.ndarray:
     """Origins [m] in base_link of the base and the six DH frames, shape (..., 7, 3).
 
@@ -147,6 +168,16 @@ def step_flange(q: np.ndarray, action: np.ndarray) -> np.ndarray:
     """Where one environment step takes the flange: :func:`flange_position` [m] of
     :func:`joint_step` ``(q, action)``, shape of the broadcast (..., 3)."""
     return flange_position(joint_step(q, action))
+
+
+def joint_step_torch(q: Tensor, action: Tensor) -> Tensor:
+    """:func:`joint_step` in torch: targets [rad] ``q + ACTION_SCALE * action`` clamped to the joint
+    limits (bounds in ``q``'s dtype, on its device); differentiable inside the limits."""
+    import torch
+
+    low = torch.as_tensor(JOINT_LOW, dtype=q.dtype, device=q.device)
+    high = torch.as_tensor(JOINT_HIGH, dtype=q.dtype, device=q.device)
+    return torch.clamp(q + ACTION_SCALE * action, low, high)
 
 
 def in_workspace(p: np.ndarray) -> np.ndarray:
