@@ -11,21 +11,10 @@ import pytest
 from typer.testing import CliRunner
 
 import conseq
-from conseq import robot
 from conseq.cli import app
-from conseq.planner import inverse_kinematics, plan_episode, solve
+from conseq.planner import plan_episode, solve
 
 SEED = 100
-
-
-def test_inverse_kinematics_recovers_the_joints():
-    rng = np.random.default_rng(0)
-    q = robot.JOINT_LOW + (robot.JOINT_HIGH - robot.JOINT_LOW) * rng.random((500, 3))
-    sols, ok = inverse_kinematics(robot.flange_position(q))
-    assert ok.any(axis=1).all()
-    # One of the valid branches is the sampled joint vector itself.
-    gap = np.where(ok, np.abs(sols - q[:, None]).max(axis=-1), np.inf).min(axis=1)
-    assert gap.max() < 1e-9
 
 
 @pytest.mark.parametrize("task", list(conseq.ENV_IDS))

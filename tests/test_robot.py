@@ -1,5 +1,5 @@
-"""UR5e kinematics: forward kinematics (NumPy and torch), the joint step, limits, workspace box
-and the valid-joint sampler."""
+"""UR5e kinematics: forward kinematics (NumPy and torch), the joint step, inverse kinematics,
+limits, workspace box and the valid-joint sampler."""
 
 import numpy as np
 import pytest
@@ -138,6 +138,16 @@ def test_torch_kinematics_are_differentiable():
         return robot.flange_position_torch(robot.joint_step_torch(q, a))
 
     assert torch.autograd.gradcheck(step, (q, a))
+
+
+def test_inverse_kinematics_recovers_the_joints():
+    rng = np.random.default_rng(0)
+    q = robot.JOINT_LOW + (robot.JOINT_HIGH - robot.JOINT_LOW) * rng.random((500, 3))
+    sols, ok = robot.inverse_kinematics(robot.flange_position(q))
+    assert ok.any(axis=1).all()
+    # One of the valid branches is the sampled joint vector itself.
+    gap = np.where(ok, np.abs(sols - q[:, None]).max(axis=-1), np.inf).min(axis=1)
+    assert gap.max() < 1e-9
 
 
 def test_in_workspace():

@@ -4,10 +4,10 @@ It runs the real environment (a :class:`~conseq.batch.TaskBatch` on the kinemati
 episodes side by side) and picks every action by a receding-horizon search:
 
 1. **Targets in joint space.** At reset it solves the inverse kinematics of the task's points in
-   closed form (:func:`inverse_kinematics`, all branches inside the joint limits). For velocity it
-   also lists *pre-points*: joint vectors q_pre = q_goal - 0.125 a, for a final action a of the
-   grid, that lie outside the goal region (e >= 0.1 + margin) and from which that final step arrives
-   at the goal centre faster than 0.07 m/step (plus margin).
+   closed form (:func:`conseq.robot.inverse_kinematics`, all branches inside the joint limits).
+   For velocity it also lists *pre-points*: joint vectors q_pre = q_goal - 0.125 a, for a final
+   action a of the grid, that lie outside the goal region (e >= 0.1 + margin) and from which that
+   final step arrives at the goal centre faster than 0.07 m/step (plus margin).
 2. **Search.** Each step it tries a grid of actions (``grid`` values per joint, 7^3 = 343 by
    default, plus the straight joint-space move to the nearest target), simulates each with the
    exact forward kinematics (``lookahead`` steps deep; the second level over {-1, 0, 1}^3), scores
@@ -47,47 +47,10 @@ from conseq.tasks import (
     via_point_reward,
 )
 
-# Closed-form kinematic constants (see robot.flange_position).
-_A2 = -robot.DH_A[1]
-_A3 = -robot.DH_A[2]
-_W = robot.DH_D[4]
-_L = robot.DH_D[3] + robot.DH_D[5]
-_H0 = robot.DH_D[0]
-_RHO = float(np.hypot(_A3, _W))
-_PHI = float(np.arctan2(_W, _A3))
-
 #: Value of an action that succeeds now (earlier successes score higher).
 _WIN = 1e6
 #: Value of an action that ends the episode without success.
 _LOSE = -1e9
-
-
-def inverse_kinematics(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """All joint solutions of flange positions ``p`` (N, 3) inside the joint limits.
-
-    Returns ``(q, ok)``: q (N, 4, 3) the four branches (two shoulder-pan, two elbow) with angles
-    wrapped into the limits where possible, ok (N, 4) whether a branch lies inside the limits and
-    reproduces p (to 1e-9 m).
-    """
-    p = np.asarray(p, dtype=np.float64)
-    x, y, z = p[:, 0], p[:, 1], p[:, 2]
-    rr = np.sqrt(np.maximum(x * x + y * y - _L * _L, 0.0))
-    h = _H0 - z
-    sols = []
-    for sign_r, sign_e in itertools.product((1.0, -1.0), (1.0, -1.0)):
-        r = sign_r * rr
-        q1 = np.arctan2(y, x) - np.arctan2(_L, r)
-        cos_b = np.clip((r * r + h * h - _A2 * _A2 - _RHO * _RHO) / (2 * _A2 * _RHO), -1.0, 1.0)
-        beta = sign_e * np.arccos(cos_b)  # q3 + phi
-        q3 = beta - _PHI
-        q2 = np.arctan2(h, r) - np.arctan2(_RHO * np.sin(beta), _A2 + _RHO * np.cos(beta))
-        sols.append(np.stack([q1, q2, q3], axis=-1))
-    q = np.stack(sols, axis=1)
-    # Wrap each angle by 2 pi into [low, low + 2 pi); the limits span less than 2 pi.
-    q = robot.JOINT_LOW + np.mod(q - robot.JOINT_LOW, 2 * np.pi)
-    inside = np.all((q >= robot.JOINT_LOW) & (q <= robot.JOINT_HIGH), axis=-1)
-    exact = np.linalg.norm(robot.flange_position(q) - p[:, None, :], axis=-1) < 1e-9
-    return q, inside & exact
 
 
 def action_grid(n: int) -> np.ndarray:
@@ -154,11 +117,11 @@ class _Planner:
         self.lookahead = lookahead
         n = batch.num_envs
         big = np.full((n, 4, 3), 1e3)  # stands in for missing IK branches: far away
-        qg, okg = inverse_kinematics(self.task.goal)
+        qg, okg = robot.inverse_kinematics(self.task.goal)
         self.goal_q = np.where(okg[..., None], qg, big)
         self.no_ik = ~okg.any(axis=1)
         if self.name == "via_point":
-            qv, okv = inverse_kinematics(self.task.via)
+            qv, okv = robot.inverse_kinematics(self.task.via)
             self.via_q = np.where(okv[..., None], qv, big)
             # Steps from each via branch to the nearest goal branch.
             self.via_to_goal = _steps(self.via_q, self.goal_q[:, None])

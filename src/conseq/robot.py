@@ -1,5 +1,5 @@
 """UR5e kinematics: DH parameters, joint limits, workspace box, the joint step, forward kinematics
-(NumPy and torch).
+(NumPy and torch) and inverse kinematics.
 
 All lengths are metres, all angles radians. Positions are expressed in the ROS ``base_link``
 frame (x forward), which is the DH base frame turned by pi about z:
@@ -8,7 +8,7 @@ frame (x forward), which is the DH base frame turned by pi about z:
 Only the first three joints (shoulder_pan, shoulder_lift, elbow) move. The three wrist joints
 are held at :data:`WRIST_POSE` = (0, 0, 0) rad, the pose of the check values in
 ``UR5E_FACTS.md``; with it the flange position has the closed form of :func:`flange_position`
-(:func:`flange_position_torch` in torch).
+(:func:`flange_position_torch` in torch) and its inverse, :func:`inverse_kinematics`.
 
 One environment step moves the joints by :func:`joint_step` (:func:`joint_step_torch`);
 :func:`step_flange` is where that step takes the flange.
@@ -16,6 +16,7 @@ One environment step moves the joints by :func:`joint_step` (:func:`joint_step_t
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
@@ -146,6 +147,46 @@ def frame_positions(q: np.ndarray, wrist: np.ndarray = WRIST_POSE) -> np.ndarray
     points[..., 0] *= -1.0  # DH base -> base_link: rotate by pi about z
     points[..., 1] *= -1.0
     return points
+
+
+# Wrist_2's offset folded into the forearm: the elbow-to-flange length [m] in the arm's plane and
+# its angle [rad] off the forearm.
+_ELBOW_REACH = float(np.hypot(_FOREARM, _WRIST_DROP))
+_ELBOW_ANGLE = float(np.arctan2(_WRIST_DROP, _FOREARM))
+
+
+def inverse_kinematics(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """All joint solutions [rad] of flange positions ``p`` (N, 3) [m] inside the joint limits.
+
+    Returns ``(q, ok)``: q (N, 4, 3) the four branches (two shoulder-pan, two elbow) of
+    :func:`flange_position`'s closed form, with angles wrapped into the limits where possible; ok
+    (N, 4) whether a branch lies inside the limits and reproduces p (to 1e-9 m).
+    """
+    p = np.asarray(p, dtype=np.float64)
+    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    rr = np.sqrt(np.maximum(x * x + y * y - _LATERAL * _LATERAL, 0.0))
+    h = _BASE_HEIGHT - z
+    sols = []
+    for sign_r, sign_e in itertools.product((1.0, -1.0), (1.0, -1.0)):
+        r = sign_r * rr
+        q1 = np.arctan2(y, x) - np.arctan2(_LATERAL, r)
+        cos_b = np.clip(
+            (r * r + h * h - _UPPER_ARM * _UPPER_ARM - _ELBOW_REACH * _ELBOW_REACH)
+            / (2 * _UPPER_ARM * _ELBOW_REACH),
+            -1.0,
+            1.0,
+        )
+        beta = sign_e * np.arccos(cos_b)  # q3 + elbow angle
+        q3 = beta - _ELBOW_ANGLE
+        elbow = np.arctan2(_ELBOW_REACH * np.sin(beta), _UPPER_ARM + _ELBOW_REACH * np.cos(beta))
+        q2 = np.arctan2(h, r) - elbow
+        sols.append(np.stack([q1, q2, q3], axis=-1))
+    q = np.stack(sols, axis=1)
+    # Wrap each angle by 2 pi into [low, low + 2 pi); the limits span less than 2 pi.
+    q = JOINT_LOW + np.mod(q - JOINT_LOW, 2 * np.pi)
+    inside = np.all((q >= JOINT_LOW) & (q <= JOINT_HIGH), axis=-1)
+    exact = np.linalg.norm(flange_position(q) - p[:, None, :], axis=-1) < 1e-9
+    return q, inside & exact
 
 
 def clip_joints(q: np.ndarray) -> np.ndarray:
