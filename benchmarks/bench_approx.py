@@ -20,7 +20,7 @@ import time
 import numpy as np
 import torch
 
-from conseq import approx
+from conseq import approx, robot
 
 THESIS_MLP_MEAN = 0.0564
 TARGET_MEAN, TARGET_AGREEMENT = 0.005, 0.98
@@ -32,7 +32,7 @@ class NoMovement(approx.Approximator):
     name = "no movement"
 
     def predict(self, obs, action):
-        return np.asarray(obs)[..., 3:6].astype(np.float64)
+        return np.asarray(obs)[..., robot.FLANGE].astype(np.float64)
 
 
 def main() -> None:

@@ -235,3 +235,22 @@ def test_observation_dims():
     assert tasks.make_task("via_point", 1).observation_dim == 12
     assert tasks.make_task("via_point", 1, phase_in_obs=True).observation_dim == 13
     assert tasks.make_task("velocity", 1).observation_dim == 10
+
+
+@pytest.mark.parametrize("name", list(tasks.TASKS))
+def test_named_observation_columns_hold_their_parts(name):
+    from conseq.batch import TaskBatch
+
+    batch = TaskBatch(name, 3, task_options={"goal_relative": True})
+    batch.reset(np.arange(3), [np.random.default_rng(s) for s in range(3)])
+    batch.step(np.full((3, 3), 0.5))
+    obs, task = batch.observation(), batch.task
+    f32 = np.float32
+    assert np.array_equal(obs[:, robot.JOINTS], batch.q.astype(f32))
+    assert np.array_equal(obs[:, robot.FLANGE], batch.ee_pos.astype(f32))
+    assert np.array_equal(obs[:, task.goal_columns], task.goal.astype(f32))
+    assert np.array_equal(obs[:, task.relative_goal_columns], (task.goal - batch.ee_pos).astype(f32))
+    if name == "via_point":
+        assert np.array_equal(obs[:, task.via_columns], task.via.astype(f32))
+    if name == "velocity":
+        assert np.array_equal(obs[:, task.velocity_column], batch.step_distance.astype(f32))

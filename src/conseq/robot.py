@@ -1,5 +1,5 @@
 """UR5e kinematics: DH parameters, joint limits, workspace box, the joint step, forward kinematics
-(NumPy and torch) and inverse kinematics.
+(NumPy and torch), inverse kinematics, and the observation's leading columns.
 
 All lengths are metres, all angles radians. Positions are expressed in the ROS ``base_link``
 frame (x forward), which is the DH base frame turned by pi about z:
@@ -51,6 +51,11 @@ ACTION_DIM = len(JOINT_NAMES)
 #: Flange travel [m] per step below which a step is Brownian (SPEC 6); def. 1 calls an action
 #: consequential when its predicted travel exceeds it (SPEC 5, eq 3.13).
 BROWNIAN_STEP = 0.05
+
+#: Observation columns every task starts with (:meth:`conseq.batch.TaskBatch.observation`): the
+#: joint angles theta 1-3 [rad], then the flange xyz [m]; the task's own columns follow.
+JOINTS = slice(0, 3)
+FLANGE = slice(3, 6)
 
 # Closed-form constants of the flange position with the wrists at WRIST_POSE = 0.
 _UPPER_ARM = -DH_A[1]  # 0.425 m

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from conseq import robot
 from conseq.replay import PopulationReplay
 from conseq.tasks import Task
 
@@ -95,7 +96,7 @@ class BatchSampler:
         relabel = draws[:, 0] < self.her_ratio
         length = self.replay.steps_left(index)
         future = index + (draws[:, 1] * length).long().clamp_max(length - 1)
-        goal = self.replay.gather(future, ("next_obs",))["next_obs"][..., 3:6]
+        goal = self.replay.gather(future, ("next_obs",))["next_obs"][..., robot.FLANGE]
         return relabel, goal
 
     def _step(self, index: Tensor, relabel: Tensor | None, goal: Tensor | None) -> dict[str, Tensor]:

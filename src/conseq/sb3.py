@@ -20,6 +20,7 @@ import torch
 from stable_baselines3 import SAC
 from stable_baselines3.common.noise import ActionNoise
 
+from conseq import robot
 from conseq.approx import make_approximator
 from conseq.selection import SelectionContext, make_selector
 
@@ -68,7 +69,7 @@ class ConsequentialSAC(SAC):
             candidates = self.policy.scale_action(candidates)
         obs = np.asarray(self._last_obs, dtype=np.float64)
         target = np.stack([b.task.target[0] for b in self.env.get_attr("batch")])
-        context = SelectionContext(obs, obs[:, 3:6], target, np.full(n_envs, self._episode_num))
+        context = SelectionContext(obs, obs[:, robot.FLANGE], target, np.full(n_envs, self._episode_num))
         chosen = self.selector.select(candidates, context)
         self.selection_stats["steps"] += n_envs
         self.selection_stats["draws"] += int(chosen.draws.sum())

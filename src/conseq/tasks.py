@@ -143,7 +143,8 @@ class Task(ABC):
     #: Short name used by the CLI and configs.
     name: str
 
-    #: Observation columns of the final goal g1 (after theta 1-3 and flange xyz).
+    #: Observation columns of the final goal g1 (after :data:`conseq.robot.JOINTS` and
+    #: :data:`conseq.robot.FLANGE`).
     goal_columns: slice = slice(6, 9)
 
     #: The arrays that make an episode's resumable state (what :meth:`get_state` returns).
@@ -171,6 +172,11 @@ class Task(ABC):
     @abstractmethod
     def own_dim(self) -> int:
         """Length of the observation without the goal-relative columns."""
+
+    @property
+    def relative_goal_columns(self) -> slice:
+        """Observation columns of goal - flange [m], the first goal-relative block (when on)."""
+        return slice(self.own_dim, self.own_dim + 3)
 
     @property
     def observation_dim(self) -> int:
@@ -226,7 +232,7 @@ class Task(ABC):
         obs = obs.copy()
         obs[..., self.goal_columns] = goal
         if self.goal_relative:
-            obs[..., self.own_dim : self.own_dim + 3] = goal - obs[..., 3:6]
+            obs[..., self.relative_goal_columns] = goal - obs[..., robot.FLANGE]
         return obs
 
     @abstractmethod
@@ -295,7 +301,7 @@ class ReachTask(Task):
         return 9
 
     def score(self, next_obs, goal, phase):
-        d, e = distance_error(next_obs[..., 3:6], goal)
+        d, e = distance_error(next_obs[..., robot.FLANGE], goal)
         return reach_reward(e, d), e < _GOAL_TOL
 
     def evaluate(self, ee_pos, step_distance):
@@ -319,6 +325,8 @@ class ViaPointTask(Task):
 
     name = "via_point"
     state_attributes = ("_points", "via_reached")
+    #: Observation columns of the via point g2.
+    via_columns: slice = slice(9, 12)
 
     def __init__(
         self,
@@ -360,7 +368,9 @@ class ViaPointTask(Task):
         return [self.goal, self.via]
 
     def score(self, next_obs, goal, phase):
-        reward, _, success, _ = via_point_reward(next_obs[..., 3:6], goal, next_obs[..., 9:12], phase)
+        reward, _, success, _ = via_point_reward(
+            next_obs[..., robot.FLANGE], goal, next_obs[..., self.via_columns], phase
+        )
         return reward, success
 
     @property
@@ -423,6 +433,8 @@ class VelocityTask(Task):
     """
 
     name = "velocity"
+    #: Observation column of the step distance v [m] of the step that led here.
+    velocity_column: int = 6
     goal_columns = slice(7, 10)
 
     @property
@@ -430,8 +442,8 @@ class VelocityTask(Task):
         return 10
 
     def score(self, next_obs, goal, phase):
-        d, e = distance_error(next_obs[..., 3:6], goal)
-        velocity = next_obs[..., 6]
+        d, e = distance_error(next_obs[..., robot.FLANGE], goal)
+        velocity = next_obs[..., self.velocity_column]
         return velocity_reward(e, d, velocity), e < _GOAL_TOL
 
     def evaluate(self, ee_pos, step_distance):

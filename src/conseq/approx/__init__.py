@@ -3,8 +3,9 @@
 Every approximator has one contract, :meth:`Approximator.predict`: given environment observations
 ``obs`` (..., obs_dim) and actions ``action`` (..., 3) it returns the predicted next flange position
 (..., 3) [m] in ``base_link``, batched over any leading dimensions (for example P agents x K
-candidate draws). Only the first six observation entries are read (theta 1-3 [rad] at 0:3, flange
-xyz [m] at 3:6; every task's observation starts that way), so one model serves all three tasks.
+candidate draws). Only the first six observation entries are read (theta 1-3 [rad] at
+:data:`conseq.robot.JOINTS`, flange xyz [m] at :data:`conseq.robot.FLANGE`; every task's observation
+starts that way), so one model serves all three tasks.
 
 Models (see :data:`APPROXIMATORS` and :func:`make_approximator`):
 

@@ -15,8 +15,9 @@ import numpy as np
 from conseq import robot
 from conseq.approx.data import Transitions
 
-#: Number of leading observation entries the approximators read: theta 1-3 and flange xyz.
-STATE_DIM = 6
+#: Number of leading observation entries the approximators read: theta 1-3 and flange xyz
+#: (:data:`conseq.robot.JOINTS`, :data:`conseq.robot.FLANGE`).
+STATE_DIM = robot.FLANGE.stop
 
 
 def check_inputs(obs: np.ndarray, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -47,7 +48,7 @@ class Approximator(ABC):
     def predict_displacement(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
         """Predicted flange travel d(p, f(s, a)) (...,) [m], the quantity of eq 3.13."""
         obs, action = check_inputs(obs, action)
-        current = obs[..., 3:6].astype(np.float64)
+        current = obs[..., robot.FLANGE].astype(np.float64)
         return np.linalg.norm(self.predict(obs, action) - current, axis=-1)
 
     def fit(self, data: Transitions, seed: int = 0, **options: Any) -> np.ndarray:
@@ -77,4 +78,4 @@ class FKApproximator(Approximator):
 
     def predict(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
         obs, action = check_inputs(obs, action)
-        return fk_next_position(obs[..., 0:3], action)
+        return fk_next_position(obs[..., robot.JOINTS], action)

@@ -10,6 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from conseq import robot
+
 
 @dataclass
 class Transitions:
@@ -27,7 +29,7 @@ class Transitions:
     @property
     def ee_pos(self) -> np.ndarray:
         """Flange position before the step, (N, 3) [m] (from the observation)."""
-        return self.obs[:, 3:6].astype(np.float64)
+        return self.obs[:, robot.FLANGE].astype(np.float64)
 
     @property
     def displacement(self) -> np.ndarray:

@@ -54,12 +54,12 @@ class EnsembleMLP(nn.Module):
 
 def _features(obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
     """Learned-model input: theta scaled to [-1, 1] over the joint range, sin/cos theta, xyz, a."""
-    theta = obs[..., 0:3]
+    theta = obs[..., robot.JOINTS]
     low = torch.as_tensor(robot.JOINT_LOW, dtype=obs.dtype)
     high = torch.as_tensor(robot.JOINT_HIGH, dtype=obs.dtype)
     scaled = 2.0 * (theta - low) / (high - low) - 1.0
     a = torch.clamp(action, -1.0, 1.0)
-    return torch.cat([scaled, torch.sin(theta), torch.cos(theta), obs[..., 3:6], a], dim=-1)
+    return torch.cat([scaled, torch.sin(theta), torch.cos(theta), obs[..., robot.FLANGE], a], dim=-1)
 
 
 FEATURE_DIM = 15
@@ -122,7 +122,7 @@ class LearnedApproximator(TorchApproximator):
         lead = obs.shape[:-1]
         x = (_features(obs.reshape(-1, obs.shape[-1]), action.reshape(-1, 3)) - self.x_mean) / self.x_std
         delta = self.module(x).mean(dim=0) * self.y_std + self.y_mean
-        return (obs.reshape(-1, obs.shape[-1])[:, 3:6] + delta).reshape(*lead, 3)
+        return (obs.reshape(-1, obs.shape[-1])[:, robot.FLANGE] + delta).reshape(*lead, 3)
 
     def fit(self, data: Transitions, seed: int = 0, **options: Any) -> np.ndarray:
         """Train the members one after another on MSE of the normalised displacement, each from its
