@@ -1,4 +1,5 @@
-"""UR5e kinematics: DH parameters, joint limits, workspace box and batched forward kinematics.
+"""UR5e kinematics: DH parameters, joint limits, workspace box, the joint step, forward kinematics
+(NumPy and torch), inverse kinematics, and the observation's leading columns.
 
 All lengths are metres, all angles radians. Positions are expressed in the ROS ``base_link``
 frame (x forward), which is the DH base frame turned by pi about z:
@@ -6,14 +7,23 @@ frame (x forward), which is the DH base frame turned by pi about z:
 
 Only the first three joints (shoulder_pan, shoulder_lift, elbow) move. The three wrist joints
 are held at :data:`WRIST_POSE` = (0, 0, 0) rad, the pose of the check values in
-``UR5E_FACTS.md``; with it the flange position has the closed form of :func:`flange_position`.
+``UR5E_FACTS.md``; with it the flange position has the closed form of :func:`flange_position`
+(:func:`flange_position_torch` in torch) and its inverse, :func:`inverse_kinematics`.
+
+One environment step moves the joints by :func:`joint_step` (:func:`joint_step_torch`);
+:func:`step_flange` is where that step takes the flange.
 """
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from torch import Tensor
 
 #: Standard DH parameters (a [m], d [m], alpha [rad]) of the six joints, base to flange.
 DH_A = np.array([0.0, -0.425, -0.3922, 0.0, 0.0, 0.0])
@@ -42,6 +52,11 @@ ACTION_DIM = len(JOINT_NAMES)
 #: consequential when its predicted travel exceeds it (SPEC 5, eq 3.13).
 BROWNIAN_STEP = 0.05
 
+#: Observation columns every task starts with (:meth:`conseq.batch.TaskBatch.observation`): the
+#: joint angles theta 1-3 [rad], then the flange xyz [m]; the task's own columns follow.
+JOINTS = slice(0, 3)
+FLANGE = slice(3, 6)
+
 # Closed-form constants of the flange position with the wrists at WRIST_POSE = 0.
 _UPPER_ARM = -DH_A[1]  # 0.425 m
 _FOREARM = -DH_A[2]  # 0.3922 m
@@ -54,6 +69,7 @@ _BASE_HEIGHT = DH_D[0]  # 0.1625 m
 _UPPER_ARM_0D, _FOREARM_0D = np.array(_UPPER_ARM), np.array(_FOREARM)
 _WRIST_DROP_0D, _LATERAL_0D = np.array(_WRIST_DROP), np.array(_LATERAL)
 _BASE_HEIGHT_0D = np.array(_BASE_HEIGHT)
+_ACTION_SCALE_0D = np.array(ACTION_SCALE)
 
 
 # Column by column rather than with reductions over the last axis: NumPy reduces a length-3 axis
@@ -96,6 +112,22 @@ def flange_position(q: np.ndarray) -> np.ndarray:
     return out
 
 
+def flange_position_torch(q: Tensor) -> Tensor:
+    """:func:`flange_position` in torch: flange xyz [m] (..., 3) for joint angles ``q`` [rad]
+    (..., 3), the same closed form in the same order of operations; differentiable."""
+    import torch
+
+    q1, q2 = q[..., 0], q[..., 1]
+    q23 = q2 + q[..., 2]
+    s1, s2, s23 = q1.sin(), q2.sin(), q23.sin()
+    c1, c2, c23 = q1.cos(), q2.cos(), q23.cos()
+    radial = _UPPER_ARM * c2 + _FOREARM * c23 - _WRIST_DROP * s23
+    x = c1 * radial - _LATERAL * s1
+    y = s1 * radial + _LATERAL * c1
+    z = _BASE_HEIGHT - _UPPER_ARM * s2 - _FOREARM * s23 - _WRIST_DROP * c23
+    return torch.stack([x, y, z], dim=-1)
+
+
 def frame_positions(q: np.ndarray, wrist: np.ndarray = WRIST_POSE) -> np.ndarray:
     """Origins [m] in base_link of the base and the six DH frames, shape (..., 7, 3).
 
@@ -122,9 +154,76 @@ def frame_positions(q: np.ndarray, wrist: np.ndarray = WRIST_POSE) -> np.ndarray
     return points
 
 
+# Wrist_2's offset folded into the forearm: the elbow-to-flange length [m] in the arm's plane and
+# its angle [rad] off the forearm.
+_ELBOW_REACH = float(np.hypot(_FOREARM, _WRIST_DROP))
+_ELBOW_ANGLE = float(np.arctan2(_WRIST_DROP, _FOREARM))
+
+
+def inverse_kinematics(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """All joint solutions [rad] of flange positions ``p`` (N, 3) [m] inside the joint limits.
+
+    Returns ``(q, ok)``: q (N, 4, 3) the four branches (two shoulder-pan, two elbow) of
+    :func:`flange_position`'s closed form, with angles wrapped into the limits where possible; ok
+    (N, 4) whether a branch lies inside the limits and reproduces p (to 1e-9 m).
+    """
+    p = np.asarray(p, dtype=np.float64)
+    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    rr = np.sqrt(np.maximum(x * x + y * y - _LATERAL * _LATERAL, 0.0))
+    h = _BASE_HEIGHT - z
+    sols = []
+    for sign_r, sign_e in itertools.product((1.0, -1.0), (1.0, -1.0)):
+        r = sign_r * rr
+        q1 = np.arctan2(y, x) - np.arctan2(_LATERAL, r)
+        cos_b = np.clip(
+            (r * r + h * h - _UPPER_ARM * _UPPER_ARM - _ELBOW_REACH * _ELBOW_REACH)
+            / (2 * _UPPER_ARM * _ELBOW_REACH),
+            -1.0,
+            1.0,
+        )
+        beta = sign_e * np.arccos(cos_b)  # q3 + elbow angle
+        q3 = beta - _ELBOW_ANGLE
+        elbow = np.arctan2(_ELBOW_REACH * np.sin(beta), _UPPER_ARM + _ELBOW_REACH * np.cos(beta))
+        q2 = np.arctan2(h, r) - elbow
+        sols.append(np.stack([q1, q2, q3], axis=-1))
+    q = np.stack(sols, axis=1)
+    # Wrap each angle by 2 pi into [low, low + 2 pi); the limits span less than 2 pi.
+    q = JOINT_LOW + np.mod(q - JOINT_LOW, 2 * np.pi)
+    inside = np.all((q >= JOINT_LOW) & (q <= JOINT_HIGH), axis=-1)
+    exact = np.linalg.norm(flange_position(q) - p[:, None, :], axis=-1) < 1e-9
+    return q, inside & exact
+
+
 def clip_joints(q: np.ndarray) -> np.ndarray:
-    """Joint angles clipped to the hard limits."""
+    """Joint angles [rad] clipped to the hard limits."""
     return np.minimum(np.maximum(q, JOINT_LOW), JOINT_HIGH)
+
+
+def joint_step(q: np.ndarray, action: np.ndarray) -> np.ndarray:
+    """The environment's joint update: targets [rad] ``clip_joints(q + ACTION_SCALE * action)``.
+
+    ``q`` [rad] and ``action`` (in [-1, 1]; not clipped here) broadcast against each other, last
+    axis 3. Returns a new array (float64 for float inputs) with the bits of that formula.
+    """
+    target = q + _ACTION_SCALE_0D * action
+    np.maximum(target, JOINT_LOW, out=target)  # clip_joints, in place
+    return np.minimum(target, JOINT_HIGH, out=target)
+
+
+def step_flange(q: np.ndarray, action: np.ndarray) -> np.ndarray:
+    """Where one environment step takes the flange: :func:`flange_position` [m] of
+    :func:`joint_step` ``(q, action)``, shape of the broadcast (..., 3)."""
+    return flange_position(joint_step(q, action))
+
+
+def joint_step_torch(q: Tensor, action: Tensor) -> Tensor:
+    """:func:`joint_step` in torch: targets [rad] ``q + ACTION_SCALE * action`` clamped to the joint
+    limits (bounds in ``q``'s dtype, on its device); differentiable inside the limits."""
+    import torch
+
+    low = torch.as_tensor(JOINT_LOW, dtype=q.dtype, device=q.device)
+    high = torch.as_tensor(JOINT_HIGH, dtype=q.dtype, device=q.device)
+    return torch.clamp(q + ACTION_SCALE * action, low, high)
 
 
 def in_workspace(p: np.ndarray) -> np.ndarray:

@@ -15,8 +15,9 @@ import numpy as np
 from conseq import robot
 from conseq.approx.data import Transitions
 
-#: Number of leading observation entries the approximators read: theta 1-3 and flange xyz.
-STATE_DIM = 6
+#: Number of leading observation entries the approximators read: theta 1-3 and flange xyz
+#: (:data:`conseq.robot.JOINTS`, :data:`conseq.robot.FLANGE`).
+STATE_DIM = robot.FLANGE.stop
 
 
 def check_inputs(obs: np.ndarray, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -47,7 +48,7 @@ class Approximator(ABC):
     def predict_displacement(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
         """Predicted flange travel d(p, f(s, a)) (...,) [m], the quantity of eq 3.13."""
         obs, action = check_inputs(obs, action)
-        current = obs[..., 3:6].astype(np.float64)
+        current = obs[..., robot.FLANGE].astype(np.float64)
         return np.linalg.norm(self.predict(obs, action) - current, axis=-1)
 
     def fit(self, data: Transitions, seed: int = 0, **options: Any) -> np.ndarray:
@@ -59,10 +60,11 @@ class Approximator(ABC):
 
 
 def fk_next_position(theta: np.ndarray, action: np.ndarray) -> np.ndarray:
-    """The environment's joint update followed by forward kinematics, (..., 3) [m]."""
+    """The environment's step from joints ``theta`` [rad] (..., 3) with actions (..., 3), clipped
+    to [-1, 1]: :func:`conseq.robot.step_flange`, the next flange position (..., 3) [m]."""
     theta = np.asarray(theta, dtype=np.float64)
     action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
-    return robot.flange_position(robot.clip_joints(theta + robot.ACTION_SCALE * action))
+    return robot.step_flange(theta, action)
 
 
 class FKApproximator(Approximator):
@@ -76,4 +78,4 @@ class FKApproximator(Approximator):
 
     def predict(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
         obs, action = check_inputs(obs, action)
-        return fk_next_position(obs[..., 0:3], action)
+        return fk_next_position(obs[..., robot.JOINTS], action)
