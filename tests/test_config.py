@@ -111,3 +111,36 @@ def test_the_strong_config_resolves_per_task():
         assert configs[task].sac.actor_components == 1 and configs[task].sac.policy_average == 0
     assert configs["via_point"].task_options.get("phase_in_obs") is True
     assert "phase_in_obs" not in configs["reach"].task_options
+
+
+def test_old_runs_with_retired_keys_at_their_off_value_still_load(tmp_path):
+    """A config.json and a policy.pt written before the research switches left hold them at
+    their off values: both are read, without them. Another value names the key and the tag."""
+    import numpy as np
+    import torch
+
+    from conseq.config import RETIRED_AT, RETIRED_KEYS, config_from_dict
+    from conseq.policy import TrainedPolicy
+    from conseq.train import train
+
+    config = load_config(
+        assignments=["episodes=1", "sac.hidden=[8]", "sac.warmup_steps=5", "eval_episodes=0"]
+    )
+    run = tmp_path / "run"
+    train(config, run)
+    old = config.to_dict()
+    for dotted, off in RETIRED_KEYS.items():
+        table, key = dotted.split(".")
+        old[table][key] = off
+    assert config_from_dict(old) == config
+    blob = torch.load(run / "policy.pt", weights_only=True)
+    blob["sac"].update({k.split(".")[1]: v for k, v in RETIRED_KEYS.items() if k.startswith("sac.")})
+    torch.save(blob, run / "policy.pt")
+    TrainedPolicy(run).act(np.zeros((1, TrainedPolicy(run).obs_dim), dtype=np.float32))
+    old["sac"]["quantiles"] = 25
+    with pytest.raises(ConfigError, match=f"'sac.quantiles' = 25 was retired.*git tag {RETIRED_AT}"):
+        config_from_dict(old)
+    blob["sac"]["mixture_weight_target"] = True
+    torch.save(blob, run / "policy.pt")
+    with pytest.raises(ValueError, match=r"'sac\.mixture_weight_target' = True was retired"):
+        TrainedPolicy(run)

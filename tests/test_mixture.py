@@ -199,4 +199,3 @@ def test_gaussian_log_prob_is_each_components_density_of_its_own_draw():
     noise = torch.tensor([[0.3, -1.2], [2.0, 0.1]])
     expected = torch.distributions.Normal(means, log_stds.exp()).log_prob(means + log_stds.exp() * noise)
     torch.testing.assert_close(mixture.gaussian_log_prob(log_stds, noise), expected.sum(-1))
-

@@ -1,7 +1,6 @@
-"""The strong recipe's ingredients, each switched on and off: goal-relative observations, corner
-steps in the observation, hindsight relabeling, n-step returns, colored noise, critic layer norm,
-several updates per step, quantile critics (TQC)."""
-
+"""The strong recipe's ingredients, each switched on and off: goal-relative observations,
+hindsight relabeling, n-step returns, colored noise, critic layer norm, several updates per step,
+the policy average."""
 
 import numpy as np
 import pytest
@@ -36,13 +35,13 @@ def _rollout(task, options, seed, actions):
     return env, np.array(obs), np.array(next_obs), np.array(rewards), np.array(terminated), np.array(phases)
 
 
-@pytest.mark.parametrize("goal_relative, corners", [(False, False), (True, False), (True, True)])
+@pytest.mark.parametrize("goal_relative", [False, True])
 @pytest.mark.parametrize("task", list(tasks.TASKS))
-def test_relabeled_transitions_match_stepping_the_environment(task, goal_relative, corners):
+def test_relabeled_transitions_match_stepping_the_environment(task, goal_relative):
     """Relabel an episode with a goal it passed; stepping an environment whose goal is that
     goal, from the same start with the same actions, gives the same observations, rewards and
     terminations (via phase and velocity condition included)."""
-    options = {**TASK_OPTIONS[task], "goal_relative": goal_relative, "corner_steps": corners}
+    options = {**TASK_OPTIONS[task], "goal_relative": goal_relative}
     rng = np.random.default_rng(3)
     checked = 0
     for seed in range(12):
@@ -249,4 +248,3 @@ def test_pink_noise_run_draws_correlated_actions(tmp_path, components):
         a = a - a.mean(dim=1, keepdim=True)
         lags[beta] = float(((a[:, 1:] * a[:, :-1]).mean(dim=(1, 2)) / a.pow(2).mean(dim=(1, 2))).mean())
     assert lags[1.0] > lags[0.0] + 0.15, lags
-

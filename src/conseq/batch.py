@@ -100,7 +100,6 @@ class TaskBatch:
             ee_pos,
             *self.task.observation_parts(self.step_distance),
             *self.task.relative_parts(ee_pos),
-            *self.task.preview_parts(self.backend.q),
         ]
         return np.concatenate(parts, axis=1, dtype=np.float32)
 
@@ -108,7 +107,6 @@ class TaskBatch:
         """Low and high bounds of one observation."""
         task_low, task_high = self.task.observation_bounds()
         rel_low, rel_high = self.task.relative_bounds()
-        preview_low, preview_high = self.task.preview_bounds()
-        low = [robot.JOINT_LOW, -robot.EE_BOUND, task_low, rel_low, preview_low]
-        high = [robot.JOINT_HIGH, robot.EE_BOUND, task_high, rel_high, preview_high]
+        low = [robot.JOINT_LOW, -robot.EE_BOUND, task_low, rel_low]
+        high = [robot.JOINT_HIGH, robot.EE_BOUND, task_high, rel_high]
         return np.concatenate(low).astype(np.float32), np.concatenate(high).astype(np.float32)

@@ -24,7 +24,7 @@ import torch
 import conseq
 from conseq.actor import make_head
 from conseq.config import build
-from conseq.robot import ACTION_DIM
+from conseq.robot import ACTION_DIM, FLANGE
 from conseq.sac import PopulationSAC, SACConfig, StackedMLP
 
 #: Selections a trained policy can apply at deployment.
@@ -151,7 +151,7 @@ class TrainedPolicy:
         from conseq.selection import SelectionContext
 
         obs64 = obs.astype(np.float64)
-        context = SelectionContext(obs, obs64[:, 3:6], obs64[:, 3:6], np.zeros(n, dtype=np.int64))
+        context = SelectionContext(obs, obs64[:, FLANGE], obs64[:, FLANGE], np.zeros(n, dtype=np.int64))
         return self._selector.select(candidates.numpy().astype(np.float64), context).action.astype(np.float32)
 
     def critic_values(self, obs: np.ndarray, candidates: torch.Tensor) -> torch.Tensor:

@@ -9,15 +9,11 @@ them (hindsight relabeling). Distances are metres.
 Task options (keyword arguments of every task, recorded in a run's ``task_options``):
 ``goal_relative=True`` appends the vector from the flange to each of the task's points (goal;
 for the via-point task goal, then via point) to the observation, 3 values each.
-``corner_steps=True`` appends, last, the flange step [m] that each of the 8 corners of the action
-box (every joint moving 0.125 rad one way or the other, joint limits applied) would cause from the
-current joints, by exact forward kinematics: 8 x 3 values (:func:`corner_steps`), what the arm's
-strongest moves would do from here. The via-point task also takes ``phase_in_obs``.
+The via-point task also takes ``phase_in_obs``.
 """
 
 from __future__ import annotations
 
-import itertools
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 
@@ -37,8 +33,6 @@ FAST_STEP_DISTANCE = 0.07
 MAX_EPISODE_STEPS = 50
 #: Largest possible step distance [m]: every joint moving 0.125 rad at the arm's longest lever.
 MAX_STEP_DISTANCE = 1.0
-#: The corners of the action box (8, 3), every joint at -1 or +1: the moves ``corner_steps`` previews.
-ACTION_CORNERS = np.array(list(itertools.product((-1.0, 1.0), repeat=3)))
 
 
 class EpisodeClock:
@@ -84,14 +78,6 @@ def distance_error(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray
     """:func:`distance` and :func:`error` together (one subtraction); the same values."""
     diff = a - b
     return _norm(diff), _max_norm(diff)
-
-
-def corner_steps(q: np.ndarray) -> np.ndarray:
-    """The flange step [m] (N, 24) that each of :data:`ACTION_CORNERS` would cause from joints
-    ``q`` (N, 3) [rad]: the environment's step (:func:`conseq.robot.step_flange`) minus the flange
-    now; corner by corner, x, y, z each."""
-    steps = robot.step_flange(q[:, None, :], ACTION_CORNERS)
-    return (steps - robot.flange_position(q)[:, None, :]).reshape(len(q), -1)
 
 
 def reach_reward(error_to_goal: np.ndarray, distance_to_goal: np.ndarray) -> np.ndarray:
@@ -150,11 +136,10 @@ class Task(ABC):
     #: The arrays that make an episode's resumable state (what :meth:`get_state` returns).
     state_attributes: tuple[str, ...] = ("goal",)
 
-    def __init__(self, num_envs: int, goal_relative: bool = False, corner_steps: bool = False) -> None:
+    def __init__(self, num_envs: int, goal_relative: bool = False) -> None:
         self.num_envs = num_envs
         self.goal = np.zeros((num_envs, 3))
         self.goal_relative = bool(goal_relative)
-        self.corner_steps = bool(corner_steps)
 
     def get_state(self) -> dict[str, np.ndarray]:
         """Copies of the task's episode state: the arrays named by :attr:`state_attributes` (checkpointed)."""
@@ -182,7 +167,7 @@ class Task(ABC):
     def observation_dim(self) -> int:
         """Length of the observation vector."""
         relative = 3 * len(self.points()) * self.goal_relative
-        return self.own_dim + relative + ACTION_CORNERS.size * self.corner_steps
+        return self.own_dim + relative
 
     def points(self) -> list[np.ndarray]:
         """The task's target points (N, 3) [m], the goal first; one goal-relative block each."""
@@ -202,16 +187,6 @@ class Task(ABC):
             np.tile(robot.WORKSPACE_LOW - robot.EE_BOUND, blocks),
             np.tile(robot.WORKSPACE_HIGH + robot.EE_BOUND, blocks),
         )
-
-    def preview_parts(self, q: np.ndarray) -> list[np.ndarray]:
-        """The last observation columns: :func:`corner_steps` from joints ``q`` (N, 3) (none if off)."""
-        return [corner_steps(q)] if self.corner_steps else []
-
-    def preview_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """Bounds of the :meth:`preview_parts` columns: no step is longer than
-        :data:`MAX_STEP_DISTANCE`."""
-        size = ACTION_CORNERS.size * self.corner_steps
-        return np.full(size, -MAX_STEP_DISTANCE), np.full(size, MAX_STEP_DISTANCE)
 
     def relabel(
         self, obs: np.ndarray, next_obs: np.ndarray, phase: np.ndarray, goal: np.ndarray
@@ -333,12 +308,11 @@ class ViaPointTask(Task):
         num_envs: int,
         phase_in_obs: bool = False,
         goal_relative: bool = False,
-        corner_steps: bool = False,
     ) -> None:
         # Via point and goal side by side, so one step scores both at once; ``goal`` and ``via``
         # are views of it (assigning to them copies into it).
         self._points = np.zeros((num_envs, 2, 3))
-        super().__init__(num_envs, goal_relative, corner_steps)
+        super().__init__(num_envs, goal_relative)
         self.phase_in_obs = bool(phase_in_obs)
         self.via_reached = np.zeros(num_envs, dtype=bool)
 
