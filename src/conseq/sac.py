@@ -244,11 +244,15 @@ class PopulationSAC(torch.nn.Module):
         the factor on the bootstrapped value (n-step returns; default gamma).
         """
         obs = batch["obs"]
-        draw = self.head.draw(self.actor(obs), self.noise(self.head.loss_noise_shape(obs.shape[1])))
+        # Both noises first, in this order: each agent's stream is the same however the steps run.
+        actor_noise = self.noise(self.head.loss_noise_shape(obs.shape[1]))
+        next_noise = self.noise((obs.shape[1], self.head.noise_width))
         alpha = self.alpha  # this step uses the coefficient from before its own update, as SB3 does
+        critic_loss = self.critic_step(obs, batch["action"], self.td_targets(batch, next_noise, alpha))
+        actor_loss, draw = self.actor_step(obs, actor_noise, alpha)
+        # The entropy coefficient's gradient depends only on the draw's log-probability, which the
+        # critic step does not change: stepping it last is SB3's update in another order.
         alpha_loss = self.entropy_step(draw)
-        critic_loss = self.critic_step(obs, batch["action"], self.td_targets(batch, alpha))
-        actor_loss = self.actor_step(obs, draw, alpha)
         self.target_step()
         return {"critic_loss": critic_loss, "actor_loss": actor_loss, "alpha_loss": alpha_loss}
 
@@ -256,7 +260,7 @@ class PopulationSAC(torch.nn.Module):
         """Adam step on log alpha towards the target entropy (with ``auto_alpha``); its loss (P,)."""
         if not self.config.auto_alpha:
             return torch.zeros(self.num_agents)
-        entropy_sample = draw.entropy_sample().detach()
+        entropy_sample = draw.entropy_sample().detach()  # of the draws before the actor's step
         per_agent = -(self.log_alpha * (entropy_sample + self.config.target_entropy)).mean(dim=(1, 2))
         self.alpha_optim.zero_grad(set_to_none=True)
         per_agent.sum().backward()
@@ -264,10 +268,10 @@ class PopulationSAC(torch.nn.Module):
         return per_agent.detach()
 
     @torch.no_grad()
-    def td_targets(self, batch: dict[str, Tensor], alpha: Tensor) -> Tensor:
-        """Eq 2.4's targets (P, B) from the target critics at the policy's next actions."""
+    def td_targets(self, batch: dict[str, Tensor], noise: Tensor, alpha: Tensor) -> Tensor:
+        """Eq 2.4's targets (P, B) from the target critics at the policy's next actions, drawn
+        with standard normal ``noise`` (P, B, ``head.noise_width``)."""
         next_obs = batch["next_obs"]
-        noise = self.noise((next_obs.shape[1], self.head.noise_width))
         next_action, next_log_prob = self.head.sample(self.actor(next_obs), noise)
         next_q = self._twin_q(self.critic_target, next_obs, next_action).min(dim=1).values
         discount = batch.get("discount", self.config.gamma)
@@ -283,8 +287,10 @@ class PopulationSAC(torch.nn.Module):
         self.critic_optim.step()
         return loss.detach()
 
-    def actor_step(self, obs: Tensor, draw: Draw, alpha: Tensor) -> Tensor:
-        """Adam step on the actor against the updated critics (their weights held); its loss (P,)."""
+    def actor_step(self, obs: Tensor, noise: Tensor, alpha: Tensor) -> tuple[Tensor, Draw]:
+        """Adam step on the actor against the updated critics (their weights held), with its
+        draws from ``noise`` (P, ``head.loss_noise_shape``); its loss (P,) and the draws."""
+        draw = self.head.draw(self.actor(obs), noise)
         p, b, k, a = draw.action.shape
         states = obs[:, :, None].expand(-1, -1, k, -1).reshape(p, b * k, -1) if k > 1 else obs
         q = self.q_value(states, draw.action.reshape(p, b * k, a), detach_params=True).view(p, b, k)
@@ -292,7 +298,7 @@ class PopulationSAC(torch.nn.Module):
         self.actor_optim.zero_grad(set_to_none=True)
         loss.sum().backward()
         self.actor_optim.step()
-        return loss.detach()
+        return loss.detach(), draw
 
     @torch.no_grad()
     def target_step(self) -> None:
