@@ -1,4 +1,5 @@
-"""Statistics over seeds: percentile-bootstrap confidence intervals, IQM, probability of improvement.
+"""Statistics over seeds: percentile-bootstrap confidence intervals, IQM, probability of improvement;
+and the Wilson score interval of one agent's success over its episodes.
 
 Every interval here is a percentile bootstrap over runs (seeds): resample the runs with
 replacement ``reps`` times, recompute the statistic, and take the ``(1 - level) / 2`` and
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from statistics import NormalDist
 
 import numpy as np
 from rliable import metrics as _rly
@@ -89,6 +91,23 @@ def bootstrap_ci(
         boots = np.array([statistic(x[i]) for i in idx])
     low, high = np.quantile(boots, [(1 - level) / 2, (1 + level) / 2])
     return Estimate(point, float(low), float(high), int(x.size))
+
+
+def wilson_ci(successes: int, trials: int, level: float = LEVEL) -> Estimate:
+    """Wilson score interval of a success rate ``successes / trials`` (``n`` = trials): one
+    agent's success over independent episodes, a binomial proportion. Unlike a bootstrap over the
+    episodes it does not shrink to a point at 0% or 100% (1000 of 1000: [99.6, 100] %), and it
+    keeps its coverage for rates near either end. No trials: NaN."""
+    if trials <= 0:
+        return NAN_ESTIMATE
+    if not 0 <= successes <= trials:
+        raise ValueError(f"successes must be in [0, {trials}], got {successes}")
+    z = NormalDist().inv_cdf((1 + level) / 2)
+    p, z2 = successes / trials, z * z
+    denominator = 1 + z2 / trials
+    centre = (p + z2 / (2 * trials)) / denominator
+    half = z * np.sqrt(p * (1 - p) / trials + z2 / (4 * trials * trials)) / denominator
+    return Estimate(float(p), float(max(0.0, centre - half)), float(min(1.0, centre + half)), int(trials))
 
 
 @dataclass(frozen=True)

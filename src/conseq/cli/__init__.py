@@ -71,6 +71,7 @@ def _fail(message: str, code: int) -> None:
 
 from conseq.cli import approx as _approx  # noqa: E402
 from conseq.cli import demo as _demo  # noqa: E402
+from conseq.cli import evaluate as _evaluate  # noqa: E402
 from conseq.cli import oracle as _oracle  # noqa: E402
 from conseq.cli import report as _report  # noqa: E402
 from conseq.cli import study as _study  # noqa: E402
@@ -89,6 +90,7 @@ _train.register(app)
 _report.register(app)
 _study.register(app)
 _oracle.register(app)
+_evaluate.register(app)
 
 
 def main() -> None:

@@ -8,6 +8,7 @@ reached. The kinematic backend reaches the target exactly; a physics backend run
 
 from __future__ import annotations
 
+import importlib
 from typing import Protocol
 
 import numpy as np
@@ -29,16 +30,28 @@ class Backend(Protocol):
     def set_state(self, state: dict[str, np.ndarray]) -> None: ...
 
 
-def _kinematic(num_envs: int, **options) -> Backend:
-    from conseq.sim.kinematic import KinematicBackend
+#: Backend name -> (module, class): imported on first use (MuJoCo's needs the mujoco package).
+_CLASSES = {
+    "kinematic": ("conseq.sim.kinematic", "KinematicBackend"),
+    "mujoco": ("conseq.sim.mujoco", "MujocoBackend"),
+}
 
-    return KinematicBackend(num_envs, **options)
+
+def backend_class(name: str) -> type:
+    """The class of backend ``name``; its constructor's keyword parameters after ``num_envs`` are
+    the backend's options (``backend_options``). Imports the backend's module."""
+    if name not in _CLASSES:
+        raise ValueError(f"unknown backend {name!r}; valid backends: {', '.join(_CLASSES)}")
+    module, cls = _CLASSES[name]
+    return getattr(importlib.import_module(module), cls)
+
+
+def _kinematic(num_envs: int, **options) -> Backend:
+    return backend_class("kinematic")(num_envs, **options)
 
 
 def _mujoco(num_envs: int, **options) -> Backend:
-    from conseq.sim.mujoco import MujocoBackend
-
-    return MujocoBackend(num_envs, **options)
+    return backend_class("mujoco")(num_envs, **options)
 
 
 BACKENDS = {"kinematic": _kinematic, "mujoco": _mujoco}

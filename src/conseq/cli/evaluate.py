@@ -1,0 +1,279 @@
+"""``conseq evaluate RUN``: a finished run's agents on fresh episodes, per agent and over agents.
+
+Every agent (or ``--seed``'s one) runs the same ``--episodes`` fresh episodes (episode i seeded
+``--eval-seed`` + i, default :data:`conseq.evaluation.FRESH_SEED`: no training evaluation's), in
+each ``--mode``: the deterministic policy, the stochastic one, or the deterministic one with a
+deployment selection (``def1``, ``critic``). It runs on the run's own backend, or on another
+(``--backend mujoco --backend-option mode=settle``: does a policy trained on the kinematic
+simulator hold in physics?). The loop is :func:`conseq.evaluation.evaluate_run`, the one the
+report's fresh-episode table runs.
+
+Intervals (95%): per agent, the Wilson score interval of its success over its episodes
+(:func:`conseq.analysis.stats.wilson_ci`: a binomial proportion, not a point at 100%); for the
+mean over agents, the report's percentile bootstrap over agents (2000 resamples, seed 12345;
+:func:`conseq.analysis.stats.bootstrap_ci`), which measures how much the agents differ (not how
+many episodes each ran). Beside success: the fraction of episodes that reach the time limit, and
+of those the fraction in which the arm stalled (the flange moved less than 5 mm over the last 5
+steps).
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+import typing
+from pathlib import Path
+
+import numpy as np
+import typer
+
+from conseq.config import MAX_SEED, ConfigError
+from conseq.evaluation import FRESH_SEED, MODE_NAMES, POLICY_MODES
+
+#: Default of ``--mode``.
+DEFAULT_MODES = ("deterministic",)
+
+
+def _coerce(text: str):
+    """A ``--backend-option`` value: JSON if it parses (numbers, booleans), else a string."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def backend_options(backend: str, assignments: list[str], base: dict | None = None) -> dict:
+    """``base`` options of ``backend`` with ``key=value`` strings over them, checked against its
+    constructor (names, types) and by building it once: ConfigError naming the first bad one."""
+    from conseq.config import check_type
+    from conseq.sim import BACKENDS, backend_class, make_backend
+
+    if backend not in BACKENDS:
+        raise ConfigError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
+    options = dict(base or {})
+    for item in assignments:
+        key, eq, raw = item.partition("=")
+        if not eq or not key.strip():
+            raise ConfigError(f"--backend-option {item!r} must look like key=value (for example mode=settle)")
+        options[key.strip()] = _coerce(raw.strip())
+    try:
+        cls = backend_class(backend)
+    except ImportError as exc:
+        raise ConfigError(f"backend {backend!r} cannot be loaded here ({exc})") from None
+    params = list(inspect.signature(cls.__init__).parameters.values())[2:]  # after self, num_envs
+    hints = typing.get_type_hints(cls.__init__)
+    valid = {p.name: p for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
+    for name, value in options.items():
+        if name not in valid:
+            names = ", ".join(valid) or "none"
+            raise ConfigError(f"unknown option {name!r} of backend {backend!r}; valid options: {names}")
+        if name in hints:
+            try:
+                options[name] = check_type(value, hints[name], name)
+            except ConfigError as exc:  # name the option, not a config key
+                raise ConfigError(
+                    str(exc).replace(f"config key {name!r}", f"option {name!r} of backend {backend!r}", 1)
+                ) from None
+    try:
+        make_backend(backend, 1, **options)
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(f"backend {backend!r}: {exc}") from None
+    return options
+
+
+def check_run(run: Path, seed: int | None) -> dict:
+    """The config of the finished run in ``run`` with a readable policy.pt (that holds ``seed``
+    where it is given); ConfigError / RunDirError otherwise."""
+    import torch
+
+    from conseq.rundir import RunDir
+
+    if not run.is_dir():
+        raise ConfigError(f"{str(run)!r} is not a directory (evaluate takes a finished run directory)")
+    rundir = RunDir(run)
+    config = rundir.read_config()
+    state = rundir.status()
+    if state != "finished":
+        raise ConfigError(
+            f"the run in {str(run)!r} is not finished (status: {state or 'none'}); evaluate takes a "
+            f"finished run (continue this one with conseq train --resume {run})"
+        )
+    if not rundir.policy.exists():
+        raise ConfigError(f"no policy.pt in {str(run)!r}: its run finished without saving its policies")
+    try:
+        blob = torch.load(rundir.policy, weights_only=True)
+        seeds = [int(s) for s in blob["seeds"]]
+    except Exception as exc:  # a damaged or foreign torch file fails in several ways
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        raise ConfigError(
+            f"{str(rundir.policy)!r} is not a readable policy.pt (truncated or foreign: "
+            f"{type(exc).__name__}: {first[:80]})"
+        ) from None
+    if seed is not None and seed not in seeds:
+        raise ConfigError(f"seed {seed} is not in {str(run)!r}; its seeds: {', '.join(map(str, seeds))}")
+    return {**config, "policy_seeds": seeds, "has_critics": "critic" in blob}
+
+
+def _check_json_path(path: Path) -> None:
+    if path.is_dir():
+        raise ConfigError(f"--json {str(path)!r} is a folder; give a file name")
+    parent = path.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ConfigError(f"--json {str(path)!r}: {str(parent)!r} is a file, not a folder")
+
+
+def summarize(per_agent: dict, reps: int | None = None, rng: int | None = None) -> dict:
+    """Per agent and over agents: success with its 95% interval, time-outs, stalls, steps (JSON)."""
+    from conseq.analysis import stats as S
+
+    agents = {}
+    for seed, r in per_agent.items():
+        successes, episodes = int(r.success.sum()), len(r.success)
+        wilson = S.wilson_ci(successes, episodes)
+        timed_out = int(r.timed_out.sum())
+        agents[str(seed)] = {
+            "success": wilson.value,
+            "low": wilson.low,
+            "high": wilson.high,
+            "successes": successes,
+            "episodes": episodes,
+            "timed_out": float(r.timed_out.mean()),
+            "stalled_of_timed_out": float(r.stalled.sum() / max(timed_out, 1)),
+            "mean_steps": float(r.steps.mean()),
+            "mean_final_distance": float(r.final_distance.mean()),
+        }
+    rates = np.array([a["success"] for a in agents.values()])
+    timed_out = np.concatenate([r.timed_out for r in per_agent.values()])
+    stalled = np.concatenate([r.stalled for r in per_agent.values()])
+    over = S.bootstrap_ci(rates, reps=reps or S.DEFAULT_REPS, rng=rng)
+    several = len(rates) > 1
+    mean = {
+        "success": over.value,
+        "low": over.low if several else None,
+        "high": over.high if several else None,
+        "agents": len(rates),
+        "timed_out": float(timed_out.mean()),
+        "stalled_of_timed_out": float(stalled.sum() / max(int(timed_out.sum()), 1)),
+    }
+    return {"agents": agents, "mean": mean}
+
+
+def _row(label: str, r: dict, count: str) -> str:
+    interval = f"[{r['low']:.3f}, {r['high']:.3f}]"
+    return (
+        f"  {label:>8}  {r['success']:7.3f}  {interval:>14}  {count:>11}  {r['timed_out']:9.3f}  "
+        f"{r['stalled_of_timed_out']:9.3f}"
+    )
+
+
+def table(summary: dict) -> list[str]:
+    """The lines of one mode's table: one per agent, then the mean over agents (if several)."""
+    head = ("agent", "success", "95% interval", "solved", "timed out", "stalled")
+    lines = ["  " + "  ".join(f"{h:>{w}}" for h, w in zip(head, (8, 7, 14, 11, 9, 9), strict=True))]
+    for seed, a in summary["agents"].items():
+        lines.append(_row(f"seed {seed}", a, f"{a['successes']}/{a['episodes']}"))
+    m = summary["mean"]
+    if m["agents"] > 1:
+        lines.append(_row("mean", m, f"{m['agents']} agents"))
+    return lines
+
+
+def register(app: typer.Typer) -> None:
+    @app.command(name="evaluate")
+    def evaluate_command(
+        run: Path = typer.Argument(..., help="A finished run directory (config.json, policy.pt)."),
+        episodes: int = typer.Option(1000, help="Fresh episodes per agent (episode i seeded EVAL_SEED + i)."),
+        eval_seed: int = typer.Option(FRESH_SEED, help="Seed of the first episode (default: no training's)."),
+        seed: int = typer.Option(None, help="Only this agent (its training seed; default: every agent)."),
+        mode: list[str] = typer.Option(
+            list(DEFAULT_MODES),
+            help="How the policy acts: deterministic (none), stochastic, def1 or critic (the "
+            "deterministic policy with that deployment selection), or all; repeat or comma-separate.",
+        ),
+        backend: str = typer.Option(None, help="Simulator: kinematic or mujoco (default: the run's)."),
+        backend_option: list[str] = typer.Option(
+            [], help="A backend option, key=value: --backend-option mode=settle (repeatable)."
+        ),
+        noise_seed: int = typer.Option(0, help="Seed of the policy samples (stochastic, def1, critic)."),
+        json_path: Path = typer.Option(None, "--json", help="Also write the numbers to this JSON file."),
+    ) -> None:
+        """A finished run's agents on fresh episodes: success [95% interval], time-outs, stalls."""
+        import torch
+
+        from conseq.evaluation import evaluate_run, parse_modes, run_backend
+        from conseq.rundir import atomic_write
+
+        if episodes < 1:
+            raise ConfigError(f"--episodes must be a positive integer, got {episodes}")
+        if not 0 <= eval_seed <= MAX_SEED - episodes + 1:
+            raise ConfigError(
+                f"--eval-seed must be between 0 and {MAX_SEED - episodes + 1} (its last episode is "
+                f"seeded EVAL_SEED + {episodes - 1}), got {eval_seed}"
+            )
+        if not 0 <= noise_seed <= MAX_SEED:
+            raise ConfigError(f"--noise-seed must be between 0 and {MAX_SEED}, got {noise_seed}")
+        config = check_run(run, seed)
+        try:
+            available = tuple(
+                m for m in POLICY_MODES if m != "deterministic + critic" or config["has_critics"]
+            )
+            modes = parse_modes(mode, available)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+        if "deterministic + critic" in modes and not config["has_critics"]:
+            raise ConfigError(
+                f"mode critic needs the agents' critics, and the policy.pt in {str(run)!r} holds none "
+                "(it was saved before policies kept them)"
+            )
+        name, base = run_backend(config, backend)
+        options = backend_options(name, backend_option, base)
+        if json_path is not None:
+            _check_json_path(json_path)
+        torch.set_flush_denormal(True)
+        agents = None if seed is None else [seed]
+        results = evaluate_run(run, episodes, eval_seed, noise_seed, modes, agents, name, options)
+        trained = config.get("backend", "kinematic")
+        shown = ", ".join(f"{k}={v}" for k, v in options.items())
+        on = (
+            f"backend {name}"
+            + (f" ({shown})" if shown else "")
+            + ("" if name == trained else f", trained on {trained}")
+        )
+        count = len(config["policy_seeds"]) if seed is None else 1
+        typer.echo(
+            f"{run}: task {config['task']}, {count} agent{'s' * (count != 1)} x {episodes} fresh episodes "
+            f"(seeded {eval_seed}..{eval_seed + episodes - 1}), {on}"
+        )
+        out = {
+            "run": str(run),
+            "task": config["task"],
+            "task_options": config.get("task_options", {}),
+            "trained_backend": trained,
+            "backend": name,
+            "backend_options": options,
+            "episodes": episodes,
+            "eval_seed": eval_seed,
+            "noise_seed": noise_seed,
+            "intervals": {
+                "level": 0.95,
+                "agent": "Wilson score interval over the agent's episodes",
+                "mean": "percentile bootstrap over agents (2000 resamples, seed 12345)",
+            },
+            "modes": {},
+        }
+        for m, per_agent in results.items():
+            summary = summarize(per_agent)
+            out["modes"][m] = summary
+            short = next(k for k, v in MODE_NAMES.items() if v == m)
+            typer.echo(f"{m}" + ("" if short == m else f" (--mode {short})"))
+            for line in table(summary):
+                typer.echo(line)
+        typer.echo(
+            "success: 95% Wilson interval per agent, bootstrap over agents for the mean; timed out: "
+            "reached the time limit; stalled: of those, the flange moved < 5 mm over the last 5 steps"
+        )
+        if json_path is not None:
+            atomic_write(json_path, lambda tmp: tmp.write_text(json.dumps(out, indent=2) + "\n"))
+            typer.echo(f"-> {json_path}")
