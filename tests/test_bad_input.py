@@ -27,6 +27,7 @@ COMMANDS = {
     "render": (["render", "--out", "{out}.gif"], "--seed"),
     "demo": (["demo", "--out", "{out}"], "--seed"),
     "oracle": (["oracle", "--task", "reach", "--episodes", "1", "--out", "{out}.json"], "--seed"),
+    "evaluate": (["evaluate", "{d}/run", "--episodes", "2", "--json", "{out}.json"], "--episodes"),
 }
 
 #: Bad inputs every command gets: (extra arguments, a fragment of the message). ``INT`` stands
@@ -159,6 +160,9 @@ CASES = [
     ("report", ["--fresh-episodes", "many"], "Invalid value for '--fresh-episodes'"),
     ("report", ["{d}/broken_study"], "study.json' does not parse"),
     ("report", ["{d}/run"], "holds no study (no study.json)"),
+    # evaluate (its own cases: tests/test_evaluate.py)
+    ("evaluate", ["--seed", "7"], "seed 7 is not in"),
+    ("evaluate", ["--mode", "def3"], "unknown mode 'def3'"),
     # render and demo
     ("render", ["--task", "fly"], "unknown task 'fly'"),
     ("render", ["--seed", "-1"], "--seed must be between 0 and"),
