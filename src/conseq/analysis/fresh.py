@@ -3,7 +3,9 @@ training or evaluation has seen, deterministic and with definition 1 at deployme
 planner with exact kinematics on the same episodes (the ceiling every success rate is set against).
 
 Episode ``i`` is reset with seed ``FRESH_SEED + i`` for every policy and for the planner, so the
-rows of one task are paired. Policies run in the environment they were trained for (the run's
+rows of one task are paired. The policies run through :func:`conseq.evaluation.evaluate_run`, the
+loop of ``conseq evaluate``: ``conseq evaluate RUN --episodes N --mode deterministic,def1,critic``
+prints the per-agent numbers behind a row. Policies run in the environment they were trained for (the run's
 task options); the planner plans on the task itself, whose episodes do not depend on them.
 """
 

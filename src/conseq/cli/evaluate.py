@@ -185,7 +185,9 @@ def register(app: typer.Typer) -> None:
     def evaluate_command(
         run: Path = typer.Argument(..., help="A finished run directory (config.json, policy.pt)."),
         episodes: int = typer.Option(1000, help="Fresh episodes per agent (episode i seeded EVAL_SEED + i)."),
-        eval_seed: int = typer.Option(FRESH_SEED, help="Seed of the first episode (default: no training's)."),
+        eval_seed: int = typer.Option(
+            FRESH_SEED, help="Seed of episode 0 (default: past every training evaluation)."
+        ),
         seed: int = typer.Option(None, help="Only this agent (its training seed; default: every agent)."),
         mode: list[str] = typer.Option(
             list(DEFAULT_MODES),
