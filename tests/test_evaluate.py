@@ -49,6 +49,7 @@ def runs(tmp_path_factory) -> Path:
     blob = torch.load(d / "run" / "policy.pt", weights_only=True)
     del blob["critic"]
     torch.save(blob, copy("no_critics") / "policy.pt")
+    (copy("foreign") / "config.json").write_text(json.dumps({"model": "mlp"}))
     (d / "empty").mkdir()
     return d
 
@@ -187,6 +188,7 @@ BAD = [
     (["{d}/bad_policy"], "is not a readable policy.pt"),
     (["{d}/empty"], "holds no run (no config.json)"),
     (["{d}/nowhere"], "is not a directory"),
+    (["{d}/foreign"], "config.json' is not a training run's config"),
     (["{d}/run", "--seed", "7"], "seed 7 is not in"),
     (["{d}/run", "--episodes", "0"], "--episodes must be a positive integer, got 0"),
     (["{d}/run", "--episodes", "-5"], "--episodes must be a positive integer, got -5"),

@@ -87,11 +87,14 @@ def check_run(run: Path, seed: int | None) -> dict:
     import torch
 
     from conseq.rundir import RunDir
+    from conseq.tasks import TASKS
 
     if not run.is_dir():
         raise ConfigError(f"{str(run)!r} is not a directory (evaluate takes a finished run directory)")
     rundir = RunDir(run)
     config = rundir.read_config()
+    if config.get("task") not in TASKS or not isinstance(config.get("seeds"), list):
+        raise ConfigError(f"{str(rundir.config)!r} is not a training run's config (no task and seeds)")
     state = rundir.status()
     if state != "finished":
         raise ConfigError(
@@ -235,7 +238,10 @@ def register(app: typer.Typer) -> None:
             _check_json_path(json_path)
         torch.set_flush_denormal(True)
         agents = None if seed is None else [seed]
-        results = evaluate_run(run, episodes, eval_seed, noise_seed, modes, agents, name, options)
+        try:
+            results = evaluate_run(run, episodes, eval_seed, noise_seed, modes, agents, name, options)
+        except ValueError as exc:  # a policy that does not fit its run's environment
+            raise ConfigError(str(exc)) from None
         trained = config.get("backend", "kinematic")
         shown = ", ".join(f"{k}={v}" for k, v in options.items())
         on = (
