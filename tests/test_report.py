@@ -387,3 +387,8 @@ def test_ablation_runs_get_the_section_solving_the_tasks(tmp_path):
     assert rows[0][-1] == "–" and " pp" in rows[1][-3]
     fresh = _table_rows(path, "Fresh episodes")
     assert [r[1] for r in fresh] == ["SAC", "- 2 updates per step (1)", "planner with exact kinematics"]
+
+
+def test_runs_table_says_which_precision_each_run_trained_in(report):
+    rows = _table_rows(report, "Runs")
+    assert rows and {row[-1] for row in rows} == {"float32"}  # the tiny runs' default, recorded

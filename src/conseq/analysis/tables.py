@@ -136,6 +136,7 @@ def table_runs(parts: ReportParts) -> None:
             ", ".join(str(s) for s in run.seeds),
             f"{run.num_episodes} / {run.config.get('episodes', '?')}",
             str(int(run.episodes["env_steps"].max())),
+            str(run.config.get("precision", "–")),
         ]
         for (task, variant), run in parts.study.runs.items()
     ]
@@ -143,7 +144,8 @@ def table_runs(parts: ReportParts) -> None:
         Table(
             "runs",
             "Runs",
-            "The population runs of this study (one agent per seed).",
+            "The population runs of this study (one agent per seed), with the precision each "
+            "trained in (conseq.precision: auto is decided per machine and recorded).",
             [
                 "run",
                 "task",
@@ -152,6 +154,7 @@ def table_runs(parts: ReportParts) -> None:
                 "seeds",
                 "episodes (all seeds) / planned",
                 "population steps",
+                "precision",
             ],
             rows,
         )
