@@ -223,7 +223,7 @@ def test_trained_policy_loads_and_renders(tmp_path):
     trainer.sac.actor.load_state_dict(trainer.final_actor)  # each agent as it was when it finished
     for agent, seed in enumerate((0, 1)):
         policy = TrainedPolicy(tmp_path / "run", seed)
-        mean, _ = trainer.sac.policy(torch.from_numpy(obs)[:, None, :])
+        mean, _ = trainer.sac.head.split(trainer.sac.actor(torch.from_numpy(obs)[:, None, :]))
         np.testing.assert_allclose(policy(obs[agent]), torch.tanh(mean[agent, 0]).detach().numpy(), atol=1e-6)
     with pytest.raises(ValueError, match="seed 9 is not in"):
         TrainedPolicy(tmp_path / "run", 9)
