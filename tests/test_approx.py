@@ -112,6 +112,7 @@ def test_mlp_fit_runs_400_batches(small_data):
     np.testing.assert_array_equal(again.fit(small_data, seed=0), losses)  # seeded
 
 
+@pytest.mark.learning
 def test_learned_fit_beats_no_movement(small_data):
     test = approx.collect_transitions("reach", 2000, seed=3, split="test")
     model = approx.make_approximator("learned", members=1, epochs=30, hidden=64)

@@ -90,6 +90,7 @@ def test_mixture_sac_updates_every_part_and_acts_with_its_heaviest_mean():
     assert draws.shape == (2, 5, 3) and draws.abs().max() < 1
 
 
+@pytest.mark.learning
 @pytest.mark.parametrize("seed", [0, 2])
 def test_mixture_actor_holds_the_far_peak_that_a_single_gaussian_misses(seed):
     """The one-step task of the actor-search test: 10 in the corner a1, a2 > 0.6, else

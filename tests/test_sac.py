@@ -100,6 +100,7 @@ def test_agents_are_independent_of_population_size():
     assert not torch.allclose(crowd.actor.weights[0][0], crowd.actor.weights[0][1])
 
 
+@pytest.mark.learning
 def test_critic_learns_a_constant_reward():
     """With done=1 everywhere the TD target is the reward: the critics must fit it."""
     sac = PopulationSAC(5, 3, [0], SACConfig(hidden=(32, 32), batch_size=64, lr=3e-3))

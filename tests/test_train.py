@@ -89,6 +89,7 @@ def test_resume_after_sigkill_equals_uninterrupted(tmp_path):
         pd.testing.assert_frame_equal(frame, _frames(killed)[name], check_exact=True, obj=name)
 
 
+@pytest.mark.learning
 def test_reach_shows_learning(tmp_path):
     """Two agents, 120 episodes (about 4,500 steps) with small networks.
 

@@ -50,7 +50,8 @@ class Agent:
 
         self.actor = take(sac.actor, a)
         self.critics = [take(sac.critic, 2 * a + k) for k in range(2)]
-        self.targets = [[[w.detach()[2 * a + k].clone() for w in sac.critic_target.weights]] for k in range(2)]
+        targets = sac.critic_target
+        self.targets = [[[w.detach()[2 * a + k].clone() for w in targets.weights]] for k in range(2)]
         for k in range(2):
             self.targets[k].append([b.detach()[2 * a + k].clone() for b in sac.critic_target.biases])
         self.log_alpha = sac.log_alpha[a].detach().clone().reshape(()).requires_grad_()
