@@ -20,6 +20,7 @@ import torch
 from gymnasium.utils import seeding
 
 import conseq
+from conseq import ownership
 from conseq import precision as precisions
 from conseq.batch import TaskBatch
 from conseq.config import ConfigError, TrainConfig, config_from_dict
@@ -399,19 +400,27 @@ def train(config: TrainConfig, out: Path, force: bool = False, progress=None) ->
     """Start a run of ``config`` in ``out`` and train it to the end.
 
     A directory holding a finished run is refused unless ``force``; one holding an unfinished run
-    must be continued with :func:`resume` (or overwritten with ``force``).
+    must be continued with :func:`resume` (or overwritten with ``force``); one that another live
+    process writes raises :class:`conseq.ownership.Owned` (``force`` or not), and nothing is written.
     """
     run = RunDir(out)
+    ownership.check(run.root)
+    _refuse_existing(run, out, force)
+    trainer = Trainer(config, out)
+    with ownership.own(run.root, "conseq train"):
+        _refuse_existing(run, out, force)  # again, now that no one else writes it
+        if force and run.checkpoint.exists():
+            run.checkpoint.unlink()
+        trainer.start()
+        trainer.run_until_done(progress)
+    return trainer
+
+
+def _refuse_existing(run: RunDir, out: Path, force: bool) -> None:
     state = run.status()
     if state is not None and not force:
         hint = "pass --force to overwrite" + (", or --resume to continue it" if state == "running" else "")
         raise ConfigError(f"{str(out)!r} already holds a {state} run; {hint}")
-    if force and run.checkpoint.exists():
-        run.checkpoint.unlink()
-    trainer = Trainer(config, out)
-    trainer.start()
-    trainer.run_until_done(progress)
-    return trainer
 
 
 def run_config(run: RunDir) -> TrainConfig:
@@ -428,11 +437,14 @@ def resume(out: Path, progress=None) -> Trainer:
 
     Everything is read and checked before anything is written: a missing, damaged or foreign
     run directory raises :class:`RunDirError` (or ConfigError) naming the file; a finished run
-    raises :class:`RunFinished`.
+    raises :class:`RunFinished`; a run that another live process writes raises
+    :class:`conseq.ownership.Owned`. A stale lock (its process is gone) is taken over.
     """
     run = RunDir(out)
     if not run.root.is_dir():
         raise RunDirError(f"{str(out)!r} is not a directory (--resume takes a run directory)")
+    ownership.check(run.root)  # before reading: a live writer's files change under us
+    read = _signature(run)
     if not run.config.exists():
         hint = (
             ": it is a study directory (continue it with conseq study --out)"
@@ -461,10 +473,23 @@ def resume(out: Path, progress=None) -> Trainer:
                 f"({type(exc).__name__}: "
                 f"{str(exc).strip().splitlines()[0][:120] if str(exc).strip() else ''})"
             ) from None
-    else:
-        trainer.start()
-    trainer.run_until_done(progress)
+    with ownership.own(run.root, "conseq train --resume"):
+        if _signature(run) != read:
+            raise RunDirError(f"{str(out)!r} was written to while it was being read; run again")
+        if checkpoint is None:
+            trainer.start()
+        trainer.run_until_done(progress)
     return trainer
+
+
+def _signature(run: RunDir) -> tuple:
+    """What tells whether a run directory changed: its status and its checkpoint's identity."""
+    status = run.status_file.read_bytes() if run.status_file.exists() else None
+    try:
+        info = run.checkpoint.stat()
+    except FileNotFoundError:
+        return status, None
+    return status, info.st_ino, info.st_size, info.st_mtime_ns
 
 
 def rolling_success(trainer: Trainer, window: int = 100) -> float:

@@ -14,11 +14,12 @@ import typer
 from typer.core import TyperGroup
 
 from conseq.config import ConfigError
+from conseq.ownership import Owned
 from conseq.rundir import RunDirError
 
 
 class OneLineErrors(TyperGroup):
-    """The top-level group: usage errors, ConfigError and OSError become ``error: ...``, exit 2."""
+    """The top-level group: usage errors, ConfigError, Owned and OSError become ``error: ...``, exit 2."""
 
     def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
         if not standalone_mode:
@@ -42,7 +43,7 @@ class OneLineErrors(TyperGroup):
                 else ""
             )
             _fail(f"{message}{hint}", getattr(exc, "exit_code", 2))
-        except (ConfigError, RunDirError) as exc:
+        except (ConfigError, RunDirError, Owned) as exc:
             _fail(str(exc), 2)
         except OSError as exc:  # a path the user gave that cannot be read or written
             _fail(f"{exc.strerror or exc}" + (f": {str(exc.filename)!r}" if exc.filename else ""), 2)

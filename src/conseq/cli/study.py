@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from conseq.config import ConfigError
+from conseq.ownership import Owned
 
 
 def register(app: typer.Typer) -> None:
@@ -34,7 +35,7 @@ def register(app: typer.Typer) -> None:
                 log=typer.echo,
                 progress_every_s=progress_every,
             )
-        except ConfigError as exc:
+        except (ConfigError, Owned) as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from None
         typer.echo(f"report: {report}")

@@ -9,6 +9,7 @@ import typer
 from tqdm import tqdm
 
 from conseq.config import ConfigError, load_config, parse_seeds
+from conseq.ownership import Owned
 from conseq.rundir import RunDirError, RunFinished
 from conseq.train import Trainer, TrainingDiverged, resume, rolling_success, train
 
@@ -122,7 +123,7 @@ def register(app: typer.Typer) -> None:
             progress.close()
             typer.echo(str(exc))
             return
-        except (ConfigError, RunDirError) as exc:
+        except (ConfigError, RunDirError, Owned) as exc:
             progress.close()
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from None
