@@ -41,10 +41,21 @@ class LocalExecutor:
             max_workers=min(self.workers, len(arguments)) or 1, mp_context=context, initializer=_init_worker
         ) as pool:
             pending = {pool.submit(fn, *args): label for args, label in zip(arguments, labels)}
-            while pending:
-                done, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for future in done:
-                    yield pending.pop(future), future.result()
+            try:
+                while pending:
+                    done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                    for future in done:
+                        yield pending.pop(future), future.result()
+            except (KeyboardInterrupt, SystemExit):
+                # Interrupted (Ctrl-C, or SIGTERM while a study owns its directory): start no more
+                # jobs and stop the running ones (SIGTERM: each releases its run directory's lock)
+                # rather than wait for them all.
+                for future in pending:
+                    future.cancel()
+                for process in list((getattr(pool, "_processes", None) or {}).values()):
+                    if process.is_alive():
+                        process.terminate()
+                raise
 
 
 class RayExecutor:

@@ -22,6 +22,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from conseq import ownership
 from conseq import variants as V
 from conseq.config import (
     MAX_SEED,
@@ -264,20 +265,25 @@ def expand_grid(preset: Preset, study_dir: Path) -> list[Job]:
 
 # ----- running ------------------------------------------------------------------------------
 def run_job(config_dict: dict, run_dir: str) -> str:
-    """Train (or resume, or skip when finished) one population; executed by a worker."""
+    """Train (or resume, or skip when finished) one population; executed by a worker. A run that
+    another live process writes is left to it: ``"busy: <who>"``."""
     import torch
 
     from conseq.train import resume, train
 
     torch.set_flush_denormal(True)
     run = RunDir(Path(run_dir))
-    state = run.status()
-    if state == "finished":
-        return "skipped"
-    if state == "running":
-        resume(run.root)
-        return "resumed"
-    train(config_from_dict(config_dict), run.root)
+    try:
+        ownership.check(run.root)
+        state = run.status()
+        if state == "finished":
+            return "skipped"
+        if state == "running":
+            resume(run.root)
+            return "resumed"
+        train(config_from_dict(config_dict), run.root)
+    except ownership.Owned as exc:
+        return f"busy: {exc}"
     return "trained"
 
 
@@ -374,6 +380,63 @@ def run_study(
     from conseq.executors import make_executor
 
     study_dir = Path(study_dir)
+    ownership.check(study_dir)
+    _check_study_dir(study_dir, preset)
+    jobs = expand_grid(preset, study_dir)
+    pool = make_executor(executor, address=address, workers=workers)  # fails early on a bad address
+    with ownership.own(study_dir, "conseq study"):
+        _check_study_dir(study_dir, preset)  # again, now that no one else writes it
+        write_json(
+            study_dir / "study.json",
+            {
+                "preset": preset.raw,
+                "runs": [j.listing() for j in jobs],
+            },
+        )
+        if preset.needs_fit():
+            fit_approximators(preset, study_dir, log=log)
+        started = time.perf_counter()
+        last_progress = [""]
+
+        def report_progress() -> None:
+            try:
+                line = progress_line(study_dir, jobs)
+            except (OSError, ValueError):  # a log being replaced as we read it: next time
+                return
+            if line != last_progress[0]:
+                last_progress[0] = line
+                log(f"progress {line}  ({time.perf_counter() - started:.0f} s)")
+
+        # The longest runs first (episodes x seeds stands in for their cost), so that the short ones
+        # fill the workers' time at the end rather than a long one starting last.
+        queue = sorted(jobs, key=lambda j: -j.config.episodes * len(j.config.seeds))
+        busy = []
+        with every(progress_every_s, report_progress):
+            for job, outcome in pool.map(
+                run_job,
+                [(j.config.to_dict(), str(study_dir / "runs" / j.name)) for j in queue],
+                labels=[j.name for j in queue],
+            ):
+                if outcome.startswith("busy: "):  # another process writes it: left to that one
+                    busy.append(outcome.removeprefix("busy: "))
+                    outcome = f"busy {job}: {busy[-1]}"
+                    log(f"{outcome}  ({time.perf_counter() - started:.0f} s)")
+                    continue
+                log(f"{outcome:>8} {job}  ({time.perf_counter() - started:.0f} s)")
+        if busy:
+            raise ownership.Owned(
+                f"{len(busy)} of the study's runs are being written by other processes ({busy[0]}); "
+                "run the study again once they end"
+            )
+        if not report:
+            return None
+        from conseq.analysis.report import build_report
+
+        return build_report(study_dir)
+
+
+def _check_study_dir(study_dir: Path, preset: Preset) -> None:
+    """ConfigError unless ``study_dir`` is empty, missing or holds the study of ``preset``."""
     marker = study_dir / "study.json"
     if marker.exists():
         existing = json.loads(marker.read_text())
@@ -383,43 +446,5 @@ def run_study(
                 f"{existing.get('preset', {}).get('name')!r}); "
                 "choose another --out"
             )
-    elif study_dir.exists() and any(study_dir.iterdir()):
+    elif study_dir.exists() and any(not ownership.is_lock_file(p.name) for p in study_dir.iterdir()):
         raise ConfigError(f"{str(study_dir)!r} is not empty and holds no study; choose another --out")
-    jobs = expand_grid(preset, study_dir)
-    pool = make_executor(executor, address=address, workers=workers)  # fails early on a bad address
-    write_json(
-        marker,
-        {
-            "preset": preset.raw,
-            "runs": [j.listing() for j in jobs],
-        },
-    )
-    if preset.needs_fit():
-        fit_approximators(preset, study_dir, log=log)
-    started = time.perf_counter()
-    last_progress = [""]
-
-    def report_progress() -> None:
-        try:
-            line = progress_line(study_dir, jobs)
-        except (OSError, ValueError):  # a log being replaced as we read it: next time
-            return
-        if line != last_progress[0]:
-            last_progress[0] = line
-            log(f"progress {line}  ({time.perf_counter() - started:.0f} s)")
-
-    # The longest runs first (episodes x seeds stands in for their cost), so that the short ones
-    # fill the workers' time at the end rather than a long one starting last.
-    queue = sorted(jobs, key=lambda j: -j.config.episodes * len(j.config.seeds))
-    with every(progress_every_s, report_progress):
-        for job, outcome in pool.map(
-            run_job,
-            [(j.config.to_dict(), str(study_dir / "runs" / j.name)) for j in queue],
-            labels=[j.name for j in queue],
-        ):
-            log(f"{outcome:>8} {job}  ({time.perf_counter() - started:.0f} s)")
-    if not report:
-        return None
-    from conseq.analysis.report import build_report
-
-    return build_report(study_dir)
