@@ -8,6 +8,7 @@ output path, and one of its integer options); every command gets the generic cas
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -15,6 +16,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from conseq import ownership
 from conseq.cli import app
 
 #: command -> (its arguments, writing into the fresh path {out}; one of its integer options).
@@ -121,6 +123,12 @@ CASES = [
     ("train", ["--out", None, "--resume", "{d}/nowhere"], "is not a directory"),
     ("train", ["--out", None, "--resume", "{d}/run", "--episodes", "5"], "drop --episodes"),
     ("train", ["--out", "{d}/run"], "already holds a finished run"),
+    # a run directory another process writes (live: this test's own process; or on another host)
+    ("train", ["--out", None, "--resume", "{d}/live"], "'{d}/live' is being written by pid"),
+    ("train", ["--out", "{d}/live"], "'{d}/live' is being written by pid"),
+    ("train", ["--out", "{d}/live", "--force"], "'{d}/live' is being written by pid"),
+    ("train", ["--out", None, "--resume", "{d}/elsewhere"], "on host 'elsewhere.example'"),
+    ("train", ["--out", "{d}/elsewhere", "--force"], "which this host cannot check; if no process there"),
     # approx
     ("approx fit", ["--model", "fk"], "fk is exact: nothing to fit"),
     ("approx fit", ["--task", "fly"], "unknown task 'fly'"),
@@ -152,6 +160,7 @@ CASES = [
     ("study", ["--preset", "{d}/missing.toml"], "does not exist"),
     ("study", ["--preset", "{d}/ok_preset.toml", "--executor", "mpi"], "unknown executor 'mpi'"),
     ("study", ["--preset", "{d}/ok_preset.toml", "--out", "{d}/run"], "not empty and holds no study"),
+    ("study", ["--preset", "{d}/ok_preset.toml", "--out", "{d}/live"], "'{d}/live' is being written by pid"),
     # report
     ("report", [], "holds no study (no study.json)"),
     ("report", ["--reps", "0"], "--reps must be at least 1"),
@@ -221,6 +230,11 @@ def inputs(tmp_path_factory) -> Path:
     config["sac"]["hidden"] = [16]
     (copy("mismatch") / "config.json").write_text(json.dumps(config))
     (copy("bad_status") / "status.json").write_text("[1]")
+    me = ownership.Owner.this_process("conseq train")
+    (copy("live") / "owner.json").write_bytes(me.to_json())
+    (copy("elsewhere") / "owner.json").write_bytes(
+        dataclasses.replace(me, host="elsewhere.example").to_json()
+    )
     policy = copy("bad_policy") / "policy.pt"
     policy.write_bytes(policy.read_bytes()[:500])
     (d / "empty").mkdir()

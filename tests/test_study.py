@@ -2,6 +2,9 @@
 
 import json
 import shutil
+import socket
+import subprocess
+import sys
 import time
 from dataclasses import replace
 
@@ -144,8 +147,16 @@ def test_study_runs_resumes_and_skips_finished(tmp_path):
     assert len(pd.read_parquet(run / "episodes.parquet")) == 2  # each seed's first episode
     assert progress_line(tmp_path / "s", jobs) == "4/5 runs finished; reach__sac 1/3"
     config_file = (run / "config.json").stat()
+    # as if the study's driver and this run's worker had been killed: their locks are stale (a
+    # process that started after the driver and ended), and the restarted study takes them over
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()
+    stale = json.dumps({"host": socket.gethostname(), "pid": gone.pid, "since": "then", "command": "x"})
+    for directory in (tmp_path / "s", run):
+        (directory / "owner.json").write_text(stale)
     logs.clear()
     run_study(preset, tmp_path / "s", workers=1, log=logs.append, report=False, progress_every_s=0)
+    assert not (tmp_path / "s" / "owner.json").exists() and not (run / "owner.json").exists()
     assert sorted(line.split()[0] for line in logs) == ["resumed"] + ["skipped"] * 4
     status = json.loads((run / "status.json").read_text())
     assert status["state"] == "finished" and status["steps"] == whole_steps

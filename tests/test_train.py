@@ -77,6 +77,7 @@ def test_resume_after_sigkill_equals_uninterrupted(tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert json.loads((killed / "status.json").read_text())["state"] == "running"
+    assert json.loads((killed / "owner.json").read_text())["pid"] == proc.pid  # stale: taken over
 
     saved_at = torch.load(killed / "checkpoint.pt", weights_only=True)["step_count"]
     total = json.loads((whole / "status.json").read_text())["steps"]
@@ -85,6 +86,7 @@ def test_resume_after_sigkill_equals_uninterrupted(tmp_path):
     resume(killed, progress=lambda trainer, _: steps.append(trainer.step_count))
     # it went on from the checkpoint: only the steps after it ran (a restart would run them all)
     assert steps[0] == saved_at + 1 and len(steps) == total - saved_at
+    assert not (killed / "owner.json").exists()
     for name, frame in _frames(whole).items():
         pd.testing.assert_frame_equal(frame, _frames(killed)[name], check_exact=True, obj=name)
 
