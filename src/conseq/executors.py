@@ -10,6 +10,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 import socket
+import sys
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
@@ -27,6 +28,19 @@ def _call(fn: Callable, args: tuple):
     return fn(*args)
 
 
+def _until_interrupted(fn: Callable, *args):
+    """Run one job in a local worker. An interruption (Ctrl-C, or SIGTERM, which a job owning its
+    run directory turns into SystemExit) ends the worker once the job's own clean-up has run (its
+    run directory's lock is released), rather than the pool catching it and starting the next job."""
+    try:
+        return fn(*args)
+    except (KeyboardInterrupt, SystemExit) as exc:
+        code = exc.code if isinstance(exc, SystemExit) and isinstance(exc.code, int) else 130
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+
+
 class LocalExecutor:
     """A pool of ``workers`` processes (default: one per core)."""
 
@@ -40,7 +54,9 @@ class LocalExecutor:
         with ProcessPoolExecutor(
             max_workers=min(self.workers, len(arguments)) or 1, mp_context=context, initializer=_init_worker
         ) as pool:
-            pending = {pool.submit(fn, *args): label for args, label in zip(arguments, labels)}
+            pending = {
+                pool.submit(_until_interrupted, fn, *args): label for args, label in zip(arguments, labels)
+            }
             try:
                 while pending:
                     done, _ = wait(pending, return_when=FIRST_COMPLETED)
@@ -48,8 +64,8 @@ class LocalExecutor:
                         yield pending.pop(future), future.result()
             except (KeyboardInterrupt, SystemExit):
                 # Interrupted (Ctrl-C, or SIGTERM while a study owns its directory): start no more
-                # jobs and stop the running ones (SIGTERM: each releases its run directory's lock)
-                # rather than wait for them all.
+                # jobs and stop the running ones (SIGTERM: each releases its run directory's lock
+                # and exits) rather than wait for them all.
                 for future in pending:
                     future.cancel()
                 for process in list((getattr(pool, "_processes", None) or {}).values()):
