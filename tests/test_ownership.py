@@ -231,3 +231,42 @@ def test_a_study_worker_leaves_a_live_run_alone_and_takes_over_a_stale_one(tmp_p
     assert run_job(config.to_dict(), str(run)) == "resumed"
     assert json.loads((run / "status.json").read_text())["state"] == "finished"
     assert ownership.owner(run) is None
+
+
+def test_sigterm_stops_a_study_and_its_workers_releasing_every_lock(tmp_path):
+    preset = tmp_path / "p.toml"
+    preset.write_text(
+        'name = "t"\nseeds = "0"\ntasks = ["reach"]\nvariants = ["sac", "sac_terminal"]\n'
+        "[episodes]\nreach = 200\n[train]\neval_episodes = 0\ntensorboard = false\n"
+        "[train.sac]\nhidden = [8]\nbatch_size = 16\nwarmup_steps = 50\n"
+    )
+    study = tmp_path / "s"
+    cmd = [sys.executable, "-m", "conseq", "study", "--preset", str(preset), "--out", str(study)]
+    proc = subprocess.Popen([*cmd, "--workers", "1", "--progress-every", "0"], stdout=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 120
+        while not list(study.glob("runs/*/owner.json")) and proc.poll() is None and time.time() < deadline:
+            time.sleep(0.05)
+        (lock,) = study.glob("runs/*/owner.json")
+        worker = json.loads(lock.read_text())["pid"]
+        assert ownership.owner(study).pid == proc.pid and worker != proc.pid
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=60) == 128 + signal.SIGTERM
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert not [p for p in study.rglob("*") if "owner" in p.name]
+    assert [p.name for p in study.glob("runs/*")] == [lock.parent.name]  # no next job was started
+    assert _ends(worker, within_s=10), "the worker outlived its study"
+
+
+def _ends(pid: int, within_s: float) -> bool:
+    deadline = time.time() + within_s
+    while time.time() < deadline:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return True
+        time.sleep(0.05)
+    return False
