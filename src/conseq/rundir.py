@@ -3,7 +3,8 @@
 ``config.json`` (written first), ``status.json`` ('running' or 'finished'), ``episodes.parquet``,
 ``steps.parquet``, ``evals.parquet``, ``checkpoint.pt`` (everything needed to resume) and
 ``policy.pt`` (each agent's actor when it finished its episodes) and, unless switched off,
-``tb/seed_<seed>/`` (TensorBoard event files, see :mod:`conseq.tensorboard`).
+``tb/seed_<seed>/`` (TensorBoard event files, see :mod:`conseq.tensorboard`); ``owner.json``
+while a process writes it (see :mod:`conseq.ownership`).
 
 A run directory is input too (``--resume``, ``render --policy``): reading one that is damaged or
 foreign raises :class:`RunDirError` naming the file and what is wrong with it.
