@@ -185,6 +185,10 @@ def test_another_hosts_lock_and_an_unreadable_one_are_refused_naming_them(tmp_pa
         assert "which this host cannot check; if no process there writes it any more, remove" in line
         assert line.endswith(repr(str(run / "owner.json")))
         assert _files(run) == before
+    # a container sharing this host's name numbers its processes apart: not checkable either
+    _plant(run, pid=_dead_pid(), pid_namespace="pid:[1]")
+    with pytest.raises(ownership.Owned, match=r"another pid namespace: a container\?\) cannot check"):
+        ownership.check(run)
     (run / "owner.json").write_text("")
     line = _one_error_line(CliRunner().invoke(app, ["train", "--resume", str(run)]))
     assert f"{str(run / 'owner.json')!r} is not a readable lock" in line and "remove it" in line

@@ -6,18 +6,20 @@ ends: normally, by an exception, KeyboardInterrupt or SIGTERM/SIGHUP (turned int
 the lock is held). It records who writes::
 
     {"host": "box", "pid": 4242, "since": "2025-05-01T12:00:00+02:00", "command": "conseq train",
-     "process_start": 123456, "boot_id": "…", "token": "…"}
+     "process_start": 123456, "boot_id": "…", "pid_namespace": "pid:[4026531836]", "token": "…"}
 
-``process_start`` (the process's start time in clock ticks since boot, from ``/proc/<pid>/stat``)
-and ``boot_id`` are null where the system does not tell them. A second writer reads the record:
+``process_start`` (the process's start time in clock ticks since boot, from ``/proc/<pid>/stat``),
+``boot_id`` and ``pid_namespace`` are null where the system does not tell them. A second writer
+reads the record:
 
 - on this host, a process that is gone (no such pid, a zombie, a pid reused by a process that
   started at another time, or a host rebooted since) left a stale lock, which is taken over (one
   line on stderr says so);
 - a live process on this host owns the directory: :class:`Owned`, naming it (``--force`` does not
   break it either);
-- another host cannot be checked from here: :class:`Owned`, naming the host and the file to remove
-  once no process there writes the directory.
+- another host (or another pid namespace: a container sharing the host's name) cannot be checked
+  from here: :class:`Owned`, naming the host and the file to remove once no process there writes
+  the directory.
 """
 
 from __future__ import annotations
@@ -57,6 +59,9 @@ class Owner:
     command: str
     process_start: int | None = None
     boot_id: str | None = None
+    #: The process-id namespace (``/proc/self/ns/pid``): a container sharing the host's name
+    #: numbers its processes apart, so its pids cannot be checked from outside it.
+    pid_namespace: str | None = None
     token: str = ""
 
     @classmethod
@@ -70,6 +75,7 @@ class Owner:
             command=command,
             process_start=_process_start(pid),
             boot_id=_boot_id(),
+            pid_namespace=_pid_namespace(),
             token=uuid.uuid4().hex,
         )
 
@@ -111,8 +117,13 @@ def own(
     """Own ``directory`` (created if missing) for the ``with`` block: :class:`Owned` if another
     process does; a stale lock is taken over, saying so through ``log`` (default: stderr)."""
     directory = Path(directory)
-    me = _acquire(directory, command, log or _stderr)
     restore = _exit_on_termination()
+    try:
+        me = _acquire(directory, command, log or _stderr)
+    except BaseException:
+        for sig, handler in restore.items():
+            signal.signal(sig, handler)
+        raise
     try:
         yield me
     finally:
@@ -137,6 +148,7 @@ def _read(path: Path) -> tuple[Owner | None, bytes | None]:
             command=str(data.get("command", "?")),
             process_start=None if data.get("process_start") is None else int(data["process_start"]),
             boot_id=None if data.get("boot_id") is None else str(data["boot_id"]),
+            pid_namespace=None if data.get("pid_namespace") is None else str(data["pid_namespace"]),
             token=str(data.get("token", "")),
         )
         if record.pid <= 0:
@@ -173,8 +185,17 @@ def _boot_id() -> str | None:
         return None
 
 
+def _pid_namespace() -> str | None:
+    try:
+        return os.readlink("/proc/self/ns/pid")
+    except (OSError, AttributeError):
+        return None
+
+
 def _alive(record: Owner) -> bool:
     """Whether the process ``record`` names (on this host) still runs."""
+    if os.name == "nt":  # os.kill(pid, 0) would end the process there: cannot tell, so alive
+        return True
     boot = _boot_id()
     if record.boot_id and boot and record.boot_id != boot:
         return False  # the host was rebooted since
@@ -194,9 +215,12 @@ def _alive(record: Owner) -> bool:
 
 
 def _refuse_unless_stale(directory: Path, record: Owner) -> None:
-    if record.host != socket.gethostname():
+    namespace = _pid_namespace()
+    elsewhere = record.host != socket.gethostname()
+    if elsewhere or (record.pid_namespace and namespace and record.pid_namespace != namespace):
+        where = "this host" if elsewhere else "this process (another pid namespace: a container?)"
         raise Owned(
-            f"{str(directory)!r} is being written by {record.describe()}, which this host cannot "
+            f"{str(directory)!r} is being written by {record.describe()}, which {where} cannot "
             f"check; if no process there writes it any more, remove {str(lock_path(directory))!r}"
         )
     if _alive(record):
@@ -216,8 +240,10 @@ def _acquire(directory: Path, command: str, log: Callable[[str], None]) -> Owner
         if _create_exclusive(path, data, me.token):
             return me
         record, raw = _read(path)
-        if record is None:  # released meanwhile: try again
+        if record is None and time.monotonic() < deadline:  # released meanwhile: try again
             continue
+        if record is None:
+            raise Owned(f"{str(path)!r} keeps appearing and vanishing; another process is starting there")
         _refuse_unless_stale(directory, record)
         with _takeover_guard(path, deadline):
             if _read(path)[1] == raw:  # still the stale lock (no one took it over meanwhile)
