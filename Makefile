@@ -15,7 +15,7 @@ install-test: $(BIN)/python
 	$(BIN)/pip install --quiet -e ".[test]"
 
 # The main job: the quick study (14 populations of 3 seeds: 3 tasks x 4 variants + 2 target variants;
-# about 6 minutes on an idle 2-core machine) on
+# 5-9 minutes on an idle 2-core machine; 8 min 32 s on an AVX2-only CPU) on
 # the default kinematic simulator, ending in out/study-quick/report/ (report.md, index.html, figures).
 study: install
 	$(BIN)/conseq study --preset quick --out out/study-quick
