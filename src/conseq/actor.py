@@ -71,6 +71,10 @@ class GaussianHead:
         #: Standard normal numbers per draw: the Gaussian step.
         self.noise_width = act_dim
 
+    def start(self, last_bias: Tensor) -> None:
+        """Set up the actor's fresh last-layer bias (P, 1, output_size): nothing to do for one
+        Gaussian."""
+
     def split(self, out: Tensor) -> tuple[Tensor, Tensor]:
         """Mean and clamped log-std (..., act_dim) of the pre-tanh Gaussian."""
         return out[..., : self.act_dim], out[..., self.act_dim :].clamp(*LOG_STD_BOUNDS)
@@ -119,6 +123,13 @@ class MixtureHead:
         self.output_size = components * (2 * act_dim + 1)
         #: Standard normal numbers per draw: the Gaussian step, then one that picks the component.
         self.noise_width = act_dim + 1
+
+    @torch.no_grad()
+    def start(self, last_bias: Tensor) -> None:
+        """Move the components' means apart in the actor's fresh last-layer bias (P, 1,
+        output_size), so that they can settle on different peaks (:func:`mixture.start_means`)."""
+        spread = mixture.start_means(self.act_dim, self.components).flatten()
+        last_bias[:, 0, : spread.numel()] += spread
 
     def split(self, out: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """Means and log-stds (..., M, act_dim) and log-weights (..., M)."""

@@ -71,15 +71,6 @@ def split(out: Tensor, act_dim: int, components: int, log_std_bounds: tuple[floa
     return means, log_stds, log_weights
 
 
-def with_even_share(log_weights: Tensor, share: float) -> Tensor:
-    """Log-weights (..., M) of drawing by the weights with probability ``1 - share`` and
-    evenly over the components with probability ``share`` (0: ``log_weights`` unchanged)."""
-    if share == 0:
-        return log_weights
-    even = torch.full_like(log_weights, math.log(share / log_weights.shape[-1]))
-    return torch.logaddexp(log_weights + math.log1p(-share), even)
-
-
 def heaviest_mean(means: Tensor, log_weights: Tensor) -> Tensor:
     """The mean (..., act_dim) of the component with the largest weight: the deterministic
     policy's pre-tanh action."""

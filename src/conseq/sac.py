@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
-from conseq import checks, mixture
+from conseq import checks
 from conseq.actor import Draw, make_head
 
 
@@ -159,10 +159,7 @@ class PopulationSAC(torch.nn.Module):
         )
         actor_sizes = (obs_dim, *h, self.head.output_size)
         self.actor = StackedMLP(p, actor_sizes, init_generators)
-        if self.head.components > 1:
-            with torch.no_grad():  # the components' means start apart (conseq.mixture)
-                spread = mixture.start_means(act_dim, self.head.components).flatten()
-                self.actor.biases[-1][:, 0, : spread.numel()] += spread
+        self.head.start(self.actor.biases[-1])
         # Critic k of agent a is group 2a + k: twin critics interleaved per agent.
         twin_gens = [g for g in init_generators for _ in range(2)]
         critic_sizes, norm = (obs_dim + act_dim, *h, 1), config.critic_layer_norm
