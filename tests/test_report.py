@@ -392,3 +392,35 @@ def test_ablation_runs_get_the_section_solving_the_tasks(tmp_path):
 def test_runs_table_says_which_precision_each_run_trained_in(report):
     rows = _table_rows(report, "Runs")
     assert rows and {row[-1] for row in rows} == {"float32"}  # the tiny runs' default, recorded
+
+
+def test_physics_table_runs_the_policies_on_mujoco_settle_and_dynamic(tmp_path):
+    from conseq.evaluation import FRESH_SEED, evaluate_run
+
+    cfg = load_config(
+        "strong",
+        assignments=[
+            "task=reach", "episodes=4", "seeds=0-1", "sac.hidden=[16]", "sac.warmup_steps=100",
+            "sac.batch_size=32", "eval_every=2", "eval_episodes=2",
+        ],
+    )  # fmt: skip
+    train(cfg, tmp_path / "runs" / "reach__sac")
+    (tmp_path / "study.json").write_text(
+        json.dumps({"runs": [{"name": "reach__sac", "task": "reach", "variant": "sac"}]})
+    )
+    assert "Trained policies in physics" not in build_report(tmp_path, reps=20, fresh_episodes=0).read_text()
+    path = build_report(tmp_path, reps=20, fresh_episodes=0, physics_episodes=3)
+    rows = _table_rows(path, "Trained policies in physics")
+    assert len(rows) == 1 and rows[0][:2] == ["task 1: reach", "SAC"] and len(rows[0]) == 5
+    summary = pd.read_csv(path.parent / "summary.csv")
+    physics = summary[summary.table == "physics"].set_index("metric")
+    assert set(physics.index) == {"success_trained", "success_mujoco_settle", "success_mujoco_dynamic"}
+    direct = evaluate_run(
+        tmp_path / "runs" / "reach__sac", 3, FRESH_SEED, modes=("deterministic",),
+        backend="mujoco", backend_options={"mode": "dynamic"},
+    )["deterministic"]  # fmt: skip
+    assert physics.loc["success_mujoco_dynamic", "value"] == pytest.approx(
+        np.mean([r.success_rate for r in direct.values()])
+    )
+    result = CliRunner().invoke(app, ["report", str(tmp_path), "--physics-episodes", "-1"])
+    assert result.exit_code == 2 and "--physics-episodes must not be negative" in result.output

@@ -31,6 +31,7 @@ from conseq.analysis import metrics
 from conseq.analysis import stats as S
 from conseq.analysis.figures import FIGURES
 from conseq.analysis.fresh import table_fresh
+from conseq.analysis.physics import table_physics
 from conseq.analysis.recipe import fig_recipe, table_recipe
 from conseq.analysis.reportparts import ReportParts
 from conseq.analysis.studydata import StudyData, StudyError, load_study
@@ -78,7 +79,7 @@ def _write_text(path: Path, text: str) -> None:
 FRESH_EPISODES = 200
 
 #: The report's tables in the order they are computed (then the figures).
-REPORT_TABLES = (*TABLES, table_recipe, table_fresh)
+REPORT_TABLES = (*TABLES, table_recipe, table_fresh, table_physics)
 
 #: Tables that make up the section "Solving the tasks" (the rest go under "Tables").
 SOLVING_TABLES = ("table-recipe",)
@@ -90,14 +91,16 @@ def build_report(
     reps: int = S.DEFAULT_REPS,
     seed: int = S.DEFAULT_SEED,
     fresh_episodes: int = FRESH_EPISODES,
+    physics_episodes: int = 0,
 ) -> Path:
     """Write the report of the study in ``study_dir`` (to ``study_dir/report`` unless ``out_dir``);
     returns the path of ``report.md``. ``fresh_episodes``: episodes per agent of the fresh-episode
-    table (0: none). Raises :class:`StudyError` when there is no study."""
+    table (0: none); ``physics_episodes``: those of the physics table (MuJoCo settle and dynamic;
+    0, the default: none). Raises :class:`StudyError` when there is no study."""
     study = load_study(Path(study_dir))
     out = Path(out_dir) if out_dir is not None else Path(study_dir) / "report"
     (out / "figures").mkdir(parents=True, exist_ok=True)
-    b = ReportParts(study, out, reps, seed, fresh_episodes)
+    b = ReportParts(study, out, reps, seed, fresh_episodes, physics_episodes)
     for step in (*REPORT_TABLES, *FIGURES, fig_recipe):
         step(b)
     created = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
@@ -121,6 +124,7 @@ def build_report(
         "table-brownian",
         "table-selection",
         "table-fresh",
+        "table-physics",
         "runs",
     ]
     ordered = [tables[k] for k in order if k in tables]

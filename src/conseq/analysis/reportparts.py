@@ -91,10 +91,20 @@ class ReportParts:
     resamples (:meth:`rng_for`), so a quantity that appears in two tables gets the same interval
     in both, and adding or reordering tables changes no other interval."""
 
-    def __init__(self, study: StudyData, out: Path, reps: int, seed: int, fresh_episodes: int = 0) -> None:
+    def __init__(
+        self,
+        study: StudyData,
+        out: Path,
+        reps: int,
+        seed: int,
+        fresh_episodes: int = 0,
+        physics_episodes: int = 0,
+    ) -> None:
         self.study = study
         #: Fresh episodes per agent of the fresh-episode table (0: no such table).
         self.fresh_episodes = fresh_episodes
+        #: Fresh episodes per agent of the physics table (0: no such table).
+        self.physics_episodes = physics_episodes
         self.fig_dir = out / "figures"
         self.reps = reps
         self.seed = seed

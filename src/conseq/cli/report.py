@@ -17,6 +17,9 @@ def register(app: typer.Typer) -> None:
         fresh_episodes: int = typer.Option(
             200, help="Fresh episodes per agent (and for the planner) of the fresh-episode table; 0: none."
         ),
+        physics_episodes: int = typer.Option(
+            0, help="Fresh episodes per agent of the physics table (MuJoCo settle and dynamic); 0: none."
+        ),
     ) -> None:
         """Build the study report: Tables 4.1/4.2, IQM and P(improvement), Figures 4.1-4.7, D.1/D.2."""
         from conseq.analysis.report import StudyError, build_report
@@ -24,11 +27,19 @@ def register(app: typer.Typer) -> None:
         if reps < 1:
             typer.echo("error: --reps must be at least 1", err=True)
             raise typer.Exit(2)
-        if fresh_episodes < 0:
-            typer.echo(f"error: --fresh-episodes must not be negative, got {fresh_episodes}", err=True)
-            raise typer.Exit(2)
+        for flag, value in (("--fresh-episodes", fresh_episodes), ("--physics-episodes", physics_episodes)):
+            if value < 0:
+                typer.echo(f"error: {flag} must not be negative, got {value}", err=True)
+                raise typer.Exit(2)
         try:
-            path = build_report(study_dir, out_dir=out, reps=reps, seed=seed, fresh_episodes=fresh_episodes)
+            path = build_report(
+                study_dir,
+                out_dir=out,
+                reps=reps,
+                seed=seed,
+                fresh_episodes=fresh_episodes,
+                physics_episodes=physics_episodes,
+            )
         except StudyError as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from None
