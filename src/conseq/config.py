@@ -135,7 +135,7 @@ class TrainConfig:
                 raise ConfigError(message)
         for message in ranges.problems(self):
             raise ConfigError(message)
-        _check_options(TASKS[self.task], self.task_options, "task_options", f"task {self.task!r}")
+        check_options(TASKS[self.task], self.task_options, "task_options", f"task {self.task!r}")
         if self.device == "cuda":
             import torch
 
@@ -328,7 +328,7 @@ def build(cls, values: Any, prefix: str = ""):
     return cls(**kwargs)
 
 
-def _check_options(factory, options: dict, key: str, what: str) -> None:
+def check_options(factory, options: dict, key: str, what: str) -> None:
     """Free-form ``options`` (a table) checked against the keyword parameters of ``factory``."""
     try:
         signature = inspect.signature(factory)

@@ -8,7 +8,11 @@ Switching the method on is one line::
 Each environment step it draws K candidate actions (uniform during SB3's warm-up, the policy
 afterwards), lets the same selectors as ``conseq train`` pick one, and stores the executed action
 in the replay buffer. Everything else (updates, logging, saving) is SB3's own. The environment
-must be a conseq environment (``conseq/UR5e*-v0``): definition 2 reads the current target from it.
+must be a conseq environment (``conseq/UR5e*-v0``, or :func:`make_vec_env`'s native VecEnv):
+definition 2 reads the current target from it.
+
+:func:`make_vec_env` (from :mod:`conseq.sb3_vec`) builds an SB3 VecEnv over the native vector
+environment, with goal dictionaries for HER on request (``goal_dict=True``).
 """
 
 from __future__ import annotations
@@ -22,7 +26,10 @@ from stable_baselines3.common.noise import ActionNoise
 
 from conseq import robot
 from conseq.approx import make_approximator
+from conseq.sb3_vec import ConseqVecEnv, make_vec_env
 from conseq.selection import SelectionContext, make_selector
+
+__all__ = ["ConseqVecEnv", "ConsequentialSAC", "make_vec_env"]
 
 
 class ConsequentialSAC(SAC):
@@ -60,6 +67,13 @@ class ConsequentialSAC(SAC):
             actions = self.actor(obs, deterministic=False)
         return actions.cpu().numpy().reshape(n_envs, k, -1)
 
+    def _targets(self) -> np.ndarray:
+        """The current target (n_envs, 3) [m] of each environment (task 2: the via point in its phase)."""
+        venv = self.env.unwrapped
+        if isinstance(venv, ConseqVecEnv):  # one engine for all environments
+            return venv.vector_env.batch.task.target
+        return np.stack([b.task.target[0] for b in self.env.get_attr("batch")])
+
     def _sample_action(
         self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -68,7 +82,7 @@ class ConsequentialSAC(SAC):
         if warmup:
             candidates = self.policy.scale_action(candidates)
         obs = np.asarray(self._last_obs, dtype=np.float64)
-        target = np.stack([b.task.target[0] for b in self.env.get_attr("batch")])
+        target = self._targets()
         context = SelectionContext(obs, obs[:, robot.FLANGE], target, np.full(n_envs, self._episode_num))
         chosen = self.selector.select(candidates, context)
         self.selection_stats["steps"] += n_envs

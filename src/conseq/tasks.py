@@ -116,11 +116,15 @@ def _via_point_step(ee_pos, points, via_reached):
 
 
 def velocity_reward(
-    error_to_goal: np.ndarray, distance_to_goal: np.ndarray, velocity: np.ndarray
+    error_to_goal: np.ndarray,
+    distance_to_goal: np.ndarray,
+    velocity: np.ndarray,
+    fast_step: np.ndarray | float = _FAST,
 ) -> np.ndarray:
-    """Eq 3.11: 10 for a fast arrival (v > 0.07 m/step), 1 for a slow one, else -d."""
+    """Eq 3.11: 10 for a fast arrival (v > ``fast_step``, 0.07 m/step in the task), 1 for a slow
+    one, else -d. Hindsight goals (:mod:`conseq.goals`) pass other thresholds."""
     at_goal = error_to_goal < _GOAL_TOL
-    return np.where(at_goal, np.where(velocity > _FAST, 10.0, 1.0), -distance_to_goal)
+    return np.where(at_goal, np.where(velocity > fast_step, 10.0, 1.0), -distance_to_goal)
 
 
 class Task(ABC):
