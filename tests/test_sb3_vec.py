@@ -5,11 +5,12 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from stable_baselines3 import PPO, SAC
-from stable_baselines3.common.vec_env import DummyVecEnv, VecCheckNan, VecMonitor
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import DummyVecEnv, VecCheckNan
 
 import conseq
 from conseq import robot
-from conseq.sb3 import ConsequentialSAC, ConseqVecEnv, make_vec_env
+from conseq.sb3 import ConsequentialSAC, make_vec_env
 from conseq.wrappers import GoalDictWrapper
 
 SMALL = {"policy_kwargs": {"net_arch": [32, 32]}, "learning_starts": 100, "batch_size": 64, "seed": 0}
@@ -219,11 +220,17 @@ def test_consequential_sac_runs_on_it():
 
 @pytest.mark.learning
 def test_sb3_sac_learns_reach_on_it():
-    """SB3 SAC on 4 native envs gets better at reaching within 6,000 steps (about 120 episodes)."""
-    venv = VecMonitor(ConseqVecEnv("reach", 4))
-    venv.seed(0)
+    """SB3 SAC on 4 native envs: the deterministic policy's return on 20 fixed episodes rises
+    clearly within 6,000 steps (1,500 updates)."""
+    venv = make_vec_env(conseq.ENV_IDS["reach"], 4, seed=0)
     model = SAC("MlpPolicy", venv, learning_starts=500, seed=0, policy_kwargs={"net_arch": [64, 64]})
+
+    def score():
+        return evaluate_policy(model, make_vec_env(conseq.ENV_IDS["reach"], 4, seed=100), n_eval_episodes=20)[
+            0
+        ]
+
+    before = score()
     model.learn(total_timesteps=6000)
-    early = [e["r"] for e in list(model.ep_info_buffer)[:20]]
-    late = [e["r"] for e in list(model.ep_info_buffer)[-20:]]
-    assert np.mean(late) > np.mean(early) + 3
+    after = score()
+    assert after > before + 5, (before, after)

@@ -99,9 +99,9 @@ class ConseqVecEnv(VecEnv):
         done = terminated | truncated
         # The final step's info for every row (the reset rows' info is their new episode's).
         step_info = info.get("final_info", info)
-        infos = _rows({k: v for k, v in step_info.items() if not k.startswith("_")}, self.num_envs)
-        for row, timeout in zip(infos, (truncated & ~terminated).tolist()):
-            row["TimeLimit.truncated"] = timeout
+        columns = {k: v for k, v in step_info.items() if not k.startswith("_")}
+        columns["TimeLimit.truncated"] = truncated & ~terminated
+        infos = _rows(columns, self.num_envs)
         ended = np.flatnonzero(done)
         if len(ended):
             final_obs = info["final_obs"][ended]
