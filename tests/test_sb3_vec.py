@@ -220,13 +220,15 @@ def test_consequential_sac_runs_on_it():
 
 @pytest.mark.learning
 def test_sb3_sac_learns_reach_on_it():
-    """SB3 SAC on 4 native envs: the deterministic policy's return on 20 fixed episodes rises
-    clearly within 6,000 steps (1,500 updates)."""
+    """SB3 SAC on 4 native envs: the deterministic policy's mean return on 60 fixed episodes rises
+    clearly within 6,000 steps (3,000 updates; measured -24.6 -> -16.0, standard errors about 1)."""
     venv = make_vec_env(conseq.ENV_IDS["reach"], 4, seed=0)
-    model = SAC("MlpPolicy", venv, learning_starts=500, seed=0, policy_kwargs={"net_arch": [64, 64]})
+    model = SAC(
+        "MlpPolicy", venv, learning_starts=500, gradient_steps=2, seed=0, policy_kwargs={"net_arch": [64, 64]}
+    )
 
     def score():
-        return evaluate_policy(model, make_vec_env(conseq.ENV_IDS["reach"], 4, seed=100), n_eval_episodes=20)[
+        return evaluate_policy(model, make_vec_env(conseq.ENV_IDS["reach"], 4, seed=100), n_eval_episodes=60)[
             0
         ]
 
