@@ -228,9 +228,8 @@ def test_sb3_sac_learns_reach_on_it():
     )
 
     def score():
-        return evaluate_policy(model, make_vec_env(conseq.ENV_IDS["reach"], 4, seed=100), n_eval_episodes=60)[
-            0
-        ]
+        episodes = make_vec_env(conseq.ENV_IDS["reach"], 4, seed=100)
+        return evaluate_policy(model, episodes, n_eval_episodes=60)[0]
 
     before = score()
     model.learn(total_timesteps=6000)
