@@ -60,6 +60,9 @@ class TaskBatch:
         self.task: Task = make_task(task, num_envs, **(task_options or {}))
         self.backend: Backend = make_backend(backend, num_envs, **(backend_options or {}))
         self.step_distance = np.zeros(num_envs)
+        #: The task option ``action_space``: "joint" or "task" (:data:`conseq.robot.ACTION_SPACES`).
+        self.action_space = self.task.action_space
+        self._joint_update = robot.JOINT_UPDATES[self.action_space]
 
     @property
     def q(self) -> np.ndarray:
@@ -77,14 +80,16 @@ class TaskBatch:
         self.step_distance[rows] = 0.0
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
-        """Apply clipped actions (N, 3) to all arms: q' = :func:`conseq.robot.joint_step` (q, a).
+        """Apply clipped actions (N, 3) to all arms: q' = :func:`conseq.robot.joint_step` (q, a),
+        or :func:`conseq.robot.task_step` in the task action space; the backend gets those joint
+        targets.
 
         Returns ``(reward, terminated, is_success, info)``, arrays of length N; ``info`` holds
         ``distance``, ``error``, ``step_distance``, ``ee_pos`` and the task's own keys.
         """
         backend = self.backend
         previous = backend.ee_pos.copy()  # a backend may update ee_pos in place
-        backend.move_to(robot.joint_step(backend.q, action))
+        backend.move_to(self._joint_update(backend.q, action))
         ee_pos = backend.ee_pos
         self.step_distance = distance(ee_pos, previous)
         reward, terminated, success, info = self.task.evaluate(ee_pos, self.step_distance)

@@ -9,8 +9,10 @@ conseq/UR5eViaPoint-v0  2, via point (3.7-3.8)  theta1-3, xyz, goal g1 xyz, via 
 conseq/UR5eVelocity-v0  3, velocity (3.11)      theta1-3, xyz, v, goal xyz            10
 ==================  ==========================  ===================================  ====
 
-Action: Box(-1, 1, (3,)) float32, joint change 0.125 rad per unit for base, shoulder, elbow;
-out-of-range entries are clipped, NaN or infinite ones raise ValueError. Episodes end on task
+Action: Box(-1, 1, (3,)) float32, joint change 0.125 rad per unit for base, shoulder, elbow; with
+the task option ``action_space="task"`` a flange displacement of 0.055 m per unit along x, y, z
+(the target clipped to the workspace box, reached by inverse kinematics; docs/action_spaces.md).
+Out-of-range entries are clipped, NaN or infinite ones raise ValueError. Episodes end on task
 completion (``terminated``) or after 50 steps (``truncated``). ``info`` always holds
 ``is_success``, ``distance`` and ``error`` to the step's target [m], ``step_distance`` [m],
 ``ee_pos`` [m] and the task's own keys (``via_reached``; ``velocity``, ``fast``).
@@ -70,7 +72,8 @@ class UR5eTaskEnv(gym.Env):
         backend: 'kinematic' (exact, default) or 'mujoco' (physics).
         render_mode: None or 'rgb_array' (a matplotlib drawing of arm, path, goal and box).
         backend_options: keyword arguments of the backend (e.g. the MuJoCo ``mode``).
-        **task_options: task keyword arguments (``phase_in_obs`` for the via-point task).
+        **task_options: task keyword arguments (``goal_relative``, ``action_space``;
+            ``phase_in_obs`` for the via-point task).
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}

@@ -10,8 +10,10 @@ are held at :data:`WRIST_POSE` = (0, 0, 0) rad, the pose of the check values in
 ``UR5E_FACTS.md``; with it the flange position has the closed form of :func:`flange_position`
 (:func:`flange_position_torch` in torch) and its inverse, :func:`inverse_kinematics`.
 
-One environment step moves the joints by :func:`joint_step` (:func:`joint_step_torch`);
-:func:`step_flange` is where that step takes the flange.
+One environment step moves the joints by :func:`joint_step` (:func:`joint_step_torch`) in the
+joint action space, or by :func:`task_step` in the task action space (a flange displacement solved
+by :func:`nearest_inverse_kinematics`); :func:`step_targets` picks one by the action space's name
+and :func:`step_flange` is where that step takes the flange.
 """
 
 from __future__ import annotations
@@ -48,6 +50,13 @@ EE_BOUND = np.full(3, 1.5)
 ACTION_SCALE = 0.125
 #: Action size: one joint change per actuated joint (:data:`JOINT_NAMES`).
 ACTION_DIM = len(JOINT_NAMES)
+#: Flange displacement [m] per unit of a task-space action, per axis: the scale at which uniform
+#: random actions make as many Brownian steps (< BROWNIAN_STEP) as in joint space (docs/action_spaces.md).
+TASK_ACTION_SCALE = 0.055
+#: The action spaces (task option ``action_space``): "joint", a change of ACTION_SCALE rad per unit
+#: of each joint (the thesis's), or "task", a flange displacement of TASK_ACTION_SCALE m per unit
+#: reached through inverse kinematics (:func:`task_step`).
+ACTION_SPACES = ("joint", "task")
 #: Flange travel [m] per step below which a step is Brownian (SPEC 6); def. 1 calls an action
 #: consequential when its predicted travel exceeds it (SPEC 5, eq 3.13).
 BROWNIAN_STEP = 0.05
@@ -210,10 +219,128 @@ def joint_step(q: np.ndarray, action: np.ndarray) -> np.ndarray:
     return np.minimum(target, JOINT_HIGH, out=target)
 
 
-def step_flange(q: np.ndarray, action: np.ndarray) -> np.ndarray:
+def check_action_space(name: object) -> str:
+    """``name`` if it is one of :data:`ACTION_SPACES`, else ValueError listing them."""
+    if not isinstance(name, str) or name not in ACTION_SPACES:
+        raise ValueError(f"unknown action space {name!r}; valid action spaces: {', '.join(ACTION_SPACES)}")
+    return name
+
+
+def flange_jacobian(q: np.ndarray) -> np.ndarray:
+    """d flange_position / d q [m/rad] at joint angles ``q`` (..., 3): shape (..., 3, 3), row i
+    the flange coordinate, column j the joint (the derivative of :func:`flange_position`'s closed
+    form)."""
+    q = np.asarray(q, dtype=np.float64)
+    q1, q2 = q[..., 0], q[..., 1]
+    q23 = q2 + q[..., 2]
+    s1, s2, s23 = np.sin(q1), np.sin(q2), np.sin(q23)
+    c1, c2, c23 = np.cos(q1), np.cos(q2), np.cos(q23)
+    radial = _UPPER_ARM * c2 + _FOREARM * c23 - _WRIST_DROP * s23
+    d_radial_3 = -_FOREARM * s23 - _WRIST_DROP * c23
+    d_radial_2 = -_UPPER_ARM * s2 + d_radial_3
+    d_z_3 = -_FOREARM * c23 + _WRIST_DROP * s23
+    jac = np.empty(q.shape + (3,))
+    jac[..., 0, 0] = -s1 * radial - _LATERAL * c1
+    jac[..., 1, 0] = c1 * radial - _LATERAL * s1
+    jac[..., 2, 0] = 0.0
+    jac[..., 0, 1], jac[..., 1, 1] = c1 * d_radial_2, s1 * d_radial_2
+    jac[..., 0, 2], jac[..., 1, 2] = c1 * d_radial_3, s1 * d_radial_3
+    jac[..., 2, 1] = -_UPPER_ARM * c2 + d_z_3
+    jac[..., 2, 2] = d_z_3
+    return jac
+
+
+def ik_branch(q: np.ndarray) -> np.ndarray:
+    """Index (...,) of the :func:`inverse_kinematics` branch joint angles ``q`` (..., 3) lie on:
+    the sign of the arm's reach in its plane (shoulder), then of q3 plus the elbow's offset angle.
+    """
+    q = np.asarray(q, dtype=np.float64)
+    q23 = q[..., 1] + q[..., 2]
+    radial = _UPPER_ARM * np.cos(q[..., 1]) + _FOREARM * np.cos(q23) - _WRIST_DROP * np.sin(q23)
+    return 2 * (radial < 0) + (q[..., 2] + _ELBOW_ANGLE < 0)
+
+
+#: Levenberg-Marquardt iterations of :func:`nearest_reachable`, and its damping [m] at the start.
+_NEAREST_ITERATIONS = 40
+_NEAREST_DAMPING = 0.01
+
+
+def nearest_reachable(p: np.ndarray, q_start: np.ndarray) -> np.ndarray:
+    """Joint angles [rad] inside the limits whose flange is nearest flange positions ``p`` (N, 3)
+    [m], searched from ``q_start`` (N, 3): projected, damped least squares (Levenberg-Marquardt
+    on the joints not held at a limit, each step kept only where it brings the flange closer), so
+    the result is the nearest reachable pose around ``q_start`` and never farther than it."""
+    q = clip_joints(np.array(q_start, dtype=np.float64))
+    p = np.asarray(p, dtype=np.float64)
+    error = p - flange_position(q)
+    cost = norm3(error)
+    damping = np.full(len(q), _NEAREST_DAMPING)
+    eye = np.eye(3)
+    for _ in range(_NEAREST_ITERATIONS):
+        jac = flange_jacobian(q)
+        gradient = np.einsum("nij,ni->nj", jac, error)  # descent direction of |error|^2 / 2
+        held = ((q <= JOINT_LOW) & (gradient < 0)) | ((q >= JOINT_HIGH) & (gradient > 0))
+        jac = np.where(held[:, None, :], 0.0, jac)
+        normal = np.einsum("nki,nkj->nij", jac, jac) + (damping * damping)[:, None, None] * eye
+        rhs = np.einsum("nij,ni->nj", jac, error)
+        trial = clip_joints(q + np.linalg.solve(normal, rhs[..., None])[..., 0])
+        trial_error = p - flange_position(trial)
+        trial_cost = norm3(trial_error)
+        better = trial_cost < cost
+        q = np.where(better[:, None], trial, q)
+        error = np.where(better[:, None], trial_error, error)
+        cost = np.where(better, trial_cost, cost)
+        damping = np.where(better, damping * 0.3, damping * 4.0)
+    return q
+
+
+def nearest_inverse_kinematics(p: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
+    """Joint angles [rad] (N, 3) that put the flange at ``p`` (N, 3) [m], on the branch of
+    :func:`inverse_kinematics` that ``q_ref`` (N, 3) lies on, so that the arm moves continuously
+    from ``q_ref``; where that branch has no solution inside the limits (``p`` out of reach), the
+    nearest reachable pose around ``q_ref`` (:func:`nearest_reachable`). The planner's closed form
+    is the solver; inside the limits the result reproduces p to 1e-9 m."""
+    p = np.asarray(p, dtype=np.float64)
+    q_ref = np.asarray(q_ref, dtype=np.float64)
+    solutions, ok = inverse_kinematics(p)
+    rows = np.arange(len(p))
+    branch = ik_branch(q_ref)
+    q = solutions[rows, branch]
+    missing = ~ok[rows, branch]
+    if missing.any():
+        q[missing] = nearest_reachable(p[missing], q_ref[missing])
+    return q
+
+
+def task_step(q: np.ndarray, action: np.ndarray) -> np.ndarray:
+    """The task-space joint update: targets [rad] (N, 3) that move the flange from
+    ``flange_position(q)`` by ``TASK_ACTION_SCALE * action`` [m], the target clipped to the
+    workspace box, solved by :func:`nearest_inverse_kinematics` from ``q`` (N, 3) [rad].
+    ``action`` (N, 3) in [-1, 1], not clipped here; leading dimensions broadcast as for
+    :func:`joint_step`."""
+    q = np.asarray(q, dtype=np.float64)
+    action = np.asarray(action, dtype=np.float64)
+    q, action = np.broadcast_arrays(q, action)
+    shape = q.shape
+    q, action = q.reshape(-1, 3), action.reshape(-1, 3)
+    target = np.clip(flange_position(q) + TASK_ACTION_SCALE * action, WORKSPACE_LOW, WORKSPACE_HIGH)
+    return clip_joints(nearest_inverse_kinematics(target, q)).reshape(shape)
+
+
+#: Action space name -> its joint update ``(q, action) -> joint targets``.
+JOINT_UPDATES = {"joint": joint_step, "task": task_step}
+
+
+def step_targets(q: np.ndarray, action: np.ndarray, action_space: str = "joint") -> np.ndarray:
+    """The joint targets [rad] of one environment step from joints ``q`` with ``action`` in
+    ``action_space`` (:data:`ACTION_SPACES`): :func:`joint_step` or :func:`task_step`."""
+    return JOINT_UPDATES[check_action_space(action_space)](q, action)
+
+
+def step_flange(q: np.ndarray, action: np.ndarray, action_space: str = "joint") -> np.ndarray:
     """Where one environment step takes the flange: :func:`flange_position` [m] of
-    :func:`joint_step` ``(q, action)``, shape of the broadcast (..., 3)."""
-    return flange_position(joint_step(q, action))
+    :func:`step_targets` ``(q, action, action_space)``, shape of the broadcast (..., 3)."""
+    return flange_position(step_targets(q, action, action_space))
 
 
 def joint_step_torch(q: Tensor, action: Tensor) -> Tensor:

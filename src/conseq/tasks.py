@@ -9,6 +9,9 @@ them (hindsight relabeling). Distances are metres.
 Task options (keyword arguments of every task, recorded in a run's ``task_options``):
 ``goal_relative=True`` appends the vector from the flange to each of the task's points (goal;
 for the via-point task goal, then via point) to the observation, 3 values each.
+``action_space`` ("joint", the default, or "task": :data:`conseq.robot.ACTION_SPACES`) is what an
+action means, a joint change or a flange displacement (docs/action_spaces.md); the batch applies it
+(:meth:`conseq.batch.TaskBatch.step`), and rewards and observations do not depend on it.
 The via-point task also takes ``phase_in_obs``.
 """
 
@@ -136,10 +139,12 @@ class Task(ABC):
     #: The arrays that make an episode's resumable state (what :meth:`get_state` returns).
     state_attributes: tuple[str, ...] = ("goal",)
 
-    def __init__(self, num_envs: int, goal_relative: bool = False) -> None:
+    def __init__(self, num_envs: int, goal_relative: bool = False, action_space: str = "joint") -> None:
         self.num_envs = num_envs
         self.goal = np.zeros((num_envs, 3))
         self.goal_relative = bool(goal_relative)
+        #: What an action means (:data:`conseq.robot.ACTION_SPACES`); ValueError lists the valid ones.
+        self.action_space = robot.check_action_space(action_space)
 
     def get_state(self) -> dict[str, np.ndarray]:
         """Copies of the task's episode state: the arrays named by :attr:`state_attributes` (checkpointed)."""
@@ -308,11 +313,12 @@ class ViaPointTask(Task):
         num_envs: int,
         phase_in_obs: bool = False,
         goal_relative: bool = False,
+        action_space: str = "joint",
     ) -> None:
         # Via point and goal side by side, so one step scores both at once; ``goal`` and ``via``
         # are views of it (assigning to them copies into it).
         self._points = np.zeros((num_envs, 2, 3))
-        super().__init__(num_envs, goal_relative)
+        super().__init__(num_envs, goal_relative, action_space)
         self.phase_in_obs = bool(phase_in_obs)
         self.via_reached = np.zeros(num_envs, dtype=bool)
 
