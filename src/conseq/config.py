@@ -24,7 +24,8 @@ from typing import Any
 from conseq import checks as ranges
 from conseq import precision as precisions
 from conseq.approx.registry import APPROXIMATORS
-from conseq.robot import BROWNIAN_STEP
+from conseq.approx.registry import check_action_space as check_approx_action_space
+from conseq.robot import BROWNIAN_STEP, check_action_space
 from conseq.sac import SACConfig
 from conseq.selection import MODEL_SELECTORS, SELECTORS
 from conseq.sim import BACKENDS
@@ -136,6 +137,12 @@ class TrainConfig:
         for message in ranges.problems(self):
             raise ConfigError(message)
         _check_options(TASKS[self.task], self.task_options, "task_options", f"task {self.task!r}")
+        try:
+            space = check_action_space(self.task_options.get("action_space", "joint"))
+            if sel.name in MODEL_SELECTORS:
+                check_approx_action_space(sel.approx, space)
+        except ValueError as exc:
+            raise ConfigError(f"task_options.action_space: {exc}") from None
         if self.device == "cuda":
             import torch
 

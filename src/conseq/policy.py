@@ -47,7 +47,9 @@ class TrainedPolicy:
 
     Call it with one observation (obs_dim,) to get an action (3,), or use :meth:`act` on a
     batch (N, obs_dim). :attr:`task` and :attr:`task_options` say which environment it expects:
-    :meth:`make_env` builds it (``gym.make(env_id, **task_options)``).
+    :meth:`make_env` builds it (``gym.make(env_id, **task_options)``). The observations do not
+    say what an action means (:attr:`action_space`, joint or task), so :meth:`check_env` checks an
+    environment made otherwise.
     """
 
     def __init__(
@@ -80,6 +82,8 @@ class TrainedPolicy:
         #: they were saved).
         self.task: str | None = blob.get("task")
         self.task_options: dict = dict(blob.get("task_options", {}))
+        #: What its actions mean, the task option ``action_space`` ("joint" for runs before it).
+        self.action_space: str = self.task_options.get("action_space", "joint")
         self.act_dim = int(blob.get("act_dim", ACTION_DIM))
         #: The training config's SAC part; retired keys at their off value are dropped (a
         #: retired key with another value raises ConfigError, a ValueError).
@@ -107,13 +111,28 @@ class TrainedPolicy:
             from conseq.approx import make_approximator
             from conseq.selection import NonBrownianSelector
 
-            self._selector = NonBrownianSelector(make_approximator("fk"), num_draws)
+            fk = make_approximator("fk", action_space=self.action_space)
+            self._selector = NonBrownianSelector(fk, num_draws)
 
     def make_env(self, **kwargs) -> gym.Env:
         """The environment the policy was trained for (its task and task options)."""
         if self.task is None:
             raise ValueError("this policy.pt does not record its task; make the environment with gym.make")
         return gym.make(conseq.ENV_IDS[self.task], **self.task_options, **kwargs)
+
+    def check_env(self, env) -> None:
+        """ValueError naming the task option ``action_space`` unless the conseq environment
+        ``env`` (single or vector, wrapped or not, or a TaskBatch) takes this policy's actions."""
+        batch = getattr(getattr(env, "unwrapped", env), "batch", env)
+        space = getattr(batch, "action_space", None)
+        if not isinstance(space, str):
+            raise ValueError(f"{type(env).__name__} is not a conseq environment (it has no action-space option)")
+        if space != self.action_space:
+            raise ValueError(
+                f"this policy was trained with task option action_space={self.action_space!r}, but the "
+                f"environment has action_space={space!r}; make it with gym.make(env_id, "
+                f"action_space={self.action_space!r}, ...) or policy.make_env()"
+            )
 
     def _check(self, obs: np.ndarray) -> None:
         if obs.shape[-1] != self.obs_dim:

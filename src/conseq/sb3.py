@@ -47,7 +47,11 @@ class ConsequentialSAC(SAC):
         **kwargs: Any,
     ) -> None:
         super().__init__(*args, **kwargs)
-        approximator = None if selection == "none" else make_approximator(approx, path=approx_path)
+        # The environment's action space (its task option action_space): fk predicts its step.
+        space = self.env.get_attr("batch")[0].action_space if self.env is not None else "joint"
+        approximator = (
+            None if selection == "none" else make_approximator(approx, path=approx_path, action_space=space)
+        )
         options = {} if selection == "none" else {"num_draws": num_draws, **(selection_options or {})}
         self.selector = make_selector(selection, approximator, **options)
         self.selection_stats = {"steps": 0, "draws": 0, "unqualified": 0}

@@ -53,7 +53,8 @@ def _make_selector(config: TrainConfig, critic_values):
     from conseq.approx import make_approximator
 
     try:
-        approximator = make_approximator(sel.approx, path=sel.approx_path)
+        space = config.task_options.get("action_space", "joint")
+        approximator = make_approximator(sel.approx, path=sel.approx_path, action_space=space)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
     options = (

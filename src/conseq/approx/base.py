@@ -59,23 +59,32 @@ class Approximator(ABC):
         return f"{type(self).__name__}()"
 
 
-def fk_next_position(theta: np.ndarray, action: np.ndarray) -> np.ndarray:
+def fk_next_position(theta: np.ndarray, action: np.ndarray, action_space: str = "joint") -> np.ndarray:
     """The environment's step from joints ``theta`` [rad] (..., 3) with actions (..., 3), clipped
-    to [-1, 1]: :func:`conseq.robot.step_flange`, the next flange position (..., 3) [m]."""
+    to [-1, 1], in ``action_space`` ("joint" or "task"): :func:`conseq.robot.step_flange`, the next
+    flange position (..., 3) [m]."""
     theta = np.asarray(theta, dtype=np.float64)
     action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
-    return robot.step_flange(theta, action)
+    return robot.step_flange(theta, action, action_space)
 
 
 class FKApproximator(Approximator):
     """Exact forward kinematics of the clipped joint update (100% accurate on the kinematic backend).
 
-    The joint angles come from the float32 observation, so predictions match the environment to
-    float32 rounding of theta (about 1e-7 m), not to the bit.
+    ``action_space="task"``: of the task-space step instead (the same inverse kinematics the
+    environment solves, :func:`conseq.robot.task_step`), so that definition 1 still judges the
+    flange step. The joint angles come from the float32 observation, so predictions match the
+    environment to float32 rounding of theta (about 1e-7 m), not to the bit.
     """
 
     name = "fk"
 
+    def __init__(self, action_space: str = "joint") -> None:
+        self.action_space = robot.check_action_space(action_space)
+
     def predict(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
         obs, action = check_inputs(obs, action)
-        return fk_next_position(obs[..., robot.JOINTS], action)
+        return fk_next_position(obs[..., robot.JOINTS], action, self.action_space)
+
+    def __repr__(self) -> str:
+        return f"FKApproximator(action_space={self.action_space!r})"

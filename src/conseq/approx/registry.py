@@ -12,6 +12,7 @@ from typing import Any
 
 import torch
 
+from conseq import robot
 from conseq.approx.base import Approximator, FKApproximator
 from conseq.approx.learned import LearnedApproximator
 from conseq.approx.mlp import MLPApproximator
@@ -25,11 +26,29 @@ APPROXIMATORS: dict[str, type[Approximator]] = {
 }
 
 
-def make_approximator(name: str, path: str | Path | None = None, **options: Any) -> Approximator:
+def check_action_space(name: str, action_space: str) -> None:
+    """ValueError unless approximator ``name`` predicts steps in ``action_space``: ``fk`` solves
+    either space's step; the fitted models (``mlp``, ``learned``) learn joint-space transitions of
+    the random policy (:func:`conseq.approx.collect_transitions`), so they take only "joint"."""
+    robot.check_action_space(action_space)
+    if action_space != "joint" and APPROXIMATORS[name].trainable:
+        raise ValueError(
+            f"approximator {name!r} is fitted on joint-space transitions and cannot predict "
+            f"action_space={action_space!r} steps; use approximator 'fk' there"
+        )
+
+
+def make_approximator(
+    name: str, path: str | Path | None = None, action_space: str = "joint", **options: Any
+) -> Approximator:
     """Build approximator ``name`` ('fk', 'mlp', 'learned') with constructor ``options``, or load a
-    fitted one from ``path`` (the file must hold a model of that name)."""
+    fitted one from ``path`` (the file must hold a model of that name). ``action_space`` is the
+    environment's (:func:`check_action_space`: only ``fk`` predicts task-space steps)."""
     if name not in APPROXIMATORS:
         raise ValueError(f"unknown approximator {name!r}; valid: {', '.join(APPROXIMATORS)}")
+    check_action_space(name, action_space)
+    if name == "fk":
+        options = {**options, "action_space": action_space}
     if path is not None:
         if not APPROXIMATORS[name].trainable:
             raise ValueError(f"approximator {name!r} has nothing to load (got path {path})")
