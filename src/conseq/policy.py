@@ -126,7 +126,7 @@ class TrainedPolicy:
         batch = getattr(getattr(env, "unwrapped", env), "batch", env)
         space = getattr(batch, "action_space", None)
         if not isinstance(space, str):
-            raise ValueError(f"{type(env).__name__} is not a conseq environment (it has no action-space option)")
+            raise ValueError(f"{type(env).__name__} is not a conseq environment (no action_space option)")
         if space != self.action_space:
             raise ValueError(
                 f"this policy was trained with task option action_space={self.action_space!r}, but the "
