@@ -85,6 +85,17 @@ CASES = [
     ("train", ["--set", "task_options.speed=1"], "unknown config key 'task_options.speed' for task 'reach'"),
     (
         "train",
+        ["--set", "task_options.action_space=cartesian"],
+        "task_options.action_space: unknown action space 'cartesian'; valid action spaces: joint, task",
+    ),
+    (
+        "train",
+        ["--set", "task_options.action_space=task", "--set", "selection.name=def1"]
+        + ["--set", "selection.approx=mlp", "--set", "selection.approx_path={d}/mlp.pt"],
+        "approximator 'mlp' is fitted on joint-space transitions",
+    ),
+    (
+        "train",
         ["--set", "selection.approx_path=3"],
         "'selection.approx_path': expected a string or null, got 3",
     ),

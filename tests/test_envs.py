@@ -21,14 +21,17 @@ TASK_INFO = {"reach": set(), "via_point": {"via_reached"}, "velocity": {"velocit
 
 # ---------------------------------------------------------------- API checkers
 @pytest.mark.parametrize(
-    ("task", "options"), [(t, {}) for t in DIMS] + [("via_point", {"phase_in_obs": True})]
+    ("task", "options"),
+    [(t, {}) for t in DIMS]
+    + [("via_point", {"phase_in_obs": True})]
+    + [(t, {"action_space": "task"}) for t in DIMS],
 )
 def test_checkers(task, options):
     from gymnasium.utils.env_checker import check_env as gym_check_env
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
     env = gym.make(conseq.ENV_IDS[task], **options)
-    dim = 13 if options else DIMS[task]
+    dim = 13 if options.get("phase_in_obs") else DIMS[task]
     assert env.observation_space.shape == (dim,) and env.observation_space.dtype == np.float32
     assert env.action_space.shape == (3,) and env.action_space.dtype == np.float32
     np.testing.assert_array_equal(env.action_space.low, -1.0)
@@ -141,19 +144,20 @@ def test_same_seed_same_trajectory(task, env_id):
 N_VEC = 6
 
 
-def _single_envs(env_id, seed, n=N_VEC):
-    envs = [gym.make(env_id) for _ in range(n)]
+def _single_envs(env_id, seed, n=N_VEC, **options):
+    envs = [gym.make(env_id, **options) for _ in range(n)]
     first = [env.reset(seed=seed + i) for i, env in enumerate(envs)]
     return envs, first
 
 
+@pytest.mark.parametrize("space", robot.ACTION_SPACES)
 @pytest.mark.parametrize(("task", "env_id"), TASK_IDS)
-def test_vector_equals_single_next_step(task, env_id):
+def test_vector_equals_single_next_step(task, env_id, space):
     seed = 100
-    vec = gym.make_vec(env_id, num_envs=N_VEC, vectorization_mode="vector_entry_point")
-    assert isinstance(vec.unwrapped, UR5eTaskVectorEnv)
+    vec = gym.make_vec(env_id, num_envs=N_VEC, vectorization_mode="vector_entry_point", action_space=space)
+    assert isinstance(vec.unwrapped, UR5eTaskVectorEnv) and vec.unwrapped.batch.action_space == space
     assert vec.observation_space.shape == (N_VEC, DIMS[task])
-    envs, first = _single_envs(env_id, seed)
+    envs, first = _single_envs(env_id, seed, action_space=space)
     obs, info = vec.reset(seed=seed)
     for i, (o, inf) in enumerate(first):
         assert np.array_equal(obs[i], o)
@@ -183,17 +187,19 @@ def test_vector_equals_single_next_step(task, env_id):
     assert counts["terminated"] > 0 and counts["truncated"] > 0  # both kinds of ending were checked
 
 
+@pytest.mark.parametrize("space", robot.ACTION_SPACES)
 @pytest.mark.parametrize(("task", "env_id"), TASK_IDS)
-def test_vector_equals_single_same_step(task, env_id):
+def test_vector_equals_single_same_step(task, env_id, space):
     seed = 7
     vec = gym.make_vec(
         env_id,
         num_envs=N_VEC,
         vectorization_mode="vector_entry_point",
         autoreset_mode=AutoresetMode.SAME_STEP,
+        action_space=space,
     )
     assert vec.metadata["autoreset_mode"] is AutoresetMode.SAME_STEP
-    envs, _ = _single_envs(env_id, seed)
+    envs, _ = _single_envs(env_id, seed, action_space=space)
     obs, info = vec.reset(seed=seed)
     rng = np.random.default_rng(2)
     via = np.zeros(N_VEC, dtype=bool)
@@ -280,14 +286,15 @@ def test_observations_and_infos_are_copies():
         assert expected[0].dtype == np.float32
 
 
+@pytest.mark.parametrize("space", robot.ACTION_SPACES)
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
-def test_non_finite_action_raises(bad):
-    env = UR5eTaskEnv("reach")
+def test_non_finite_action_raises(bad, space):
+    env = UR5eTaskEnv("reach", action_space=space)
     env.reset(seed=0)
     action = np.array([0.0, bad, 0.5], dtype=np.float32)
     with pytest.raises(ValueError, match=r"non-finite.*\(1,\)"):
         env.step(action)
-    vec = UR5eTaskVectorEnv(2, task="reach")
+    vec = UR5eTaskVectorEnv(2, task="reach", action_space=space)
     vec.reset(seed=0)
     actions = np.zeros((2, 3))
     actions[1, 2] = bad
@@ -307,9 +314,10 @@ def test_wrong_action_shape_raises():
         vec.step(np.zeros((3, 3)))
 
 
-def test_out_of_range_action_is_clipped():
+@pytest.mark.parametrize("space", robot.ACTION_SPACES)
+def test_out_of_range_action_is_clipped(space):
     big = np.array([3.0, -7.0, 1.5], dtype=np.float32)
-    a, b = UR5eTaskEnv("via_point"), UR5eTaskEnv("via_point")
+    a, b = UR5eTaskEnv("via_point", action_space=space), UR5eTaskEnv("via_point", action_space=space)
     a.reset(seed=4)
     b.reset(seed=4)
     for _ in range(5):
@@ -331,6 +339,8 @@ def test_unknown_task_and_backend():
         UR5eTaskVectorEnv(2, task="x")
     with pytest.raises(ValueError, match="rgb_array"):
         UR5eTaskEnv(task="reach", render_mode="human")
+    with pytest.raises(ValueError, match=r"^unknown action space 'ee'; valid action spaces: joint, task$"):
+        gym.make("conseq/UR5eReach-v0", action_space="ee")
 
 
 def test_step_before_reset_raises():

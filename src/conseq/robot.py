@@ -250,6 +250,32 @@ def flange_jacobian(q: np.ndarray) -> np.ndarray:
     return jac
 
 
+def flange_hessian(q: np.ndarray) -> np.ndarray:
+    """Second derivatives d2 flange_position / dq_i dq_j [m/rad^2] at ``q`` (..., 3): shape
+    (..., 3, 3, 3), index [..., k, i, j] for flange coordinate k."""
+    q = np.asarray(q, dtype=np.float64)
+    q1, q2 = q[..., 0], q[..., 1]
+    q23 = q2 + q[..., 2]
+    s1, s2, s23 = np.sin(q1), np.sin(q2), np.sin(q23)
+    c1, c2, c23 = np.cos(q1), np.cos(q2), np.cos(q23)
+    radial = _UPPER_ARM * c2 + _FOREARM * c23 - _WRIST_DROP * s23
+    r3 = -_FOREARM * s23 - _WRIST_DROP * c23  # d radial / d q3
+    r2 = -_UPPER_ARM * s2 + r3
+    r33 = -_FOREARM * c23 + _WRIST_DROP * s23  # = d2 radial / dq3^2 = dq2 dq3 = d z / d q3
+    r22 = -_UPPER_ARM * c2 + r33
+    x = c1 * radial - _LATERAL * s1
+    y = s1 * radial + _LATERAL * c1
+    hess = np.zeros(q.shape + (3, 3))
+    plane = np.stack([np.stack([r22, r33], -1), np.stack([r33, r33], -1)], -2)  # (..., 2, 2)
+    hess[..., 0, 0, 0], hess[..., 1, 0, 0] = -x, -y
+    for k, (along, across) in enumerate(((c1, -s1), (s1, c1))):
+        hess[..., k, 1:, 1:] = along[..., None, None] * plane
+        hess[..., k, 0, 1] = hess[..., k, 1, 0] = across * r2
+        hess[..., k, 0, 2] = hess[..., k, 2, 0] = across * r3
+    hess[..., 2, 1, 1], hess[..., 2, 1, 2], hess[..., 2, 2, 1], hess[..., 2, 2, 2] = -r2, -r3, -r3, -r3
+    return hess
+
+
 def ik_branch(q: np.ndarray) -> np.ndarray:
     """Index (...,) of the :func:`inverse_kinematics` branch joint angles ``q`` (..., 3) lie on:
     the sign of the arm's reach in its plane (shoulder), then of q3 plus the elbow's offset angle.
@@ -260,37 +286,55 @@ def ik_branch(q: np.ndarray) -> np.ndarray:
     return 2 * (radial < 0) + (q[..., 2] + _ELBOW_ANGLE < 0)
 
 
-#: Levenberg-Marquardt iterations of :func:`nearest_reachable`, and its damping [m] at the start.
-_NEAREST_ITERATIONS = 40
+#: Damped steps of :func:`nearest_reachable` at most; its damping [m] at the start, its floor, the
+#: damping at which a row stops (no step brings the flange closer), and the gain [m] below which a
+#: step counts as converged.
+_NEAREST_ITERATIONS = 100
 _NEAREST_DAMPING = 0.01
+_NEAREST_DAMPING_FLOOR = 1e-3
+_NEAREST_STUCK = 10.0
+_NEAREST_GAIN = 1e-13
 
 
 def nearest_reachable(p: np.ndarray, q_start: np.ndarray) -> np.ndarray:
     """Joint angles [rad] inside the limits whose flange is nearest flange positions ``p`` (N, 3)
     [m], searched from ``q_start`` (N, 3): projected, damped least squares (Levenberg-Marquardt
     on the joints not held at a limit, each step kept only where it brings the flange closer), so
-    the result is the nearest reachable pose around ``q_start`` and never farther than it."""
+    the result is the nearest reachable pose around ``q_start`` and never farther than it. The
+    steps are damped Newton steps (the exact Hessian of the squared distance, so that convergence
+    stays fast where the target is far off); a row stops when no damped step brings its flange
+    closer any more."""
     q = clip_joints(np.array(q_start, dtype=np.float64))
     p = np.asarray(p, dtype=np.float64)
     error = p - flange_position(q)
     cost = norm3(error)
     damping = np.full(len(q), _NEAREST_DAMPING)
-    eye = np.eye(3)
+    live = np.arange(len(q))
     for _ in range(_NEAREST_ITERATIONS):
-        jac = flange_jacobian(q)
-        gradient = np.einsum("nij,ni->nj", jac, error)  # descent direction of |error|^2 / 2
-        held = ((q <= JOINT_LOW) & (gradient < 0)) | ((q >= JOINT_HIGH) & (gradient > 0))
-        jac = np.where(held[:, None, :], 0.0, jac)
-        normal = np.einsum("nki,nkj->nij", jac, jac) + (damping * damping)[:, None, None] * eye
-        rhs = np.einsum("nij,ni->nj", jac, error)
-        trial = clip_joints(q + np.linalg.solve(normal, rhs[..., None])[..., 0])
-        trial_error = p - flange_position(trial)
+        ql, el = q[live], error[live]
+        jac = flange_jacobian(ql)
+        gradient = np.einsum("nij,ni->nj", jac, el)  # descent direction of |error|^2 / 2
+        held = ((ql <= JOINT_LOW) & (gradient < 0)) | ((ql >= JOINT_HIGH) & (gradient > 0))
+        free = ~held[:, :, None] & ~held[:, None, :]
+        curvature = np.einsum("nki,nkj->nij", jac, jac) - np.einsum("nk,nkij->nij", el, flange_hessian(ql))
+        curvature = np.where(free, curvature, 0.0)
+        # Shifted to be positive definite (a descent step; plain Newton steps can head for a saddle).
+        shift = np.maximum(-np.linalg.eigvalsh(curvature)[:, 0], 0.0) + damping[live] ** 2
+        normal = curvature + shift[:, None, None] * np.eye(3)
+        rhs = np.where(held, 0.0, gradient)
+        trial = clip_joints(ql + np.linalg.solve(normal, rhs[..., None])[..., 0])
+        trial_error = p[live] - flange_position(trial)
         trial_cost = norm3(trial_error)
-        better = trial_cost < cost
-        q = np.where(better[:, None], trial, q)
-        error = np.where(better[:, None], trial_error, error)
-        cost = np.where(better, trial_cost, cost)
-        damping = np.where(better, damping * 0.3, damping * 4.0)
+        gain = cost[live] - trial_cost
+        better = gain > 0
+        rows = live[better]
+        q[rows], error[rows], cost[rows] = trial[better], trial_error[better], trial_cost[better]
+        damping[live] = np.where(
+            better, np.maximum(damping[live] * 0.3, _NEAREST_DAMPING_FLOOR), damping[live] * 4
+        )
+        live = live[(damping[live] < _NEAREST_STUCK) & ~(better & (gain < _NEAREST_GAIN))]
+        if not live.size:
+            break
     return q
 
 

@@ -3,9 +3,10 @@
 The model (``assets/ur5e.xml``, written from ``UR5E_FACTS.md``) is a six-joint UR5e whose body tree
 follows the DH chain, so its ``flange`` site is the analytic :func:`conseq.robot.flange_position`
 to rounding. Each step sets the servo targets of shoulder_pan, shoulder_lift and elbow to the
-commanded joint vector (``q + 0.125 a``, clipped by the caller) and advances the physics; the wrist
-servos hold :data:`conseq.robot.WRIST_POSE`. Observations are measured: joint angles from
-``qpos`` and the flange from the site, recomputed after the last physics step.
+commanded joint vector (``q + 0.125 a``, or the task-space step's inverse kinematics; clipped by
+the caller) and advances the physics; the wrist servos hold :data:`conseq.robot.WRIST_POSE`.
+Observations are measured: joint angles from ``qpos`` and the flange from the site, recomputed
+after the last physics step.
 
 Modes (``mode=``):
 
