@@ -104,7 +104,7 @@ def test_bad_presets_name_the_bad_value(change, message):
 
 
 def test_unknown_preset_name_lists_the_builtins():
-    names = "ablation, paper, quick, selection, strong"
+    names = "ablation, action_space, paper, quick, selection, strong"
     with pytest.raises(ConfigError, match=f"built-in presets: {names}"):
         load_preset("slow")
 
@@ -441,3 +441,31 @@ def test_older_presets_with_reach_variants_mean_the_same_grid(tmp_path):
     assert _same_preset(old_raw, new.raw) and not _same_preset({**old_raw, "seeds": "0-4"}, new.raw)
     with pytest.raises(ConfigError, match="does not run on reach only"):
         parse_preset({**old_raw, "reach_variants": ["def1_fk"]})
+
+
+def test_the_action_space_preset_puts_joint_and_task_space_side_by_side(tmp_path):
+    from conseq.config import TrainConfig, load_config
+
+    jobs = {j.name: j.config for j in expand_grid(load_preset("action_space"), tmp_path)}
+    strong_variants = ("sac", "def1_fk", "sac_task", "def1_fk_task")
+    expected = {f"{t}__{v}" for t in ("reach", "via_point") for v in strong_variants}
+    expected |= {f"velocity__{v}__seeds{s}" for v in strong_variants for s in ("0-2", "3-4")}
+    assert set(jobs) == expected | {"reach__thesis_sac", "reach__thesis_sac_task"}
+    for name, config in jobs.items():
+        task, variant = name.split("__")[:2]
+        space = config.task_options.get("action_space", "joint")
+        assert space == ("task" if variant.endswith("_task") else "joint"), name
+        assert config.selection.name == ("def1" if variant.startswith("def1") else "none"), name
+        if not variant.startswith("thesis"):  # the strong recipe for the task, in either space
+            strong = load_config("strong", {"task": task})
+            assert config.sac == strong.sac, name
+            assert {**config.task_options, "action_space": "joint"} == {
+                **strong.task_options,
+                "action_space": "joint",
+            }
+    # The thesis's SAC is the paper preset's learner: the TrainConfig defaults.
+    for name in ("reach__thesis_sac", "reach__thesis_sac_task"):
+        assert jobs[name].sac == TrainConfig().sac and jobs[name].episodes == 1500
+        assert jobs[name].task_options.get("goal_relative", False) is False
+    assert jobs["reach__sac"].task_options == {"goal_relative": True}
+    assert jobs["reach__def1_fk_task"].selection.approx == "fk"

@@ -241,3 +241,49 @@ _RECIPE = [
 ]
 for _name, _overrides, _label, _color, _tasks in _RECIPE:
     register(Variant(_name, _overrides, _label, _color, "--", None, tasks=_tasks, group="recipe"))
+
+# ----- task-space actions (presets/action_space.toml, on top of configs/strong.toml) -------------
+# The action a flange displacement instead of a joint change (task option action_space; docs/
+# action_spaces.md), with and without definition 1, whose fk predicts the task-space step.
+_TASK_SPACE = {"task_options": {"action_space": "task"}}
+register(Variant("sac_task", _TASK_SPACE, "SAC, task space", "#ff7f0e", "--", "o"))
+register(
+    Variant(
+        "def1_fk_task",
+        {**_TASK_SPACE, "selection": {"name": "def1", "approx": "fk"}},
+        "def. 1 (fk), task space",
+        "#aec7e8",
+        "--",
+        "s",
+    )
+)
+#: The thesis's SAC (the TrainConfig defaults, the ``paper`` preset's) written over the strong
+#: recipe: every key configs/strong.toml sets for reach back at its default.
+THESIS_SAC = {
+    "sac": {
+        "hidden": [512, 256, 64],
+        "auto_alpha": False,
+        "target_entropy": -3.0,
+        "updates_per_step": 1,
+        "bootstrap_at_goal": True,
+        "her_ratio": 0.0,
+        "n_step": 1,
+        "critic_layer_norm": False,
+    },
+    "task_options": {"goal_relative": False},
+}
+register(Variant("thesis_sac", THESIS_SAC, "thesis's SAC", "#7f7f7f", "-", "v", tasks=("reach",)))
+register(
+    Variant(
+        "thesis_sac_task",
+        {
+            "sac": THESIS_SAC["sac"],
+            "task_options": {**THESIS_SAC["task_options"], **_TASK_SPACE["task_options"]},
+        },
+        "thesis's SAC, task space",
+        "#c7c7c7",
+        "--",
+        "v",
+        tasks=("reach",),
+    )
+)
