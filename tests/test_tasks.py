@@ -254,3 +254,23 @@ def test_named_observation_columns_hold_their_parts(name):
         assert np.array_equal(obs[:, task.via_columns], task.via.astype(f32))
     if name == "velocity":
         assert np.array_equal(obs[:, task.velocity_column], batch.step_distance.astype(f32))
+
+
+@pytest.mark.parametrize("name", list(tasks.TASKS))
+@pytest.mark.parametrize("relative", [False, True])
+def test_observation_names_label_the_named_columns(name, relative):
+    options = {"goal_relative": relative, **({"phase_in_obs": True} if name == "via_point" else {})}
+    task = tasks.make_task(name, 1, **options)
+    names = task.observation_names()
+    assert len(names) == len(set(names)) == task.observation_dim
+    assert names[robot.JOINTS] == ["shoulder_pan [rad]", "shoulder_lift [rad]", "elbow [rad]"]
+    assert names[robot.FLANGE] == ["flange x [m]", "flange y [m]", "flange z [m]"]
+    assert names[task.goal_columns] == ["goal x [m]", "goal y [m]", "goal z [m]"]
+    if relative:
+        assert names[task.relative_goal_columns] == [f"goal - flange {c} [m]" for c in "xyz"]
+        assert names[-3:][0] == ("via point - flange x [m]" if name == "via_point" else "goal - flange x [m]")
+    if name == "via_point":
+        assert names[task.via_columns] == ["via point x [m]", "via point y [m]", "via point z [m]"]
+        assert names[12] == "via reached (0 or 1)"
+    if name == "velocity":
+        assert names[task.velocity_column] == "step distance [m]"

@@ -173,6 +173,17 @@ class Task(ABC):
         """The task's target points (N, 3) [m], the goal first; one goal-relative block each."""
         return [self.goal]
 
+    #: Names of :meth:`points`, in order (the goal-relative blocks' names).
+    point_names: tuple[str, ...] = ("goal",)
+
+    def observation_names(self) -> list[str]:
+        """The observation's columns by name, with units, in order (what
+        :meth:`conseq.batch.TaskBatch.observation` concatenates)."""
+        joints = [f"{joint} [rad]" for joint in robot.JOINT_NAMES]
+        flange = [f"flange {c} [m]" for c in "xyz"]
+        relative = [f"{name} - flange {c} [m]" for name in self.point_names for c in "xyz"]
+        return [*joints, *flange, *self.part_names(), *(relative if self.goal_relative else [])]
+
     def relative_parts(self, ee_pos: np.ndarray) -> list[np.ndarray]:
         """The goal-relative observation columns: point - flange [m] per point (none if off)."""
         return [point - ee_pos for point in self.points()] if self.goal_relative else []
@@ -258,6 +269,10 @@ class Task(ABC):
         """The task's part of the observation, columns after (theta, x, y, z)."""
 
     @abstractmethod
+    def part_names(self) -> list[str]:
+        """Names of the columns of :meth:`observation_parts`, with units."""
+
+    @abstractmethod
     def observation_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Low and high bounds of the task's observation part."""
 
@@ -286,6 +301,9 @@ class ReachTask(Task):
 
     def observation_parts(self, step_distance):
         return [self.goal]
+
+    def part_names(self):
+        return [f"goal {c} [m]" for c in "xyz"]
 
     def observation_bounds(self):
         return _goal_bounds()
@@ -337,6 +355,8 @@ class ViaPointTask(Task):
     @property
     def own_dim(self) -> int:
         return 13 if self.phase_in_obs else 12
+
+    point_names = ("goal", "via point")
 
     def points(self):
         return [self.goal, self.via]
@@ -390,6 +410,10 @@ class ViaPointTask(Task):
             parts.append(self.via_reached[:, None].astype(np.float64))
         return parts
 
+    def part_names(self):
+        names = [f"{point} {c} [m]" for point in ("goal", "via point") for c in "xyz"]
+        return names + ["via reached (0 or 1)"] * self.phase_in_obs
+
     def observation_bounds(self):
         low, high = _goal_bounds()
         lows, highs = [low, low], [high, high]
@@ -433,6 +457,9 @@ class VelocityTask(Task):
 
     def observation_parts(self, step_distance):
         return [step_distance[:, None], self.goal]
+
+    def part_names(self):
+        return ["step distance [m]", *(f"goal {c} [m]" for c in "xyz")]
 
     def observation_bounds(self):
         low, high = _goal_bounds()
