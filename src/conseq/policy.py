@@ -75,6 +75,9 @@ class TrainedPolicy:
         if seed is not None and seed not in seeds:
             raise ValueError(f"seed {seed} is not in {str(path)!r}; its seeds: {seeds}")
         self.agent = seeds.index(seed) if seed is not None else 0
+        #: The run's agents by training seed, and this one's.
+        self.seeds: list[int] = [int(s) for s in seeds]
+        self.seed = self.seeds[self.agent]
         self.obs_dim = int(blob["obs_dim"])
         #: The task and task options the policy was trained on (None / {} for runs from before
         #: they were saved).

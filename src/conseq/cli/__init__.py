@@ -73,6 +73,7 @@ def _fail(message: str, code: int) -> None:
 from conseq.cli import approx as _approx  # noqa: E402
 from conseq.cli import demo as _demo  # noqa: E402
 from conseq.cli import evaluate as _evaluate  # noqa: E402
+from conseq.cli import export as _export  # noqa: E402
 from conseq.cli import oracle as _oracle  # noqa: E402
 from conseq.cli import report as _report  # noqa: E402
 from conseq.cli import study as _study  # noqa: E402
@@ -92,6 +93,7 @@ _report.register(app)
 _study.register(app)
 _oracle.register(app)
 _evaluate.register(app)
+_export.register(app)
 
 
 def main() -> None:

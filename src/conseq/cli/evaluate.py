@@ -81,16 +81,16 @@ def backend_options(backend: str, assignments: list[str], base: dict | None = No
     return options
 
 
-def check_run(run: Path, seed: int | None) -> dict:
+def check_run(run: Path, seed: int | None, command: str = "evaluate") -> dict:
     """The config of the finished run in ``run`` with a readable policy.pt (that holds ``seed``
-    where it is given); ConfigError / RunDirError otherwise."""
+    where it is given); ConfigError / RunDirError otherwise, naming ``command``."""
     import torch
 
     from conseq.rundir import RunDir
     from conseq.tasks import TASKS
 
     if not run.is_dir():
-        raise ConfigError(f"{str(run)!r} is not a directory (evaluate takes a finished run directory)")
+        raise ConfigError(f"{str(run)!r} is not a directory ({command} takes a finished run directory)")
     rundir = RunDir(run)
     config = rundir.read_config()
     if config.get("task") not in TASKS or not isinstance(config.get("seeds"), list):
@@ -98,7 +98,7 @@ def check_run(run: Path, seed: int | None) -> dict:
     state = rundir.status()
     if state != "finished":
         raise ConfigError(
-            f"the run in {str(run)!r} is not finished (status: {state or 'none'}); evaluate takes a "
+            f"the run in {str(run)!r} is not finished (status: {state or 'none'}); {command} takes a "
             f"finished run (continue this one with conseq train --resume {run})"
         )
     if not rundir.policy.exists():
