@@ -30,6 +30,7 @@ COMMANDS = {
     "demo": (["demo", "--out", "{out}"], "--seed"),
     "oracle": (["oracle", "--task", "reach", "--episodes", "1", "--out", "{out}.json"], "--seed"),
     "evaluate": (["evaluate", "{d}/run", "--episodes", "2", "--json", "{out}.json"], "--episodes"),
+    "export": (["export", "{d}/run", "--out", "{out}.onnx"], "--seed"),
 }
 
 #: Bad inputs every command gets: (extra arguments, a fragment of the message). ``INT`` stands
@@ -171,6 +172,9 @@ CASES = [
     # evaluate (its own cases: tests/test_evaluate.py)
     ("evaluate", ["--seed", "7"], "seed 7 is not in"),
     ("evaluate", ["--mode", "def3"], "unknown mode 'def3'"),
+    # export (its own cases: tests/test_export.py)
+    ("export", ["--seed", "7"], "seed 7 is not in"),
+    ("export", ["--out", "{d}/seeds.toml"], "must end in .onnx"),
     # render and demo
     ("render", ["--task", "fly"], "unknown task 'fly'"),
     ("render", ["--seed", "-1"], "--seed must be between 0 and"),

@@ -38,6 +38,8 @@ from conseq.tasks import make_task
 
 #: The graph's input and output names.
 INPUT, OUTPUT = "observation", "action"
+#: The ONNX opset of the file (torch 2.13's default).
+OPSET = 20
 #: The modules export needs beyond conseq's own dependencies: the ``export`` extra.
 EXTRA_MODULES = ("onnx", "onnxscript")
 
@@ -52,7 +54,7 @@ def require_extra() -> None:
             missing.append(name)
     if missing:
         raise ConfigError(
-            f"exporting to ONNX needs {' and '.join(missing)}, which do not import here: "
+            f"exporting to ONNX needs the export extra ({', '.join(missing)} missing here): "
             "pip install 'conseq[export]'"
         )
 
@@ -164,6 +166,7 @@ def export_policy(run: str | Path, out: str | Path, seed: int | None = None, for
             (example,),
             dynamo=True,
             verbose=False,
+            opset_version=OPSET,
             input_names=[INPUT],
             output_names=[OUTPUT],
             dynamic_shapes=({0: torch.export.Dim("batch")},),
