@@ -158,6 +158,7 @@ def test_python_api_replaces_with_force_and_needs_a_seed_for_several_agents(runs
     out = tmp_path / "deep" / "p.onnx"
     meta = export_policy(runs / "gaussian" / "policy.pt", out, seed=3)
     assert meta["seed"] == "3" and out.is_file()
+    assert meta["source_run"] == str((runs / "gaussian").resolve())  # the run, not its policy.pt
     with pytest.raises(ValueError, match="exists already; replace it with --force"):
         export_policy(runs / "gaussian", out, seed=4)
     before = out.read_bytes()

@@ -32,7 +32,7 @@ from conseq.actor import GaussianHead
 from conseq.config import ConfigError
 from conseq.policy import TrainedPolicy
 from conseq.robot import ACTION_SCALE, JOINT_NAMES
-from conseq.rundir import atomic_write
+from conseq.rundir import RunDir, atomic_write
 from conseq.sac import StackedMLP
 from conseq.tasks import make_task
 
@@ -77,10 +77,10 @@ class DeterministicActor(torch.nn.Module):
 
 def metadata(policy: TrainedPolicy, source: Path) -> dict[str, str]:
     """The metadata_props of ``policy``'s file (strings; JSON where structured); ``source`` is
-    its run directory or policy.pt."""
+    its run directory or policy.pt (``source_run``: the run directory)."""
     source = Path(source).resolve()
-    config = source / "config.json" if source.is_dir() else source.parent / "config.json"
-    commit = json.loads(config.read_text()).get("git_commit") if config.is_file() else None
+    rundir = RunDir(source if source.is_dir() else source.parent)
+    commit = rundir.read_config().get("git_commit") if rundir.config.is_file() else None
     head = policy.head
     kind = (
         "tanh of the Gaussian mean"
@@ -104,7 +104,7 @@ def metadata(policy: TrainedPolicy, source: Path) -> dict[str, str]:
         "action_space": json.dumps(action_space),
         "observation_layout": json.dumps(layout),
         "conseq_version": conseq.__version__,
-        "source_run": str(source),
+        "source_run": str(rundir.root),
         "source_commit": commit or "",
     }
 
