@@ -272,6 +272,6 @@ def test_a_missing_extra_is_one_line(runs, tmp_path):
     assert done.returncode == 2, done.stderr
     assert done.stderr.strip() == (
         "error: exporting to ONNX needs the export extra (onnxscript missing here): "
-        "pip install 'conseq[export]'"
+        'pip install -e ".[export]" in the conseq checkout'
     )
     assert list(tmp_path.iterdir()) == []

@@ -55,7 +55,7 @@ def require_extra() -> None:
     if missing:
         raise ConfigError(
             f"exporting to ONNX needs the export extra ({', '.join(missing)} missing here): "
-            "pip install 'conseq[export]'"
+            'pip install -e ".[export]" in the conseq checkout'
         )
 
 

@@ -3,7 +3,7 @@
 The file runs in onnxruntime without conseq or torch: ``observation`` float32 (batch, obs_dim)
 in, ``action`` (batch, 3) in [-1, 1] out; its metadata names the environment, task options and
 observation layout it expects (:mod:`conseq.export`; docs/deploy.md shows the whole loop). It
-needs the ``export`` extra (``pip install 'conseq[export]'``).
+needs the ``export`` extra (``pip install -e ".[export]"``).
 """
 
 from __future__ import annotations
