@@ -144,3 +144,25 @@ def test_old_runs_with_retired_keys_at_their_off_value_still_load(tmp_path):
     torch.save(blob, run / "policy.pt")
     with pytest.raises(ValueError, match=r"'sac\.mixture_weight_target' = True was retired"):
         TrainedPolicy(run)
+
+
+def test_a_config_extends_another_for_the_same_task(tmp_path):
+    strong = load_config("strong", assignments=["task=velocity"])
+    physics = load_config("strong_physics", assignments=["task=velocity"])
+    assert physics.backend == "mujoco" and physics.backend_options == {"mode": "dynamic"}
+    assert physics.sac == strong.sac and physics.task_options == strong.task_options
+    assert load_config("strong_physics", assignments=["task=reach"]) == load_config(
+        "strong", assignments=["task=reach"]
+    )
+    child = tmp_path / "child.toml"
+    child.write_text('extends = "strong"\n[sac]\nlr = 1e-3\n')
+    got = load_config(child, assignments=["task=via_point"])
+    assert got.sac.lr == 1e-3 and got.task_options == {"goal_relative": True, "phase_in_obs": True}
+    loop = tmp_path / "loop.toml"
+    loop.write_text(f'extends = "{loop}"\n')
+    with pytest.raises(ConfigError, match="extends chains more than"):
+        load_config(loop)
+    bad = tmp_path / "bad.toml"
+    bad.write_text("extends = 3\n")
+    with pytest.raises(ConfigError, match="extends must name a config, got 3"):
+        load_config(bad)

@@ -390,12 +390,18 @@ def load_config(
     return build(TrainConfig, values).validate()
 
 
-def read_config_file(name_or_path: str | Path, task: str | None = None) -> dict[str, Any]:
+#: Most configs in a chain of ``extends`` (a longer chain is taken for a cycle).
+MAX_EXTENDS = 8
+
+
+def read_config_file(name_or_path: str | Path, task: str | None = None, _depth: int = 0) -> dict[str, Any]:
     """The values of a config file (TOML or JSON) or of a shipped config by name (``strong``).
 
     A file may hold a ``[per_task.<task>]`` table for each task, merged over the other values
     for runs of that task (the task given by ``task``, else by the file, else the default);
     ``task=None`` keeps the table for :func:`load_config` to resolve once the task is known.
+    A file may name another config in ``extends`` (a shipped name or a path): its values, for
+    the same task, are the base that this file's values (and then its per-task table) go over.
     """
     path = _config_path(name_or_path)
     try:
@@ -420,6 +426,13 @@ def read_config_file(name_or_path: str | Path, task: str | None = None) -> dict[
                 f"config file {str(path)!r}: unknown task {name!r} in per_task; "
                 f"valid tasks: {', '.join(TASKS)}"
             )
+    base = values.pop("extends", None)
+    if base is not None:
+        if not isinstance(base, str) or not base:
+            raise ConfigError(f"config file {str(path)!r}: extends must name a config, got {_show(base)}")
+        if _depth >= MAX_EXTENDS:
+            raise ConfigError(f"config file {str(path)!r}: extends chains more than {MAX_EXTENDS} configs")
+        values = merge_values(read_config_file(base, task or values.get("task"), _depth + 1), values)
     if task is None:
         task = values.get("task", TrainConfig.task)
     return merge_values(values, per_task.get(task, {}))
