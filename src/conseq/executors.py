@@ -74,8 +74,14 @@ class LocalExecutor:
                 raise
 
 
+#: How often Ray runs a job again whose worker process or node died (SIGKILL, out of memory, a node
+#: gone); a job that raises is not retried (its error would recur): it ends the study.
+RAY_RETRIES = 3
+
+
 class RayExecutor:
-    """Jobs as Ray tasks (one CPU each) on the cluster at ``address`` (None: a local instance)."""
+    """Jobs as Ray tasks (one CPU each) on the cluster at ``address`` (None: a local instance),
+    each retried up to :data:`RAY_RETRIES` times where its worker dies."""
 
     def __init__(self, address: str | None = None) -> None:
         try:
@@ -99,7 +105,7 @@ class RayExecutor:
     def map(
         self, fn: Callable, arguments: Sequence[tuple], labels: Sequence[str]
     ) -> Iterator[tuple[str, object]]:
-        remote = self.ray.remote(num_cpus=1)(_call)
+        remote = self.ray.remote(num_cpus=1, max_retries=RAY_RETRIES, retry_exceptions=False)(_call)
         pending = {remote.remote(fn, args): label for args, label in zip(arguments, labels)}
         while pending:
             done, _ = self.ray.wait(list(pending), num_returns=1)

@@ -60,8 +60,13 @@ def atomic_write(path: Path, write: Callable[[Path], None]) -> None:
         raise
 
 
+def json_bytes(data: dict) -> bytes:
+    """How conseq writes a JSON file: indented, keys sorted, one newline at the end."""
+    return (json.dumps(data, indent=2, sort_keys=True) + "\n").encode()
+
+
 def write_json(path: Path, data: dict) -> None:
-    atomic_write(path, lambda tmp: tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n"))
+    atomic_write(path, lambda tmp: tmp.write_bytes(json_bytes(data)))
 
 
 def write_parquet(path: Path, frame: pd.DataFrame) -> None:
@@ -98,14 +103,7 @@ class RunDir:
         """'running', 'finished', or None where no run has started here."""
         if not self.status_file.exists():
             return None
-        data = self._read_json(self.status_file)
-        state = data.get("state") if isinstance(data, dict) else None
-        if state not in STATES:
-            raise RunDirError(
-                f"{str(self.status_file)!r} is not a run status (expected a state of "
-                f"{' or '.join(STATES)}, got {str(data)[:60]})"
-            )
-        return state
+        return parse_status(self.status_file.read_bytes(), str(self.status_file))
 
     def set_status(self, state: str, **extra) -> None:
         write_json(self.status_file, {"state": state, **extra})
@@ -139,7 +137,22 @@ class RunDir:
 
     @staticmethod
     def _read_json(path: Path):
-        try:
-            return json.loads(path.read_text())
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise RunDirError(f"{str(path)!r} is not valid JSON ({_first_line(exc)})") from None
+        return _parse_json(path.read_bytes(), str(path))
+
+
+def _parse_json(raw: bytes, where: str):
+    try:
+        return json.loads(raw)
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise RunDirError(f"{where!r} is not valid JSON ({_first_line(exc)})") from None
+
+
+def parse_status(raw: bytes, where: str) -> str:
+    """The state a ``status.json``'s bytes hold (RunDirError naming ``where`` if it holds none)."""
+    data = _parse_json(raw, where)
+    state = data.get("state") if isinstance(data, dict) else None
+    if state not in STATES:
+        raise RunDirError(
+            f"{where!r} is not a run status (expected a state of {' or '.join(STATES)}, got {str(data)[:60]})"
+        )
+    return state

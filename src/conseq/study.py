@@ -16,7 +16,7 @@ import time
 import tomllib
 import typing
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -34,7 +34,8 @@ from conseq.config import (
     parse_seeds,
     read_config_file,
 )
-from conseq.rundir import RunDir, write_json
+from conseq.rundir import RunDir, json_bytes, parse_status
+from conseq.storage import Storage, join, open_storage
 from conseq.tasks import TASKS
 
 #: Approximators a study with fitted-approximator variants fits besides theirs (``Variant.fit``):
@@ -222,8 +223,9 @@ def parse_preset(raw: dict[str, Any]) -> Preset:
     return preset
 
 
-def approx_model_path(study_dir: Path, model: str) -> Path:
-    return Path(study_dir) / "approx" / model / "model.pt"
+def approx_model_path(study_dir: str | Path, model: str) -> str:
+    """Where the study at ``study_dir`` (a path or a storage URI) keeps fitted approximator ``model``."""
+    return join(study_dir, "approx", model, "model.pt")
 
 
 def split_seeds(seeds: tuple[int, ...], groups: int) -> list[tuple[int, ...]]:
@@ -238,7 +240,7 @@ def split_seeds(seeds: tuple[int, ...], groups: int) -> list[tuple[int, ...]]:
     return out
 
 
-def expand_grid(preset: Preset, study_dir: Path) -> list[Job]:
+def expand_grid(preset: Preset, study_dir: str | Path) -> list[Job]:
     """The study's runs: every task with every variant that runs on it (``Variant.tasks``), in the
     preset's order; run ``<task>__<variant>``, or ``<task>__<variant>__seeds<a>-<b>`` per group of
     seeds where ``[populations]`` splits the task. A run's config is the preset's ``config`` (for
@@ -249,7 +251,7 @@ def expand_grid(preset: Preset, study_dir: Path) -> list[Job]:
             variant = V.get(name)
             if not variant.runs_on(task):
                 continue
-            path = str(approx_model_path(study_dir, variant.fit)) if variant.fit else None
+            path = approx_model_path(study_dir, variant.fit) if variant.fit else None
             base = read_config_file(preset.config, task) if preset.config else {}
             values = merge_values(
                 merge_values(base, preset.train), variant.config_overrides(approx_path=path)
@@ -264,15 +266,37 @@ def expand_grid(preset: Preset, study_dir: Path) -> list[Job]:
 
 
 # ----- running ------------------------------------------------------------------------------
-def run_job(config_dict: dict, run_dir: str) -> str:
-    """Train (or resume, or skip when finished) one population; executed by a worker. A run that
-    another live process writes is left to it: ``"busy: <who>"``."""
+@dataclass(frozen=True)
+class Placement:
+    """Where a job trains when it does not write its storage in place: in a fresh directory under
+    ``scratch`` on the worker ("": the worker's temporary directory), copied to the study's
+    storage ``study`` at each checkpoint. ``study_digest`` is the SHA-256 of the ``study.json``
+    the driver wrote there: a worker whose view of a local storage path lacks it (nodes that share
+    no disk) trains without storage and returns the finished run to the driver instead."""
+
+    study: str
+    scratch: str = ""
+    study_digest: str = ""
+
+
+def run_job(config_dict: dict, run_dir: str, placement: Placement | None = None) -> str | tuple:
+    """Train (or resume, or skip when finished) one population; executed by a worker. ``run_dir``
+    is the run's location; with a ``placement`` the job trains in scratch (see :class:`Placement`).
+    Returns the outcome ('trained', 'resumed', 'skipped'; ``"busy: <who>"`` for a run that
+    another live process writes in place), or, where the worker cannot see the storage,
+    ``(outcome, files)``: the finished run's files (name -> bytes, without its checkpoint)."""
     import torch
 
+    torch.set_flush_denormal(True)
+    if placement is None:
+        return _run_in_place(config_dict, Path(run_dir))
+    return _run_in_scratch(config_dict, run_dir, placement)
+
+
+def _run_in_place(config_dict: dict, run_dir: Path) -> str:
     from conseq.train import resume, train
 
-    torch.set_flush_denormal(True)
-    run = RunDir(Path(run_dir))
+    run = RunDir(run_dir)
     try:
         ownership.check(run.root)
         state = run.status()
@@ -287,45 +311,104 @@ def run_job(config_dict: dict, run_dir: str) -> str:
     return "trained"
 
 
+def _run_in_scratch(config_dict: dict, run_location: str, placement: Placement) -> str | tuple:
+    import hashlib
+    import shutil
+    import tempfile
+
+    from conseq.runstore import RunPusher, local_files, pull_run
+    from conseq.train import resume, train
+
+    study = open_storage(placement.study)
+    shared = study.local is None or (
+        study.is_file("study.json")
+        and hashlib.sha256(study.read_bytes("study.json")).hexdigest() == placement.study_digest
+    )
+    store = open_storage(run_location)
+    scratch = Path(tempfile.mkdtemp(prefix="conseq-run-", dir=placement.scratch or None))
+    try:
+        state = pull_run(store, scratch / "run") if shared else None
+        if state == "finished":
+            return "skipped"
+        push = RunPusher(store) if shared else None
+        if state == "running":
+            resume(scratch / "run", on_save=push)
+            outcome = "resumed"
+        else:
+            train(config_from_dict(config_dict), scratch / "run", on_save=push)
+            outcome = "trained"
+        if push is not None:
+            push(RunDir(scratch / "run"))  # what changed after the last save (TensorBoard's close)
+            return outcome
+        root = scratch / "run"
+        return outcome, {n: (root / n).read_bytes() for n in local_files(root) if n != "checkpoint.pt"}
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
 def fit_approximators(
-    preset: Preset, study_dir: Path, models: tuple[str, ...] | None = None, log: Callable[[str], None] = print
+    preset: Preset,
+    study_dir: str | Path | Storage,
+    models: tuple[str, ...] | None = None,
+    log: Callable[[str], None] = print,
 ) -> None:
     """Fit the state approximators the study needs (default: ``preset.approx_models()``), skipping
-    any already saved."""
+    any already saved. Storage that is not a local directory gets them fitted in a temporary
+    directory, then copied."""
+    import tempfile
+
     models = preset.approx_models() if models is None else models
     from conseq.approx import fit_and_evaluate
 
+    store = study_dir if isinstance(study_dir, Storage) else open_storage(study_dir)
     opts = {"samples": 20000, "test_samples": 10000, "seed": 0, **preset.approx}
     for model in models:
-        out = approx_model_path(study_dir, model).parent
-        if (out / "model.pt").exists() and (out / "errors.parquet").exists():
+        saved = store.child("approx", model)
+        if saved.is_file("model.pt") and saved.is_file("errors.parquet"):
             continue
         started = time.perf_counter()
-        summary = fit_and_evaluate(
-            model, "reach", out, samples=opts["samples"], test_samples=opts["test_samples"], seed=opts["seed"]
-        )
+        with tempfile.TemporaryDirectory(prefix="conseq-approx-") as tmp:
+            out = saved.local or Path(tmp)
+            summary = fit_and_evaluate(
+                model,
+                "reach",
+                out,
+                samples=opts["samples"],
+                test_samples=opts["test_samples"],
+                seed=opts["seed"],
+            )
+            if saved.local is None:  # model.pt last: its presence says the fit is complete
+                names = sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file())
+                for name in sorted(names, key=lambda n: n == "model.pt"):
+                    saved.upload(out / name, name)
         log(
             f"approx {model}: mean error {summary['mean_error']:.4f} m "
             f"({time.perf_counter() - started:.0f} s)"
         )
 
 
-def progress_line(study_dir: Path, jobs: list[Job]) -> str:
-    """How far the study is, from what its runs last saved: finished runs, and the episodes every
-    seed of each started, unfinished run has completed, e.g.
+def progress_line(study_dir: str | Path | Storage, jobs: list[Job]) -> str:
+    """How far the study is, from what its runs last saved (in its storage): finished runs, and the
+    episodes every seed of each started, unfinished run has completed, e.g.
     ``'2/14 runs finished; reach__def2_fk 812/1500, reach__sac_terminal 40/1500'``."""
+    import io
+
     import pandas as pd
 
+    store = study_dir if isinstance(study_dir, Storage) else open_storage(study_dir)
     finished, started = 0, []
     for job in jobs:
-        run = RunDir(Path(study_dir) / "runs" / job.name)
-        state = run.status()
+        run = store.child("runs", job.name)
+        state = (
+            parse_status(run.read_bytes("status.json"), run.location) if run.is_file("status.json") else None
+        )
         if state == "finished":
             finished += 1
         elif state == "running":
             done = 0
-            if run.episodes.exists():
-                counts = pd.read_parquet(run.episodes, columns=["seed"])["seed"].value_counts()
+            if run.is_file("episodes.parquet"):
+                frame = pd.read_parquet(io.BytesIO(run.read_bytes("episodes.parquet")), columns=["seed"])
+                counts = frame["seed"].value_counts()
                 done = int(counts.min()) if len(counts) == len(job.config.seeds) else 0
             started.append(f"{job.name} {done}/{job.config.episodes}")
     return f"{finished}/{len(jobs)} runs finished" + ("; " + ", ".join(started) if started else "")
@@ -366,41 +449,53 @@ def _same_preset(stored: Any, raw: dict[str, Any]) -> bool:
 
 def run_study(
     preset: Preset,
-    study_dir: Path,
+    study_dir: str | Path,
     executor: str = "local",
     address: str | None = None,
     workers: int | None = None,
     log: Callable[[str], None] = print,
     report: bool = True,
     progress_every_s: float = 120.0,
-) -> Path | None:
-    """Run (or continue) the study of ``preset`` in ``study_dir``, logging a :func:`progress_line`
-    every ``progress_every_s`` seconds [s] (0: never) when it changed; returns the report's path
-    (None with ``report=False``)."""
+    scratch: str | Path | None = None,
+) -> str | None:
+    """Run (or continue) the study of ``preset`` in ``study_dir`` (a local path or a storage URI,
+    see :mod:`conseq.storage`), logging a :func:`progress_line` every ``progress_every_s`` seconds
+    [s] (0: never) when it changed; returns the report's location (None with ``report=False``).
+
+    The local executor trains in a local ``study_dir`` in place; elsewhere (a URI, the ray
+    executor, or a ``scratch`` given) each job trains in a scratch directory on its worker, under
+    ``scratch`` ("" or None: the worker's temporary directory), and keeps its run in storage (see
+    :class:`Placement`). Storage of an unknown scheme, unreachable or not writable raises
+    :class:`conseq.storage.StorageError` before anything is trained."""
+    import hashlib
+
     from conseq.executors import make_executor
 
-    study_dir = Path(study_dir)
-    ownership.check(study_dir)
-    _check_study_dir(study_dir, preset)
-    jobs = expand_grid(preset, study_dir)
+    store = open_storage(study_dir)
+    lockable = store.local  # a local (or mounted) directory: owned while written
+    if lockable is not None:
+        ownership.check(lockable)
+    _check_study_dir(store, preset)
+    store.probe()
+    jobs = expand_grid(preset, store.location)
     pool = make_executor(executor, address=address, workers=workers)  # fails early on a bad address
-    with ownership.own(study_dir, "conseq study"):
-        _check_study_dir(study_dir, preset)  # again, now that no one else writes it
-        write_json(
-            study_dir / "study.json",
-            {
-                "preset": preset.raw,
-                "runs": [j.listing() for j in jobs],
-            },
-        )
+    in_place = executor == "local" and lockable is not None and scratch is None
+    with ownership.own(lockable, "conseq study") if lockable is not None else nullcontext():
+        _check_study_dir(store, preset)  # again, now that no one else writes it
+        listing = json_bytes({"preset": preset.raw, "runs": [j.listing() for j in jobs]})
+        store.write_bytes("study.json", listing)
+        placement = None
+        if not in_place:
+            digest = hashlib.sha256(listing).hexdigest()
+            placement = Placement(store.location, str(scratch or ""), digest)
         if preset.needs_fit():
-            fit_approximators(preset, study_dir, log=log)
+            fit_approximators(preset, store, log=log)
         started = time.perf_counter()
         last_progress = [""]
 
         def report_progress() -> None:
             try:
-                line = progress_line(study_dir, jobs)
+                line = progress_line(store, jobs)
             except (OSError, ValueError):  # a log being replaced as we read it: next time
                 return
             if line != last_progress[0]:
@@ -412,11 +507,17 @@ def run_study(
         queue = sorted(jobs, key=lambda j: -j.config.episodes * len(j.config.seeds))
         busy = []
         with every(progress_every_s, report_progress):
-            for job, outcome in pool.map(
+            for job, result in pool.map(
                 run_job,
-                [(j.config.to_dict(), str(study_dir / "runs" / j.name)) for j in queue],
+                [(j.config.to_dict(), store.child("runs", j.name).location, placement) for j in queue],
                 labels=[j.name for j in queue],
             ):
+                outcome = result
+                if isinstance(result, tuple):  # a worker that cannot see the storage sent the run
+                    outcome, files = result
+                    run = store.child("runs", job)
+                    for name, data in files.items():  # in the order the run pushes them: status last
+                        run.write_bytes(name, data)
                 if outcome.startswith("busy: "):  # another process writes it: left to that one
                     busy.append(outcome.removeprefix("busy: "))
                     outcome = f"busy {job}: {busy[-1]}"
@@ -428,23 +529,46 @@ def run_study(
                 f"{len(busy)} of the study's runs are being written by other processes ({busy[0]}); "
                 "run the study again once they end"
             )
-        if not report:
-            return None
-        from conseq.analysis.report import build_report
-
-        return build_report(study_dir)
+    if not report:
+        return None
+    return build_study_report(store.location)
 
 
-def _check_study_dir(study_dir: Path, preset: Preset) -> None:
-    """ConfigError unless ``study_dir`` is empty, missing or holds the study of ``preset``."""
-    marker = study_dir / "study.json"
-    if marker.exists():
-        existing = json.loads(marker.read_text())
+def build_study_report(study_dir: str | Path, out_dir: str | Path | None = None, **options: Any) -> str:
+    """Write the report of the study at ``study_dir`` (a path or a storage URI) to ``out_dir``
+    (default: its ``report/``); returns the location of ``report.md``. Storage that is not a
+    local directory is read from a temporary copy (without the runs' checkpoints, which the report
+    does not read) and written back from one. ``options``: those of
+    :func:`conseq.analysis.report.build_report`; it raises StudyError where there is no study."""
+    import tempfile
+
+    from conseq.analysis.report import build_report
+
+    store = open_storage(study_dir)
+    target = open_storage(out_dir) if out_dir is not None else store.child("report")
+    with tempfile.TemporaryDirectory(prefix="conseq-report-") as tmp:
+        source = store.local
+        if source is None:
+            source = Path(tmp) / "study"
+            store.download("", source, skip=("checkpoint.pt",))
+        out = target.local or Path(tmp) / "report"
+        path = build_report(source, out_dir=out, **options)
+        if target.local is not None:
+            return str(path)
+        for name in sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()):
+            target.upload(out / name, name)
+        return join(target.location, path.name)
+
+
+def _check_study_dir(store: Storage, preset: Preset) -> None:
+    """ConfigError unless ``store`` is empty, missing or holds the study of ``preset``."""
+    if store.is_file("study.json"):
+        existing = json.loads(store.read_bytes("study.json"))
         if not _same_preset(existing.get("preset"), preset.raw):
             raise ConfigError(
-                f"{str(study_dir)!r} holds another study (preset "
+                f"{store.location!r} holds another study (preset "
                 f"{existing.get('preset', {}).get('name')!r}); "
                 "choose another --out"
             )
-    elif study_dir.exists() and any(not ownership.is_lock_file(p.name) for p in study_dir.iterdir()):
-        raise ConfigError(f"{str(study_dir)!r} is not empty and holds no study; choose another --out")
+    elif store.entries():
+        raise ConfigError(f"{store.location!r} is not empty and holds no study; choose another --out")

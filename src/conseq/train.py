@@ -68,6 +68,9 @@ class Trainer:
     """One population run of ``config`` writing into ``run_dir``."""
 
     def __init__(self, config: TrainConfig, run_dir: Path) -> None:
+        #: Called with the run directory after every checkpoint (and the last save), once its files
+        #: are written: where a worker copies them to storage.
+        self.on_save: Callable[[RunDir], None] | None = None
         # "auto" is decided here, once: config.json records the precision the run trains in.
         config = dataclasses.replace(config, precision=precisions.resolve(config.precision, config.device))
         self.config = config
@@ -196,6 +199,8 @@ class Trainer:
                 ),
             )
             self.run.set_status("finished", steps=self.step_count)
+        if self.on_save is not None:
+            self.on_save(self.run)
 
     def write_logs(self) -> None:
         self.log.write(self.run)
@@ -396,8 +401,9 @@ CHECKPOINT_KEYS = (
 _OPTIONAL_KEYS = ("exploration", "final_critic")
 
 
-def train(config: TrainConfig, out: Path, force: bool = False, progress=None) -> Trainer:
-    """Start a run of ``config`` in ``out`` and train it to the end.
+def train(config: TrainConfig, out: Path, force: bool = False, progress=None, on_save=None) -> Trainer:
+    """Start a run of ``config`` in ``out`` and train it to the end (``on_save``: see
+    :attr:`Trainer.on_save`).
 
     A directory holding a finished run is refused unless ``force``; one holding an unfinished run
     must be continued with :func:`resume` (or overwritten with ``force``); one that another live
@@ -407,6 +413,7 @@ def train(config: TrainConfig, out: Path, force: bool = False, progress=None) ->
     ownership.check(run.root)
     _refuse_existing(run, out, force)
     trainer = Trainer(config, out)
+    trainer.on_save = on_save
     with ownership.own(run.root, "conseq train"):
         _refuse_existing(run, out, force)  # again, now that no one else writes it
         if force and run.checkpoint.exists():
@@ -432,8 +439,9 @@ def run_config(run: RunDir) -> TrainConfig:
     return config_from_dict(values)
 
 
-def resume(out: Path, progress=None) -> Trainer:
-    """Continue the run in ``out`` from its last checkpoint (or from the start if it has none).
+def resume(out: Path, progress=None, on_save=None) -> Trainer:
+    """Continue the run in ``out`` from its last checkpoint (or from the start if it has none;
+    ``on_save``: see :attr:`Trainer.on_save`).
 
     Everything is read and checked before anything is written: a missing, damaged or foreign
     run directory raises :class:`RunDirError` (or ConfigError) naming the file; a finished run
@@ -464,6 +472,7 @@ def resume(out: Path, progress=None) -> Trainer:
         )
     checkpoint = run.load_checkpoint() if run.checkpoint.exists() else None
     trainer = Trainer(config, out)
+    trainer.on_save = on_save
     if checkpoint is not None:
         try:
             trainer.load_state_dict(checkpoint)

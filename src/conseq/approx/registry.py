@@ -7,6 +7,7 @@ builds one (or loads a fitted one from a file); :func:`load_approximator` reads 
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 from typing import Any
 
@@ -41,16 +42,28 @@ def make_approximator(name: str, path: str | Path | None = None, **options: Any)
 
 
 def load_approximator(path: str | Path) -> TorchApproximator:
-    """Load a model written by :meth:`TorchApproximator.save` (``torch.load(weights_only=True)``).
+    """Load a model written by :meth:`TorchApproximator.save` (``torch.load(weights_only=True)``)
+    from a local path or a storage URI (:mod:`conseq.storage`: how a study's workers on other
+    machines read the approximators fitted on its driver).
 
     Raises ValueError naming the file if it is missing, not a conseq approximator file, or its
     weights do not fit the model it says it holds.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"{path}: no such model file")
+    from conseq.storage import is_uri, open_storage
+
+    source: str | Path | io.BytesIO
+    if is_uri(path):
+        store = open_storage(str(path).rsplit("/", 1)[0])
+        name = str(path).rsplit("/", 1)[1]
+        if not store.is_file(name):
+            raise ValueError(f"{path}: no such model file")
+        source = io.BytesIO(store.read_bytes(name))
+    else:
+        path = source = Path(path)
+        if not path.is_file():
+            raise ValueError(f"{path}: no such model file")
     try:
-        blob = torch.load(path, weights_only=True, map_location="cpu")
+        blob = torch.load(source, weights_only=True, map_location="cpu")
     except Exception as exc:  # unpickling errors come in several types
         raise ValueError(f"{path}: not a loadable torch file ({type(exc).__name__}: {exc})") from exc
     if not isinstance(blob, dict) or blob.get("kind") != FILE_KIND:

@@ -2,16 +2,16 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import typer
 
 
 def register(app: typer.Typer) -> None:
     @app.command(name="report")
     def report_command(
-        study_dir: Path = typer.Argument(..., help="Study directory (holds study.json and runs/)."),
-        out: Path = typer.Option(None, help="Report folder (default: DIR/report)."),
+        study_dir: str = typer.Argument(
+            ..., help="Study directory or storage URI (holds study.json and runs/)."
+        ),
+        out: str = typer.Option(None, help="Report folder or storage URI (default: DIR/report)."),
         reps: int = typer.Option(2000, help="Bootstrap resamples of every interval."),
         seed: int = typer.Option(12345, help="Seed of the bootstrap's random generator."),
         fresh_episodes: int = typer.Option(
@@ -19,7 +19,8 @@ def register(app: typer.Typer) -> None:
         ),
     ) -> None:
         """Build the study report: Tables 4.1/4.2, IQM and P(improvement), Figures 4.1-4.7, D.1/D.2."""
-        from conseq.analysis.report import StudyError, build_report
+        from conseq.analysis.report import StudyError
+        from conseq.study import build_study_report
 
         if reps < 1:
             typer.echo("error: --reps must be at least 1", err=True)
@@ -28,7 +29,7 @@ def register(app: typer.Typer) -> None:
             typer.echo(f"error: --fresh-episodes must not be negative, got {fresh_episodes}", err=True)
             raise typer.Exit(2)
         try:
-            path = build_report(study_dir, out_dir=out, reps=reps, seed=seed, fresh_episodes=fresh_episodes)
+            path = build_study_report(study_dir, out, reps=reps, seed=seed, fresh_episodes=fresh_episodes)
         except StudyError as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from None

@@ -14,10 +14,19 @@ def register(app: typer.Typer) -> None:
     @app.command()
     def study(
         preset: str = typer.Option("quick", help="Built-in preset (quick, paper) or a path to a .toml file."),
-        out: Path = typer.Option(None, help="Study directory (default: out/study-<preset>)."),
+        out: str = typer.Option(
+            None,
+            help="Study directory or storage URI (file://, s3://, gs://, hdfs://) that every worker "
+            "reaches (default: out/study-<preset>).",
+        ),
         executor: str = typer.Option("local", help="local (processes on this machine) or ray."),
         address: str = typer.Option(None, help="Ray cluster address (ray executor only)."),
         workers: int = typer.Option(0, help="Local worker processes (0: one per core)."),
+        scratch: str = typer.Option(
+            None,
+            help="Directory on each worker where runs train before they are copied to --out "
+            "(default: in place for the local executor on a local --out, else the worker's temp dir).",
+        ),
         progress_every: float = typer.Option(120.0, help="Seconds between progress lines (0: none)."),
     ) -> None:
         """Run tasks x variants x seeds (resuming what an earlier call left), then the report."""
@@ -25,7 +34,7 @@ def register(app: typer.Typer) -> None:
 
         try:
             spec = load_preset(preset)
-            target = out or Path("out") / f"study-{spec.name}"
+            target = out or str(Path("out") / f"study-{spec.name}")
             report = run_study(
                 spec,
                 target,
@@ -34,6 +43,7 @@ def register(app: typer.Typer) -> None:
                 workers=workers or None,
                 log=typer.echo,
                 progress_every_s=progress_every,
+                scratch=scratch,
             )
         except (ConfigError, Owned) as exc:
             typer.echo(f"error: {exc}", err=True)
