@@ -325,7 +325,8 @@ def _run_in_scratch(config_dict: dict, run_location: str, placement: Placement) 
         and hashlib.sha256(study.read_bytes("study.json")).hexdigest() == placement.study_digest
     )
     store = open_storage(run_location)
-    scratch = Path(tempfile.mkdtemp(prefix="conseq-run-", dir=placement.scratch or None))
+    name = run_location.rstrip("/").rsplit("/", 1)[-1]
+    scratch = Path(tempfile.mkdtemp(prefix=f"conseq-{name}-", dir=placement.scratch or None))
     try:
         state = pull_run(store, scratch / "run") if shared else None
         if state == "finished":

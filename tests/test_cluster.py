@@ -1,0 +1,193 @@
+"""A study on a real two-node Ray cluster on this machine (``ray start``, one CPU per node), with
+its storage (a ``file://`` URI standing for a shared file system) apart from each node's scratch
+directory: a driver killed mid-study, a Ray worker killed mid-job and a node that disappears all
+end in runs identical, episode for episode, to an uninterrupted study's."""
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from conseq.study import parse_preset, run_study
+
+pytestmark = pytest.mark.long
+ray = pytest.importorskip("ray")
+
+#: Two jobs (one per node), each long enough to be caught between its first checkpoint and its end.
+TINY = {
+    "name": "tiny",
+    "seeds": "0-1",
+    "tasks": ["reach"],
+    "variants": ["sac", "def1_fk"],
+    "episodes": {"reach": 10},
+    "train": {
+        "eval_episodes": 1,
+        "eval_every": 5,
+        "log_steps": False,
+        "tensorboard": False,
+        "checkpoint_every": 50,
+        "sac": {"hidden": [8], "warmup_steps": 60, "batch_size": 16},
+    },
+}
+RUNS = ("reach__sac", "reach__def1_fk")
+RAY = str(Path(sys.executable).parent / "ray")
+DRIVER = """
+import json, sys
+from conseq.study import parse_preset, run_study
+run_study(parse_preset(json.loads(sys.argv[3])), sys.argv[1], executor="ray", address=sys.argv[2],
+          log=lambda s: print(s, flush=True), report=False, progress_every_s=0)
+"""
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """A head node and a second node, each with its own TMPDIR (the jobs' scratch); yields
+    (address, {node: TMPDIR}). Every Ray process of the two is stopped at the end."""
+    root = Path(tempfile.mkdtemp(prefix="rc", dir="/tmp"))  # short: Ray's socket paths have a limit
+    port = _free_port()
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "RAY_health_check_period_ms": "1000"}
+    common = ["--num-cpus=1", "--object-store-memory=80000000", "--disable-usage-stats"]
+    nodes = {"head": root / "head", "second": root / "second"}
+    for scratch in nodes.values():
+        scratch.mkdir()
+    try:
+        subprocess.run(
+            [RAY, "start", "--head", f"--port={port}", "--include-dashboard=false", f"--temp-dir={root}/ray"]
+            + common,
+            env={**env, "TMPDIR": str(nodes["head"])},
+            check=True,
+            capture_output=True,
+        )
+        subprocess.run(
+            [RAY, "start", f"--address=127.0.0.1:{port}", *common],
+            env={**env, "TMPDIR": str(nodes["second"])},
+            check=True,
+            capture_output=True,
+        )
+        yield f"127.0.0.1:{port}", nodes
+    finally:
+        subprocess.run([RAY, "stop", "--force"], capture_output=True)
+        shutil.rmtree(root, ignore_errors=True)
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    """The study trained in place by the local executor, without faults."""
+    out = tmp_path_factory.mktemp("uninterrupted")
+    run_study(parse_preset(TINY), out, workers=1, log=lambda _: None, report=False, progress_every_s=0)
+    return out
+
+
+def _processes(tmpdir: Path | None = None, title: str = "") -> list[int]:
+    """Pids of processes whose command line starts with ``title`` (and, if given, whose TMPDIR is
+    ``tmpdir``: the node that started them)."""
+    pids = []
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            cmdline = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+            environ = (proc / "environ").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if cmdline.startswith(title) and (tmpdir is None or f"TMPDIR={tmpdir}".encode() in environ):
+            pids.append(int(proc.name))
+    return pids
+
+
+def _driver(storage: str, address: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-c", DRIVER, storage, address, json.dumps(TINY)],
+        cwd=Path(__file__).parent.parent,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
+
+
+def _mid_job(storage: Path, timeout_s: float = 120.0) -> None:
+    """Wait until both runs have a checkpoint in storage and neither has finished."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if all((storage / "runs" / r / "checkpoint.pt").exists() for r in RUNS):
+            assert not any('"finished"' in (storage / "runs" / r / "status.json").read_text() for r in RUNS)
+            return
+        time.sleep(0.05)
+    raise AssertionError("the jobs never checkpointed")
+
+
+def _finish(driver: subprocess.Popen) -> list[str]:
+    out, err = driver.communicate(timeout=300)
+    assert driver.returncode == 0, err[-2000:]
+    return [line.split()[0] for line in out.splitlines()]
+
+
+def _same_as(storage: Path, uninterrupted: Path, nodes: dict) -> None:
+    for run in RUNS:
+        for name in ("episodes", "evals"):
+            pd.testing.assert_frame_equal(
+                pd.read_parquet(storage / "runs" / run / f"{name}.parquet"),
+                pd.read_parquet(uninterrupted / "runs" / run / f"{name}.parquet"),
+                check_exact=True,
+                obj=f"{run}/{name}",
+            )
+    for scratch in nodes.values():  # the jobs trained in their node's scratch, not in storage
+        assert not any(storage in p.parents for p in scratch.rglob("*"))
+
+
+def test_a_driver_killed_mid_study_continues_when_the_study_runs_again(cluster, uninterrupted, tmp_path):
+    address, nodes = cluster
+    storage = tmp_path / "storage"
+    driver = _driver(f"file://{storage}", address)
+    _mid_job(storage)
+    driver.kill()
+    driver.wait()
+    deadline = time.monotonic() + 60
+    while _processes(title="ray::_call") and time.monotonic() < deadline:  # Ray ends the job's tasks
+        time.sleep(0.1)
+    outcomes = _finish(_driver(f"file://{storage}", address))
+    assert "resumed" in outcomes and "trained" not in outcomes, outcomes
+    _same_as(storage, uninterrupted, nodes)
+
+
+def test_a_worker_killed_mid_job_is_retried_and_resumes_from_storage(cluster, uninterrupted, tmp_path):
+    address, nodes = cluster
+    storage = tmp_path / "storage"
+    driver = _driver(f"file://{storage}", address)
+    _mid_job(storage)
+    workers = _processes(nodes["second"], "ray::_call")
+    assert len(workers) == 1, workers
+    os.kill(workers[0], signal.SIGKILL)
+    outcomes = _finish(driver)
+    assert sorted(outcomes) == ["resumed", "trained"], outcomes
+    _same_as(storage, uninterrupted, nodes)
+
+
+def test_a_node_that_disappears_mid_job_is_like_a_killed_worker(cluster, uninterrupted, tmp_path):
+    address, nodes = cluster
+    storage = tmp_path / "storage"
+    driver = _driver(f"file://{storage}", address)
+    _mid_job(storage)
+    second = _processes(nodes["second"])  # its raylet, object store, agents and workers
+    assert any(p in second for p in _processes(title="ray::_call")), "a job runs on the second node"
+    for pid in second:
+        os.kill(pid, signal.SIGKILL)
+    outcomes = _finish(driver)
+    assert sorted(outcomes) == ["resumed", "trained"], outcomes
+    _same_as(storage, uninterrupted, nodes)
