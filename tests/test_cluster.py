@@ -135,7 +135,8 @@ def _mid_job(storage: Path, timeout_s: float = 120.0) -> None:
 def _finish(driver: subprocess.Popen) -> list[str]:
     out, err = driver.communicate(timeout=300)
     assert driver.returncode == 0, err[-2000:]
-    return [line.split()[0] for line in out.splitlines()]
+    words = [line.split()[0] for line in out.splitlines() if line.strip()]
+    return [w for w in words if w in ("trained", "resumed", "skipped")]  # not Ray's own messages
 
 
 def _same_as(storage: Path, uninterrupted: Path, nodes: dict) -> None:
