@@ -161,6 +161,8 @@ CASES = [
     ("study", ["--preset", "{d}/ok_preset.toml", "--executor", "mpi"], "unknown executor 'mpi'"),
     ("study", ["--preset", "{d}/ok_preset.toml", "--out", "{d}/run"], "not empty and holds no study"),
     ("study", ["--preset", "{d}/ok_preset.toml", "--out", "{d}/live"], "'{d}/live' is being written by pid"),
+    ("study", ["--preset", "{d}/ok_preset.toml", "--out", "foo://b/s"], "unknown storage scheme 'foo://'"),
+    ("study", ["--preset", "{d}/ok_preset.toml", "--out", "{d}/seeds.toml/s"], "cannot write to storage"),
     # report
     ("report", [], "holds no study (no study.json)"),
     ("report", ["--reps", "0"], "--reps must be at least 1"),
@@ -168,6 +170,7 @@ CASES = [
     ("report", ["--fresh-episodes", "many"], "Invalid value for '--fresh-episodes'"),
     ("report", ["{d}/broken_study"], "study.json' does not parse"),
     ("report", ["{d}/run"], "holds no study (no study.json)"),
+    ("report", ["foo://b/s"], "unknown storage scheme 'foo://'"),
     # evaluate (its own cases: tests/test_evaluate.py)
     ("evaluate", ["--seed", "7"], "seed 7 is not in"),
     ("evaluate", ["--mode", "def3"], "unknown mode 'def3'"),

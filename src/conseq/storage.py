@@ -156,16 +156,23 @@ class Storage:
             self.fs.delete_file(path)
 
     def probe(self) -> None:
-        """Create the directory, write a small file in it, read it back and remove it:
-        :class:`StorageError` (one line) where the storage cannot be reached or written."""
+        """Create the directory, write a small file in it, read it back and remove it (and the
+        directories it created): :class:`StorageError` (one line) where the storage cannot be
+        reached or written. Changes nothing."""
         name = f".conseq-probe-{uuid.uuid4().hex}"
         token = uuid.uuid4().bytes
         try:
+            missing = None  # the outermost directory that does not exist yet
+            path = PurePosixPath(self.root)
+            while self.fs.get_file_info(str(path)).type == pafs.FileType.NotFound and path != path.parent:
+                missing, path = str(path), path.parent
             self.fs.create_dir(self.root, recursive=True)
             with self.fs.open_output_stream(self._path(name)) as stream:
                 stream.write(token)
             back = self.read_bytes(name)
             self.fs.delete_file(self._path(name))
+            if missing is not None:
+                self.fs.delete_dir(missing)
         except OSError as exc:
             raise StorageError(f"cannot write to storage {self.location!r}: {_first_line(exc)}") from None
         if back != token:
