@@ -354,8 +354,8 @@ def fit_approximators(
     log: Callable[[str], None] = print,
 ) -> None:
     """Fit the state approximators the study needs (default: ``preset.approx_models()``), skipping
-    any already saved. Storage that is not a local directory gets them fitted in a temporary
-    directory, then copied."""
+    any already saved. Each is fitted in a temporary directory, then copied to the study's storage
+    (atomically, file by file), where the workers read it."""
     import tempfile
 
     models = preset.approx_models() if models is None else models
@@ -369,7 +369,7 @@ def fit_approximators(
             continue
         started = time.perf_counter()
         with tempfile.TemporaryDirectory(prefix="conseq-approx-") as tmp:
-            out = saved.local or Path(tmp)
+            out = Path(tmp)
             summary = fit_and_evaluate(
                 model,
                 "reach",
@@ -378,10 +378,10 @@ def fit_approximators(
                 test_samples=opts["test_samples"],
                 seed=opts["seed"],
             )
-            if saved.local is None:  # model.pt last: its presence says the fit is complete
-                names = sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file())
-                for name in sorted(names, key=lambda n: n == "model.pt"):
-                    saved.upload(out / name, name)
+            # each file atomically, model.pt last: its presence says the fit is complete
+            names = sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file())
+            for name in sorted(names, key=lambda n: n == "model.pt"):
+                saved.upload(out / name, name)
         log(
             f"approx {model}: mean error {summary['mean_error']:.4f} m "
             f"({time.perf_counter() - started:.0f} s)"
