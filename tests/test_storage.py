@@ -11,6 +11,7 @@ import torch
 from typer.testing import CliRunner
 
 from conseq.cli import app
+from conseq.rundir import json_bytes
 from conseq.runstore import RunPusher
 from conseq.storage import Storage, StorageError, open_storage
 from conseq.study import Placement, build_study_report, expand_grid, parse_preset, run_job, run_study
@@ -155,6 +156,8 @@ def test_a_job_cut_off_resumes_from_its_checkpoint_in_storage(tmp_path):
     run_study(preset, tmp_path / "here", workers=1, log=lambda _: None, report=False, progress_every_s=0)
     storage = f"file://{tmp_path}/storage"
     job = expand_grid(preset, storage)[0]
+    listing = {"preset": preset.raw, "runs": [job.listing()]}
+    open_storage(storage).write_bytes("study.json", json_bytes(listing))  # as the driver wrote it
     run = open_storage(storage).child("runs", job.name)
 
     class Killed(Exception):
@@ -170,7 +173,16 @@ def test_a_job_cut_off_resumes_from_its_checkpoint_in_storage(tmp_path):
     assert json.loads(run.read_bytes("status.json"))["state"] == "running"
     assert torch.load(io.BytesIO(run.read_bytes("checkpoint.pt")), weights_only=True)["step_count"] == 80
     logs = []
-    run_study(preset, storage, workers=1, log=logs.append, report=False, progress_every_s=0)
+    (tmp_path / "scratch-2").mkdir()  # the retry, on another worker: pulls the run from storage
+    run_study(
+        preset,
+        storage,
+        workers=1,
+        log=logs.append,
+        report=False,
+        progress_every_s=0,
+        scratch=tmp_path / "scratch-2",
+    )
     assert [line.split()[0] for line in logs] == ["resumed"]
     _same_runs(tmp_path / "storage" / "runs" / job.name, tmp_path / "here" / "runs" / job.name)
 

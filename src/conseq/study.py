@@ -510,7 +510,7 @@ def run_study(
         with every(progress_every_s, report_progress):
             for job, result in pool.map(
                 run_job,
-                [(j.config.to_dict(), store.child("runs", j.name).location, placement) for j in queue],
+                [(j.config.to_dict(), _run_location(store, j.name, in_place), placement) for j in queue],
                 labels=[j.name for j in queue],
             ):
                 outcome = result
@@ -533,6 +533,12 @@ def run_study(
     if not report:
         return None
     return build_study_report(store.location)
+
+
+def _run_location(store: Storage, name: str, in_place: bool) -> str:
+    """Where a job's run lives: a local path (trained in place) or a storage location."""
+    run = store.child("runs", name)
+    return str(run.local) if in_place else run.location
 
 
 def build_study_report(study_dir: str | Path, out_dir: str | Path | None = None, **options: Any) -> str:
