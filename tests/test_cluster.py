@@ -121,10 +121,15 @@ def _driver(storage: str, address: str) -> subprocess.Popen:
     )
 
 
-def _mid_job(storage: Path, timeout_s: float = 120.0) -> None:
-    """Wait until both runs have a checkpoint in storage and neither has finished."""
+def _mid_job(storage: Path, driver: subprocess.Popen, timeout_s: float = 300.0) -> None:
+    """Wait until both runs have a checkpoint in storage and neither has finished (the driver's
+    output in the failure if it ended first)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
+        if driver.poll() is not None:
+            out, err = driver.communicate()
+            ended = f"the driver ended (exit {driver.returncode}) first"
+            raise AssertionError(f"{ended}: {out[-1000:]} {err[-2000:]}")
         if all((storage / "runs" / r / "checkpoint.pt").exists() for r in RUNS):
             assert not any('"finished"' in (storage / "runs" / r / "status.json").read_text() for r in RUNS)
             return
@@ -133,7 +138,7 @@ def _mid_job(storage: Path, timeout_s: float = 120.0) -> None:
 
 
 def _finish(driver: subprocess.Popen) -> list[str]:
-    out, err = driver.communicate(timeout=300)
+    out, err = driver.communicate(timeout=600)  # generous: Ray starts slowly on a loaded machine
     assert driver.returncode == 0, err[-2000:]
     words = [line.split()[0] for line in out.splitlines() if line.strip()]
     return [w for w in words if w in ("trained", "resumed", "skipped")]  # not Ray's own messages
@@ -156,7 +161,7 @@ def test_a_driver_killed_mid_study_continues_when_the_study_runs_again(cluster, 
     address, nodes = cluster
     storage = tmp_path / "storage"
     driver = _driver(f"file://{storage}", address)
-    _mid_job(storage)
+    _mid_job(storage, driver)
     driver.kill()
     driver.wait()
     deadline = time.monotonic() + 60
@@ -171,7 +176,7 @@ def test_a_worker_killed_mid_job_is_retried_and_resumes_from_storage(cluster, un
     address, nodes = cluster
     storage = tmp_path / "storage"
     driver = _driver(f"file://{storage}", address)
-    _mid_job(storage)
+    _mid_job(storage, driver)
     workers = _processes(nodes["second"], "ray::_call")
     assert len(workers) == 1, workers
     os.kill(workers[0], signal.SIGKILL)
@@ -184,7 +189,7 @@ def test_a_node_that_disappears_mid_job_is_like_a_killed_worker(cluster, uninter
     address, nodes = cluster
     storage = tmp_path / "storage"
     driver = _driver(f"file://{storage}", address)
-    _mid_job(storage)
+    _mid_job(storage, driver)
     second = _processes(nodes["second"])  # its raylet, object store, agents and workers
     assert any(p in second for p in _processes(title="ray::_call")), "a job runs on the second node"
     for pid in second:
