@@ -31,34 +31,36 @@ def peer_results(out: Path) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def strong_rows(strong_dir: Path) -> dict[str, dict]:
-    """Per task: the strong study's per-seed final success, convergence, fresh deterministic success
-    (its report's summary.csv, when the report was built with fresh episodes) and env steps."""
+def strong_rows(strong_dir: Path, fresh_episodes: int = 1000) -> dict[str, dict]:
+    """Per task: the strong study's per-seed final success, convergence, env steps, and its
+    deterministic policies on the same fresh episodes as the peers' (``evaluate_run``)."""
+    from conseq.evaluation import FRESH_SEED, evaluate_run
+
     study = load_study(Path(strong_dir))
-    summary_path = Path(strong_dir) / "report" / "summary.csv"
-    summary = pd.read_csv(summary_path) if summary_path.exists() else None
     out = {}
     for (task, variant), run in study.runs.items():
         if variant != "sac":
             continue
-        steps = [int(s.sum()) for s in run.per_seed("length")]
-        fresh = None
-        if summary is not None:
-            hit = summary[
-                (summary.table == "fresh")
-                & (summary.task == task)
-                & (summary.metric == "fresh_success_deterministic")
-            ]
-            if len(hit):
-                fresh = hit.iloc[0]
+        fresh = []
+        for root in run.roots:
+            rollouts = evaluate_run(root, fresh_episodes, FRESH_SEED, modes=("deterministic",))
+            fresh += [r.success_rate for r in rollouts["deterministic"].values()]
+        conv = measures.convergence(run)
         out[task] = {
             "final": measures.final_success(run),
-            "conv": measures.convergence(run),
-            "fresh": fresh,
-            "steps": np.array(steps, dtype=np.float64),
-            "seeds": len(steps),
+            "conv": conv,
+            "converged": measures.converged_count(run, conv),
+            "fresh": np.array(fresh),
+            "steps": np.array([s.sum() for s in run.per_seed("length")], dtype=np.float64),
+            "seeds": len(conv),
         }
     return out
+
+
+def _converged(conv: pd.Series, episodes: pd.Series) -> str:
+    """'k / n' seeds whose convergence episode lies before the last 10% of their run."""
+    cutoff = episodes - np.maximum(1, np.round(0.1 * episodes))
+    return f"{int((conv.notna() & (conv < cutoff)).sum())} / {len(conv)}"
 
 
 def summary_markdown(out: Path, strong_dir: Path) -> str:
@@ -66,22 +68,17 @@ def summary_markdown(out: Path, strong_dir: Path) -> str:
     strong = strong_rows(strong_dir)
     lines = [
         "| task | learner | observation | seeds | final training success % | convergence episode "
-        "| deterministic, 1,000 fresh episodes % | env steps per agent | train wall per agent [s] |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| converged before the last 10% | deterministic, 1,000 fresh episodes % | env steps per agent "
+        "| train wall per agent [s] |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for task in TASK_LABELS:
         if task in strong:
             s = strong[task]
-            fresh = s["fresh"]
-            fresh_cell = (
-                "–"
-                if fresh is None
-                else f"{100 * fresh.value:.1f} [{100 * fresh['low']:.1f}, {100 * fresh['high']:.1f}]"
-            )
             lines.append(
                 f"| {TASK_LABELS[task]} | **strong recipe (conseq)** | strong recipe's | {s['seeds']} "
-                f"| {_cell(s['final'], 100)} | {_cell(s['conv'], digits=0)} | {fresh_cell} "
-                f"| {_cell(s['steps'], digits=0)} | see below |"
+                f"| {_cell(s['final'], 100)} | {_cell(s['conv'], digits=0)} | {s['converged']} "
+                f"| {_cell(s['fresh'], 100)} | {_cell(s['steps'], digits=0)} | see below |"
             )
         if peers.empty:
             continue
@@ -89,6 +86,7 @@ def summary_markdown(out: Path, strong_dir: Path) -> str:
             lines.append(
                 f"| {TASK_LABELS[task]} | {PEER_LABELS.get(peer, peer)} | {OBS_LABELS.get(obs, obs)} "
                 f"| {len(g)} | {_cell(g.final_success, 100)} | {_cell(g.convergence_episode, digits=0)} "
+                f"| {_converged(g.convergence_episode, g.episodes)} "
                 f"| {_cell(g.fresh_success, 100)} | {_cell(g.env_steps, digits=0)} "
                 f"| {_cell(g.train_wall_s, digits=0)} |"
             )
