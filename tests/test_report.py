@@ -424,3 +424,31 @@ def test_physics_table_runs_the_policies_on_mujoco_settle_and_dynamic(tmp_path):
     )
     result = CliRunner().invoke(app, ["report", str(tmp_path), "--physics-episodes", "-1"])
     assert result.exit_code == 2 and "--physics-episodes must not be negative" in result.output
+
+
+def test_action_space_table_sets_task_space_beside_joint_space(tmp_path):
+    runs = []
+    for variant, extra in (("sac", []), ("sac_task", ["task_options.action_space=task"])):
+        cfg = load_config(
+            "strong",
+            assignments=[
+                "task=reach", "episodes=6", "seeds=0-1", "sac.hidden=[16]", "sac.warmup_steps=100",
+                "sac.batch_size=32", "eval_every=3", "eval_episodes=2", *extra,
+            ],
+        )  # fmt: skip
+        train(cfg, tmp_path / "runs" / f"reach__{variant}")
+        runs.append({"name": f"reach__{variant}", "task": "reach", "variant": variant})
+    (tmp_path / "study.json").write_text(json.dumps({"runs": runs}))
+    path = build_report(tmp_path, reps=50, fresh_episodes=0)
+    rows = _table_rows(path, "Joint space against task space")
+    assert [r[2] for r in rows] == ["joint", "task", "task − joint"]
+    summary = pd.read_csv(path.parent / "summary.csv")
+    table = summary[summary.table == "action_space"]
+    first = table[table.metric == "brownian_first_2"].set_index("variant")["value"]
+    assert first["sac_task-minus-sac"] == pytest.approx(first["sac_task"] - first["sac"])
+    contents = report_contents(path)
+    assert "fig_4_1_step_distance_task_space.png" in contents["figures"]
+    assert "fig_4_2_step_distance_density_action_space.png" in contents["figures"]
+    (tmp_path / "study.json").write_text(json.dumps({"runs": runs[:1]}))  # joint space only: no such parts
+    joint_only = build_report(tmp_path, reps=50, fresh_episodes=0).read_text()
+    assert "Joint space against task space" not in joint_only

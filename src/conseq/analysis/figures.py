@@ -121,16 +121,25 @@ def _convergence_steps(run: RunData) -> np.ndarray:
 
 
 def fig_4_1(parts: ReportParts) -> None:
+    step_distance_figure(
+        parts, "sac", "fig-4-1", "fig_4_1_step_distance.png", "Figure 4.1: step distance per step"
+    )
+
+
+def step_distance_figure(parts: ReportParts, variant: str, key: str, file: str, title: str) -> bool:
+    """Figure 4.1 of ``variant``: its step distances over training on reach (else the first task it
+    ran on), rolling mean over seeds with the convergence marked. False (and a note) without a
+    step log."""
     task = (
         "reach"
-        if parts.study.get("reach", "sac")
-        else next((t for t in parts.study.tasks if parts.study.get(t, "sac")), None)
+        if parts.study.get("reach", variant)
+        else next((t for t in parts.study.tasks if parts.study.get(t, variant)), None)
     )
-    run = parts.study.get(task, "sac") if task else None
+    run = parts.study.get(task, variant) if task else None
     steps = run.steps() if run else None
     if steps is None or steps.empty:
-        parts.skip("Figure 4.1", "no SAC run with a step log")
-        return
+        parts.skip(title.split(":")[0], f"no {variant_label(variant)} run with a step log")
+        return False
     steps = steps.sort_values(["seed", "episode", "step"], kind="stable")
     per_seed = {int(s): g["step_distance"].to_numpy(dtype=np.float64) for s, g in steps.groupby("seed")}
     seeds = sorted(per_seed)
@@ -147,7 +156,7 @@ def fig_4_1(parts: ReportParts) -> None:
             Marker(c.value, f"convergence (mean over seeds): step {c.value:.0f}", "red", ":", c.low, c.high)
         )
     panel = Panel(
-        f"SAC on {task_label(task)}",
+        f"{variant_label(variant)} on {task_label(task)}",
         [Curve(f"rolling mean over {STEP_WINDOW} steps, mean over seeds", idx + 1, band, "#1f77b4")],
         markers,
         points=(pidx + 1, raw[pidx], f"single steps of seed {seeds[0]}"),
@@ -155,17 +164,19 @@ def fig_4_1(parts: ReportParts) -> None:
         ylim=(0, float(np.quantile(raw, 0.995)) * 1.05 or None),
     )
     parts.figure(
-        "fig-4-1",
-        "fig_4_1_step_distance.png",
-        "Figure 4.1: step distance per step",
-        f"Euclidean distance between consecutive flange positions at every training step of SAC on "
-        f"{task}; rolling mean over {STEP_WINDOW} steps, mean over {band.n} seeds with 95% bootstrap band; "
+        key,
+        file,
+        title,
+        f"Euclidean distance between consecutive flange positions at every training step of "
+        f"{variant_label(variant)} on {task}; rolling mean over {STEP_WINDOW} steps, mean over "
+        f"{band.n} seeds with 95% bootstrap band; "
         "grey: the single steps of one seed; red dotted line: convergence (shaded: its 95% interval over "
         "seeds).",
         [panel],
         "training step of one agent",
         "step distance [m]",
     )
+    return True
 
 
 def _early_late_distances(
@@ -184,7 +195,7 @@ def _early_late_distances(
     return out
 
 
-def _density_panel(parts: ReportParts, run: RunData, steps: pd.DataFrame) -> Panel | None:
+def density_panel(parts: ReportParts, run: RunData, steps: pd.DataFrame) -> Panel | None:
     """Figure 4.2's panel of ``run``: the density [1/m] of its step distances in the first and in the
     last n episodes (None where no seed has enough distinct steps)."""
     from scipy.stats import gaussian_kde
@@ -220,7 +231,7 @@ def fig_4_2(parts: ReportParts) -> None:
         steps = run.steps() if run else None
         if steps is None or steps.empty:
             continue
-        panel = _density_panel(parts, run, steps)
+        panel = density_panel(parts, run, steps)
         if panel is not None:
             panels.append(panel)
     if not panels:

@@ -29,6 +29,7 @@ import pandas as pd
 
 from conseq.analysis import metrics
 from conseq.analysis import stats as S
+from conseq.analysis.action_spaces import fig_action_space, table_action_space
 from conseq.analysis.figures import FIGURES
 from conseq.analysis.fresh import table_fresh
 from conseq.analysis.physics import table_physics
@@ -79,7 +80,7 @@ def _write_text(path: Path, text: str) -> None:
 FRESH_EPISODES = 200
 
 #: The report's tables in the order they are computed (then the figures).
-REPORT_TABLES = (*TABLES, table_recipe, table_fresh, table_physics)
+REPORT_TABLES = (*TABLES, table_recipe, table_action_space, table_fresh, table_physics)
 
 #: Tables that make up the section "Solving the tasks" (the rest go under "Tables").
 SOLVING_TABLES = ("table-recipe",)
@@ -101,7 +102,7 @@ def build_report(
     out = Path(out_dir) if out_dir is not None else Path(study_dir) / "report"
     (out / "figures").mkdir(parents=True, exist_ok=True)
     b = ReportParts(study, out, reps, seed, fresh_episodes, physics_episodes)
-    for step in (*REPORT_TABLES, *FIGURES, fig_recipe):
+    for step in (*REPORT_TABLES, *FIGURES, fig_recipe, fig_action_space):
         step(b)
     created = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
     intro = (
@@ -122,6 +123,7 @@ def build_report(
         "table-blocks",
         "table-target",
         "table-brownian",
+        "table-action-space",
         "table-selection",
         "table-fresh",
         "table-physics",
