@@ -1,7 +1,8 @@
 """A Markdown table of trained policies in physics from ``conseq evaluate --json`` files.
 
 Each file is one run (or one population of a run split over several) evaluated on one backend;
-files of the same task, training backend and evaluation backend are pooled per agent, and each
+files of the same run (its populations pooled), action space, training backend and evaluation backend are pooled per
+agent, and each
 row is the mean over agents with a 95% percentile-bootstrap interval (as the report's)::
 
     conseq evaluate RUN --episodes 1000 --backend mujoco --backend-option mode=dynamic --json out/x.json
@@ -30,20 +31,23 @@ def table(paths: list[Path]) -> str:
     pooled: dict[tuple[str, str, str], dict[int, dict]] = defaultdict(dict)
     for path in paths:
         d = json.loads(Path(path).read_text())
-        key = (d["task"], d["trained_backend"], _evaluated_on(d))
+        space = d["task_options"].get("action_space", "joint")
+        run = Path(d["run"]).name.split("__seeds")[0]  # a population of a run split over several
+        key = (run, space, d["trained_backend"], _evaluated_on(d))
         for seed, agent in d["modes"]["deterministic"]["agents"].items():
             pooled[key][int(seed)] = agent
     lines = [
-        "| task | trained on | evaluated on | agents | deterministic success % | per agent % | timed out % |",
-        "|---|---|---|---|---|---|---|",
+        "| run | action space | trained on | evaluated on | agents | deterministic success % | per agent % "
+        "| timed out % |",
+        "|---|---|---|---|---|---|---|---|",
     ]
-    for (task, trained, evaluated), agents in sorted(pooled.items()):
+    for (run, space, trained, evaluated), agents in sorted(pooled.items()):
         rates = np.array([a["success"] for _, a in sorted(agents.items())])
         e = S.bootstrap_ci(rates, reps=2000, rng=12345)
         timed_out = np.mean([a["timed_out"] for a in agents.values()])
         per_agent = " / ".join(f"{100 * r:.1f}" for r in rates)
         lines.append(
-            f"| {task} | {trained} | {evaluated} | {len(rates)} | {100 * e.value:.1f} "
+            f"| {run} | {space} | {trained} | {evaluated} | {len(rates)} | {100 * e.value:.1f} "
             f"[{100 * e.low:.1f}, {100 * e.high:.1f}] | {per_agent} | {100 * timed_out:.1f} |"
         )
     return "\n".join(lines)
