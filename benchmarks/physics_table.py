@@ -1,9 +1,8 @@
 """A Markdown table of trained policies in physics from ``conseq evaluate --json`` files.
 
-Each file is one run (or one population of a run split over several) evaluated on one backend;
-files of the same run (its populations pooled), action space, training backend and evaluation backend are pooled per
-agent, and each
-row is the mean over agents with a 95% percentile-bootstrap interval (as the report's)::
+Each file is one run (or one population of a run split over several) evaluated on one backend.
+Files of the same run, action space, training backend and evaluation backend are pooled per
+agent; each row is the mean over agents with a 95% percentile-bootstrap interval (as the report's)::
 
     conseq evaluate RUN --episodes 1000 --backend mujoco --backend-option mode=dynamic --json out/x.json
     python benchmarks/physics_table.py out/physics/*.json
