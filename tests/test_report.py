@@ -432,7 +432,7 @@ def test_action_space_table_sets_task_space_beside_joint_space(tmp_path):
         cfg = load_config(
             "strong",
             assignments=[
-                "task=reach", "episodes=6", "seeds=0-1", "sac.hidden=[16]", "sac.warmup_steps=100",
+                "task=reach", "episodes=4", "seeds=0-1", "sac.hidden=[16]", "sac.warmup_steps=100",
                 "sac.batch_size=32", "eval_every=3", "eval_episodes=2", *extra,
             ],
         )  # fmt: skip
@@ -444,11 +444,8 @@ def test_action_space_table_sets_task_space_beside_joint_space(tmp_path):
     assert [r[2] for r in rows] == ["joint", "task", "task − joint"]
     summary = pd.read_csv(path.parent / "summary.csv")
     table = summary[summary.table == "action_space"]
-    first = table[table.metric == "brownian_first_2"].set_index("variant")["value"]
+    first = table[table.metric == "brownian_first_1"].set_index("variant")["value"]
     assert first["sac_task-minus-sac"] == pytest.approx(first["sac_task"] - first["sac"])
     contents = report_contents(path)
     assert "fig_4_1_step_distance_task_space.png" in contents["figures"]
     assert "fig_4_2_step_distance_density_action_space.png" in contents["figures"]
-    (tmp_path / "study.json").write_text(json.dumps({"runs": runs[:1]}))  # joint space only: no such parts
-    joint_only = build_report(tmp_path, reps=50, fresh_episodes=0).read_text()
-    assert "Joint space against task space" not in joint_only

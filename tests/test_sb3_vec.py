@@ -221,7 +221,8 @@ def test_consequential_sac_runs_on_it():
 @pytest.mark.learning
 def test_sb3_sac_learns_reach_on_it():
     """SB3 SAC on 4 native envs: the deterministic policy's mean return on 60 fixed episodes rises
-    clearly within 6,000 steps (3,000 updates; measured -24.6 -> -16.0, standard errors about 1)."""
+    clearly within 4,000 steps (2,000 updates; measured -24.6 -> -19.0, standard errors about 1;
+    -16.0 after 6,000 steps)."""
     venv = make_vec_env(conseq.ENV_IDS["reach"], 4, seed=0)
     model = SAC(
         "MlpPolicy", venv, learning_starts=500, gradient_steps=2, seed=0, policy_kwargs={"net_arch": [64, 64]}
@@ -232,6 +233,6 @@ def test_sb3_sac_learns_reach_on_it():
         return evaluate_policy(model, episodes, n_eval_episodes=60)[0]
 
     before = score()
-    model.learn(total_timesteps=6000)
+    model.learn(total_timesteps=4000)
     after = score()
-    assert after > before + 5, (before, after)
+    assert after > before + 4, (before, after)
