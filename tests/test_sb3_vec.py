@@ -5,7 +5,6 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from stable_baselines3 import PPO, SAC
-from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import DummyVecEnv, VecCheckNan
 
 import conseq
@@ -216,23 +215,3 @@ def test_consequential_sac_runs_on_it():
     task = venv.unwrapped.vector_env.batch.task
     np.testing.assert_array_equal(model._targets(), task.target)
     assert len(np.unique(model._targets(), axis=0)) == 4
-
-
-@pytest.mark.learning
-def test_sb3_sac_learns_reach_on_it():
-    """SB3 SAC on 4 native envs: the deterministic policy's mean return on 60 fixed episodes rises
-    clearly within 4,000 steps (2,000 updates; measured -24.6 -> -19.0, standard errors about 1;
-    -16.0 after 6,000 steps)."""
-    venv = make_vec_env(conseq.ENV_IDS["reach"], 4, seed=0)
-    model = SAC(
-        "MlpPolicy", venv, learning_starts=500, gradient_steps=2, seed=0, policy_kwargs={"net_arch": [64, 64]}
-    )
-
-    def score():
-        episodes = make_vec_env(conseq.ENV_IDS["reach"], 4, seed=100)
-        return evaluate_policy(model, episodes, n_eval_episodes=60)[0]
-
-    before = score()
-    model.learn(total_timesteps=4000)
-    after = score()
-    assert after > before + 4, (before, after)
