@@ -16,6 +16,7 @@ import numpy as np
 from conseq import planner
 from conseq.analysis import stats as S
 from conseq.analysis.reportparts import ReportParts, Table, variant_label
+from conseq.analysis.studydata import RunData
 from conseq.analysis.tables import Recorder, percent, task_label
 from conseq.evaluation import FRESH_SEED, available_modes, evaluate_run
 
@@ -23,9 +24,14 @@ from conseq.evaluation import FRESH_SEED, available_modes, evaluate_run
 MODES = ("deterministic", "deterministic + def1", "deterministic + critic")
 
 
+def finished_with_policy(run: RunData | None) -> bool:
+    """Whether ``run`` finished and every population of it saved its policy.pt."""
+    return run is not None and run.finished and all((root / "policy.pt").exists() for root in run.roots)
+
+
 def _policy_row(parts: ReportParts, task: str, variant: str) -> list[str] | None:
     run = parts.study.get(task, variant)
-    if run is None or not run.finished or not all((root / "policy.pt").exists() for root in run.roots):
+    if not finished_with_policy(run):
         return None
     supported = set.intersection(*(set(available_modes(root)) for root in run.roots))
     modes = tuple(m for m in MODES if m in supported)

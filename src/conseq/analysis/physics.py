@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from conseq.analysis.fresh import finished_with_policy
 from conseq.analysis.reportparts import ReportParts, Table, variant_label
 from conseq.analysis.tables import Recorder, percent, task_label
 from conseq.evaluation import FRESH_SEED, evaluate_run
@@ -28,7 +29,7 @@ BACKENDS = (
 
 def _row(parts: ReportParts, task: str, variant: str) -> list[str] | None:
     run = parts.study.get(task, variant)
-    if run is None or not run.finished or not all((root / "policy.pt").exists() for root in run.roots):
+    if not finished_with_policy(run):
         return None
     rec = Recorder(parts, "physics", task, variant)
     cells = []
