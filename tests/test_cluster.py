@@ -121,20 +121,35 @@ def _driver(storage: str, address: str) -> subprocess.Popen:
     )
 
 
-def _mid_job(storage: Path, driver: subprocess.Popen, timeout_s: float = 300.0) -> None:
-    """Wait until both runs have a checkpoint in storage and neither has finished (the driver's
-    output in the failure if it ended first)."""
+def _mid_job(
+    storage: Path, driver: subprocess.Popen, node: Path | None = None, timeout_s: float = 300.0
+) -> None:
+    """Wait until the runs have a checkpoint in storage and are not finished: the run that trains on
+    ``node`` (the one whose scratch is under that node's TMPDIR), or else every run that has not
+    finished, at least one (the driver's output in the failure if it ended first). Ray may start
+    one node's worker well after the other's, so the other job may be done by then."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if driver.poll() is not None:
             out, err = driver.communicate()
             ended = f"the driver ended (exit {driver.returncode}) first"
             raise AssertionError(f"{ended}: {out[-1000:]} {err[-2000:]}")
-        if all((storage / "runs" / r / "checkpoint.pt").exists() for r in RUNS):
-            assert not any('"finished"' in (storage / "runs" / r / "status.json").read_text() for r in RUNS)
-            return
+        runs = RUNS if node is None else _runs_on(node)
+        status = [storage / "runs" / r / "status.json" for r in runs]
+        checkpointed = runs and all((storage / "runs" / r / "checkpoint.pt").exists() for r in runs)
+        if checkpointed:
+            finished = ['"finished"' in s.read_text() for s in status]
+            if node is not None and any(finished):
+                raise AssertionError(f"the job on {node.name} finished before it could be caught")
+            if not all(finished):
+                return
         time.sleep(0.05)
     raise AssertionError("the jobs never checkpointed")
+
+
+def _runs_on(node: Path) -> tuple[str, ...]:
+    """The runs whose jobs train in ``node``'s scratch now (``conseq-<run>-*`` directories)."""
+    return tuple(r for r in RUNS if any(node.glob(f"conseq-{r}-*")))
 
 
 def _finish(driver: subprocess.Popen) -> list[str]:
@@ -176,7 +191,7 @@ def test_a_worker_killed_mid_job_is_retried_and_resumes_from_storage(cluster, un
     address, nodes = cluster
     storage = tmp_path / "storage"
     driver = _driver(f"file://{storage}", address)
-    _mid_job(storage, driver)
+    _mid_job(storage, driver, nodes["second"])
     workers = _processes(nodes["second"], "ray::_call")
     assert len(workers) == 1, workers
     os.kill(workers[0], signal.SIGKILL)
@@ -189,7 +204,7 @@ def test_a_node_that_disappears_mid_job_is_like_a_killed_worker(cluster, uninter
     address, nodes = cluster
     storage = tmp_path / "storage"
     driver = _driver(f"file://{storage}", address)
-    _mid_job(storage, driver)
+    _mid_job(storage, driver, nodes["second"])
     second = _processes(nodes["second"])  # its raylet, object store, agents and workers
     assert any(p in second for p in _processes(title="ray::_call")), "a job runs on the second node"
     for pid in second:
