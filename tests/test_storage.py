@@ -3,6 +3,7 @@ study kept in storage while its jobs train in scratch, resumed from storage, and
 
 import io
 import json
+import shutil
 import threading
 
 import pandas as pd
@@ -10,11 +11,21 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
+from conseq.approx import load_approximator
 from conseq.cli import app
 from conseq.rundir import json_bytes
 from conseq.runstore import RunPusher
 from conseq.storage import Storage, StorageError, open_storage
-from conseq.study import Placement, build_study_report, expand_grid, parse_preset, run_job, run_study
+from conseq.study import (
+    Placement,
+    _fitted_files,
+    build_study_report,
+    expand_grid,
+    fit_approximators,
+    parse_preset,
+    run_job,
+    run_study,
+)
 from conseq.train import train
 
 TINY = {
@@ -197,3 +208,33 @@ def test_a_worker_that_cannot_see_the_storage_returns_the_finished_run(tmp_path)
     assert "checkpoint.pt" not in files and list(files)[-1] == "status.json"
     assert json.loads(files["status.json"])["state"] == "finished"
     assert len(pd.read_parquet(io.BytesIO(files["episodes.parquet"]))) == 2 * 3
+
+
+def test_a_worker_that_shares_nothing_gets_the_fitted_approximator_from_the_driver(tmp_path):
+    """The driver fits the approximator on its own disk and sends its bytes with the job (through
+    Ray's object store on a cluster); the worker, which cannot see that disk, trains the same run
+    as one trained in place beside the approximator, and the run's config names its location."""
+    preset = parse_preset({**TINY, "variants": ["def1_learned"]})
+    run_study(preset, tmp_path / "here", workers=1, log=lambda _: None, report=False, progress_every_s=0)
+    driver = open_storage(tmp_path / "driver")
+    fit_approximators(preset, driver, log=lambda _: None)
+    approximators = _fitted_files(preset, driver)
+    assert list(approximators) == [str(tmp_path / "driver" / "approx" / "learned" / "model.pt")]
+    job = expand_grid(preset, tmp_path / "driver")[0]
+    shutil.rmtree(tmp_path / "driver")  # the worker's view of the driver's path: nothing there
+    placement = Placement(str(tmp_path / "driver"), str(tmp_path), study_digest="0" * 64)
+    location = str(tmp_path / "driver" / "runs" / job.name)
+    outcome, files = run_job(job.config.to_dict(), location, placement, approximators)
+    assert outcome == "trained" and not (tmp_path / "driver").exists()
+    here = tmp_path / "here" / "runs" / job.name
+    for name in ("episodes", "evals"):
+        pd.testing.assert_frame_equal(
+            pd.read_parquet(io.BytesIO(files[f"{name}.parquet"])),
+            pd.read_parquet(here / f"{name}.parquet"),
+            check_exact=True,
+            obj=name,
+        )
+    config = json.loads(files["config.json"])
+    assert config["selection"]["approx_path"] == str(tmp_path / "driver" / "approx" / "learned" / "model.pt")
+    with pytest.raises(ValueError, match="no such model file"):  # nothing is left provided
+        load_approximator(config["selection"]["approx_path"])

@@ -245,19 +245,19 @@ def test_output_directory_holding_another_study_is_refused(tmp_path):
 
 
 def test_ray_executor_on_a_local_instance(tmp_path):
+    """A study on a fitted approximator, whose bytes reach the Ray tasks through the object store."""
     ray = pytest.importorskip("ray")
-    preset = parse_preset({**TINY, "tasks": ["reach"], "variants": ["def1_fk"]})
+    small_fit = {"samples": 400, "test_samples": 100}
+    preset = parse_preset({**TINY, "tasks": ["reach"], "variants": ["def1_learned"], "approx": small_fit})
     logs = []
     try:
         run_study(preset, tmp_path / "s", executor="ray", log=logs.append, report=False, progress_every_s=0)
     finally:
         ray.shutdown()
-    assert [line.split()[0] for line in logs] == ["trained"]
-    assert (
-        json.loads((tmp_path / "s" / "runs" / "reach__def1_fk" / "status.json").read_text())["state"]
-        == "finished"
-    )
-    assert len(pd.read_parquet(tmp_path / "s" / "runs" / "reach__def1_fk" / "episodes.parquet")) == 2 * 3
+    assert [line.split()[0] for line in logs] == ["approx", "approx", "trained"]
+    run = tmp_path / "s" / "runs" / "reach__def1_learned"
+    assert json.loads((run / "status.json").read_text())["state"] == "finished"
+    assert len(pd.read_parquet(run / "episodes.parquet")) == 2 * 3
 
 
 def test_unreachable_ray_address_is_a_clear_error(tmp_path):

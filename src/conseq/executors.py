@@ -1,6 +1,7 @@
 """Where a study's jobs run: ``local`` worker processes on this machine, or a ``ray`` cluster.
 
-Both take picklable functions with argument tuples and yield ``(label, result)`` as jobs finish.
+Both take picklable functions with argument tuples and yield ``(label, result)`` as jobs finish;
+``share`` makes a value that many jobs take as an argument travel once where it can.
 Each worker uses one torch thread: on a small machine several single-threaded populations
 outrun one population fighting over the cores.
 """
@@ -23,7 +24,9 @@ def _init_worker() -> None:
     torch.set_num_threads(1)
 
 
-def _call(fn: Callable, args: tuple):
+def _call(fn: Callable, *args):
+    """A Ray task: ``fn(*args)`` on one torch thread (Ray hands the values of ``args`` that are
+    object references, :meth:`RayExecutor.share`, to it)."""
     _init_worker()
     return fn(*args)
 
@@ -46,6 +49,10 @@ class LocalExecutor:
 
     def __init__(self, workers: int | None = None) -> None:
         self.workers = workers or os.cpu_count() or 1
+
+    def share(self, value: object) -> object:
+        """``value`` as an argument for many jobs (each worker gets a copy)."""
+        return value
 
     def map(
         self, fn: Callable, arguments: Sequence[tuple], labels: Sequence[str]
@@ -102,11 +109,16 @@ class RayExecutor:
             except (ConnectionError, RuntimeError, ValueError) as exc:
                 raise ConfigError(f"cannot reach Ray at {address!r}: {exc}") from None
 
+    def share(self, value: object) -> object:
+        """``value`` as an argument for many jobs: put once in Ray's object store, from which every
+        node's workers read it (a job given the reference as an argument receives the value)."""
+        return self.ray.put(value)
+
     def map(
         self, fn: Callable, arguments: Sequence[tuple], labels: Sequence[str]
     ) -> Iterator[tuple[str, object]]:
         remote = self.ray.remote(num_cpus=1, max_retries=RAY_RETRIES, retry_exceptions=False)(_call)
-        pending = {remote.remote(fn, args): label for args, label in zip(arguments, labels)}
+        pending = {remote.remote(fn, *args): label for args, label in zip(arguments, labels)}
         while pending:
             done, _ = self.ray.wait(list(pending), num_returns=1)
             for ref in done:

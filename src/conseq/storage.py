@@ -92,7 +92,8 @@ class Storage:
         base = self._path(rel)
         if self.fs.get_file_info(base).type != pafs.FileType.Directory:
             return []
-        infos = self.fs.get_file_info(pafs.FileSelector(base, recursive=True))
+        # allow_not_found: a directory removed since (the probe's own, say) lists as empty
+        infos = self.fs.get_file_info(pafs.FileSelector(base, recursive=True, allow_not_found=True))
         out = []
         for info in infos:
             if info.type != pafs.FileType.File:
@@ -106,7 +107,7 @@ class Storage:
         """The names directly in the directory, lock files left out (none where it is missing)."""
         if self.fs.get_file_info(self.root).type != pafs.FileType.Directory:
             return []
-        infos = self.fs.get_file_info(pafs.FileSelector(self.root))
+        infos = self.fs.get_file_info(pafs.FileSelector(self.root, allow_not_found=True))
         return sorted(i.base_name for i in infos if not hidden(i.base_name))
 
     def download(self, rel: str, target: Path, skip: Iterable[str] = ()) -> list[str]:

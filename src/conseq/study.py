@@ -279,18 +279,27 @@ class Placement:
     study_digest: str = ""
 
 
-def run_job(config_dict: dict, run_dir: str, placement: Placement | None = None) -> str | tuple:
+def run_job(
+    config_dict: dict,
+    run_dir: str,
+    placement: Placement | None = None,
+    approximators: dict[str, bytes] | None = None,
+) -> str | tuple:
     """Train (or resume, or skip when finished) one population; executed by a worker. ``run_dir``
-    is the run's location; with a ``placement`` the job trains in scratch (see :class:`Placement`).
+    is the run's location; with a ``placement`` the job trains in scratch (see :class:`Placement`),
+    loading the fitted ``approximators`` (their location -> bytes, sent by the driver) from memory.
     Returns the outcome ('trained', 'resumed', 'skipped'; ``"busy: <who>"`` for a run that
     another live process writes in place), or, where the worker cannot see the storage,
     ``(outcome, files)``: the finished run's files (name -> bytes, without its checkpoint)."""
     import torch
 
+    from conseq.approx import provided_files
+
     torch.set_flush_denormal(True)
     if placement is None:
         return _run_in_place(config_dict, Path(run_dir))
-    return _run_in_scratch(config_dict, run_dir, placement)
+    with provided_files(approximators or {}):
+        return _run_in_scratch(config_dict, run_dir, placement)
 
 
 def _run_in_place(config_dict: dict, run_dir: Path) -> str:
@@ -489,8 +498,11 @@ def run_study(
         if not in_place:
             digest = hashlib.sha256(listing).hexdigest()
             placement = Placement(store.location, str(scratch or ""), digest)
+        approximators = None
         if preset.needs_fit():
             fit_approximators(preset, store, log=log)
+            if not in_place:  # sent once (Ray's object store): workers may share no storage with us
+                approximators = pool.share(_fitted_files(preset, store))
         started = time.perf_counter()
         last_progress = [""]
 
@@ -510,7 +522,10 @@ def run_study(
         with every(progress_every_s, report_progress):
             for job, result in pool.map(
                 run_job,
-                [(j.config.to_dict(), _run_location(store, j.name, in_place), placement) for j in queue],
+                [
+                    (j.config.to_dict(), _run_location(store, j.name, in_place), placement, approximators)
+                    for j in queue
+                ],
                 labels=[j.name for j in queue],
             ):
                 outcome = result
@@ -533,6 +548,15 @@ def run_study(
     if not report:
         return None
     return build_study_report(store.location)
+
+
+def _fitted_files(preset: Preset, store: Storage) -> dict[str, bytes]:
+    """The fitted approximators the study's variants load: their location -> the file's bytes."""
+    models = {V.get(v).fit for v in preset.variants} - {None}
+    return {
+        approx_model_path(store.location, m): store.child("approx", m).read_bytes("model.pt")
+        for m in sorted(models)
+    }
 
 
 def _run_location(store: Storage, name: str, in_place: bool) -> str:

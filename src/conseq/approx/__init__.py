@@ -48,7 +48,7 @@ from conseq.approx.figures import density, save_error_figure, save_loss_figure
 from conseq.approx.learned import FEATURE_DIM, EnsembleMLP, LearnedApproximator
 from conseq.approx.mlp import MLPApproximator, ThesisMLP
 from conseq.approx.pipeline import evaluate_to_dir, fit_and_evaluate, fit_to_dir
-from conseq.approx.registry import APPROXIMATORS, load_approximator, make_approximator
+from conseq.approx.registry import APPROXIMATORS, load_approximator, make_approximator, provided_files
 from conseq.approx.torch_model import FILE_KIND, FILE_VERSION, TorchApproximator, torch_init
 
 __all__ = [
@@ -77,6 +77,7 @@ __all__ = [
     "fk_next_position",
     "load_approximator",
     "make_approximator",
+    "provided_files",
     "save_error_figure",
     "save_loss_figure",
     "torch_init",

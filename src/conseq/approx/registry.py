@@ -8,6 +8,8 @@ builds one (or loads a fitted one from a file); :func:`load_approximator` reads 
 from __future__ import annotations
 
 import io
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -60,10 +62,30 @@ def make_approximator(
     return APPROXIMATORS[name](**options)
 
 
+#: Model files given to this process by location (:func:`provided_files`), read before the location.
+_PROVIDED: dict[str, bytes] = {}
+
+
+@contextmanager
+def provided_files(files: Mapping[str, bytes]) -> Iterator[None]:
+    """Within the block, :func:`load_approximator` reads the model at a location of ``files``
+    (location -> the file's bytes) from them rather than from the location: how a study's worker
+    that shares no storage with its driver gets the approximators fitted there (through Ray's
+    object store), while the run's config keeps naming their location."""
+    before = dict(_PROVIDED)
+    _PROVIDED.update(files)
+    try:
+        yield
+    finally:
+        _PROVIDED.clear()
+        _PROVIDED.update(before)
+
+
 def load_approximator(path: str | Path) -> TorchApproximator:
     """Load a model written by :meth:`TorchApproximator.save` (``torch.load(weights_only=True)``)
     from a local path or a storage URI (:mod:`conseq.storage`: how a study's workers on other
-    machines read the approximators fitted on its driver).
+    machines read the approximators fitted on its driver), or from the bytes
+    :func:`provided_files` gives for that location.
 
     Raises ValueError naming the file if it is missing, not a conseq approximator file, or its
     weights do not fit the model it says it holds.
@@ -71,7 +93,9 @@ def load_approximator(path: str | Path) -> TorchApproximator:
     from conseq.storage import is_uri, open_storage
 
     source: str | Path | io.BytesIO
-    if is_uri(path):
+    if str(path) in _PROVIDED:
+        source = io.BytesIO(_PROVIDED[str(path)])
+    elif is_uri(path):
         store = open_storage(str(path).rsplit("/", 1)[0])
         name = str(path).rsplit("/", 1)[1]
         if not store.is_file(name):
