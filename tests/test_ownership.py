@@ -18,6 +18,7 @@ from typer.testing import CliRunner
 from conseq import ownership
 from conseq.cli import app
 from conseq.config import load_config
+from conseq.storage import Storage, open_storage
 from conseq.study import run_job
 from conseq.train import resume, train
 
@@ -212,6 +213,59 @@ def test_a_study_being_written_refuses_a_second_study(tmp_path):
         assert f"{str(study)!r} is being written by pid {me.pid} on host {me.host!r} (conseq study" in line
         assert _files(study) == before
     assert ownership.owner(study) is None
+
+
+@pytest.fixture
+def object_store(tmp_path, monkeypatch):
+    """A study location that is not a local directory: a ``file://`` URI seen as an object store
+    (no local path, so no exclusive create), with a short settle pause."""
+    monkeypatch.setattr(Storage, "local", property(lambda self: None))
+    monkeypatch.setattr(ownership, "STORED_SETTLE_S", 0.05)
+    return open_storage(f"file://{tmp_path}/s")
+
+
+def test_a_study_in_an_object_store_has_one_writer(tmp_path, object_store):
+    preset = tmp_path / "p.toml"
+    preset.write_text(
+        'name = "t"\nseeds = "0"\ntasks = ["reach"]\nvariants = ["sac"]\n[episodes]\nreach = 2\n'
+        "[train]\neval_episodes = 0\ntensorboard = false\n[train.sac]\nwarmup_steps = 1000\n"
+    )
+    study = tmp_path / "s"
+    with ownership.own_stored(object_store, "conseq study") as me:
+        object_store.write_bytes("study.json", b"{}")  # what the owner wrote so far
+        before = _files(study)
+        result = CliRunner().invoke(app, ["study", "--preset", str(preset), "--out", object_store.location])
+        line = _one_error_line(result)
+        assert f"{object_store.location!r} is being written by pid {me.pid} on host {me.host!r}" in line
+        assert _files(study) == before
+        with pytest.raises(ownership.Owned, match="is being written by"):
+            ownership.check_stored(object_store)
+    assert not (study / "owner.json").exists()
+    object_store.delete("study.json")
+    # a driver killed mid-study left its lock: the next study takes it over, saying so
+    _plant(study, pid=_dead_pid())
+    result = CliRunner().invoke(app, ["study", "--preset", str(preset), "--out", object_store.location])
+    assert result.exit_code == 0, result.output
+    assert "taking over" in result.stderr and "is gone" in result.stderr
+    assert not (study / "owner.json").exists()
+    assert json.loads((study / "runs" / "reach__sac" / "status.json").read_text())["state"] == "finished"
+
+
+def test_of_two_writers_starting_together_in_an_object_store_the_overwritten_one_gives_way(
+    object_store, monkeypatch
+):
+    other = dataclasses.replace(ownership.Owner.this_process("conseq study"), pid=os.getppid())
+    sleep = time.sleep
+
+    def the_other_writes_meanwhile(seconds):
+        object_store.write_bytes("owner.json", other.to_json())
+        sleep(seconds)
+
+    monkeypatch.setattr(ownership.time, "sleep", the_other_writes_meanwhile)
+    with pytest.raises(ownership.Owned, match=rf"was taken by pid {other.pid} on host"):
+        with ownership.own_stored(object_store, "conseq study"):
+            pytest.fail("both went on")
+    assert ownership._read_stored(object_store) == other  # the winner's lock stays
 
 
 def test_a_study_worker_leaves_a_live_run_alone_and_takes_over_a_stale_one(tmp_path):

@@ -20,6 +20,9 @@ reads the record:
 - another host (or another pid namespace: a container sharing the host's name) cannot be checked
   from here: :class:`Owned`, naming the host and the file to remove once no process there writes
   the directory.
+
+A study in storage that is not a local directory (S3, GCS, HDFS) has the same lock file, written
+without an exclusive create, which those stores do not offer here (:func:`own_stored`).
 """
 
 from __future__ import annotations
@@ -37,6 +40,12 @@ import uuid
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+from conseq.storage import join
+
+if TYPE_CHECKING:
+    from conseq.storage import Storage
 
 #: The lock file's name in the directory it guards.
 LOCK_NAME = "owner.json"
@@ -132,6 +141,71 @@ def own(
             signal.signal(sig, handler)
 
 
+#: How long [s] a writer waits between writing its lock into storage and reading it back.
+STORED_SETTLE_S = 1.0
+
+
+def check_stored(store: Storage) -> None:
+    """:func:`check` for a directory in storage that is not a local one (an object store)."""
+    record = _read_stored(store)
+    if record is not None:
+        _refuse_unless_stale(store.location, record, join(store.location, LOCK_NAME))
+
+
+@contextlib.contextmanager
+def own_stored(
+    store: Storage, command: str = "conseq", log: Callable[[str], None] | None = None
+) -> Iterator[Owner]:
+    """:func:`own` for a directory in storage that is not a local one (an object store, whose
+    ``pyarrow.fs`` interface has no exclusive create): the lock is written where none is (or a
+    stale one is), then read back :data:`STORED_SETTLE_S` later, and the writer whose record is
+    not there any more gives way (:class:`Owned`). Two writers that both write within that pause of
+    each other's check could both go on: a guard against the usual mistake (a study started twice,
+    or resumed while it runs), not a consensus protocol."""
+    lock = join(store.location, LOCK_NAME)
+    restore = _exit_on_termination()
+    try:
+        stale = _read_stored(store)
+        if stale is not None:
+            _refuse_unless_stale(store.location, stale, lock)
+        me = Owner.this_process(command)
+        store.write_bytes(LOCK_NAME, me.to_json())
+        time.sleep(STORED_SETTLE_S)
+        now = _read_stored(store)
+        if now is None or now.token != me.token:
+            who = "another process" if now is None else now.describe()
+            raise Owned(f"{store.location!r} was taken by {who} as this one started; wait for it to end")
+        if stale is not None:
+            gone = f"its owner, {stale.describe()}, is gone"
+            (log or _stderr)(f"conseq: taking over {store.location!r}: {gone}")
+    except BaseException:
+        for sig, handler in restore.items():
+            signal.signal(sig, handler)
+        raise
+    try:
+        yield me
+    finally:
+        if os.getpid() == me.pid:
+            try:
+                record = _read_stored(store)
+            except Owned:
+                record = None
+            if record is not None and record.token == me.token:
+                store.delete(LOCK_NAME)
+        for sig, handler in restore.items():
+            signal.signal(sig, handler)
+
+
+def _read_stored(store: Storage) -> Owner | None:
+    if not store.is_file(LOCK_NAME):
+        return None
+    try:
+        raw = store.read_bytes(LOCK_NAME)
+    except FileNotFoundError:  # released meanwhile
+        return None
+    return _parse(raw, join(store.location, LOCK_NAME), store.location)
+
+
 # ----- the record ---------------------------------------------------------------------------
 def _read(path: Path) -> tuple[Owner | None, bytes | None]:
     """The record in ``path`` and its bytes; (None, None) where there is none."""
@@ -139,6 +213,11 @@ def _read(path: Path) -> tuple[Owner | None, bytes | None]:
         raw = path.read_bytes()
     except (FileNotFoundError, NotADirectoryError):
         return None, None
+    return _parse(raw, str(path), str(path.parent)), raw
+
+
+def _parse(raw: bytes, lock: str, directory: str) -> Owner:
+    """The record in the bytes of the lock file ``lock`` (Owned, naming it, if unreadable)."""
     try:
         data = json.loads(raw)
         record = Owner(
@@ -155,10 +234,10 @@ def _read(path: Path) -> tuple[Owner | None, bytes | None]:
             raise ValueError(f"pid {record.pid}")
     except (ValueError, TypeError, KeyError, AttributeError) as exc:
         raise Owned(
-            f"{str(path)!r} is not a readable lock ({type(exc).__name__}: {str(exc)[:100]}); "
-            f"if no process writes {str(path.parent)!r} any more, remove it"
+            f"{lock!r} is not a readable lock ({type(exc).__name__}: {str(exc)[:100]}); "
+            f"if no process writes {directory!r} any more, remove it"
         ) from None
-    return record, raw
+    return record
 
 
 # ----- is it alive? ---------------------------------------------------------------------------
@@ -214,14 +293,17 @@ def _alive(record: Owner) -> bool:
     return True
 
 
-def _refuse_unless_stale(directory: Path, record: Owner) -> None:
+def _refuse_unless_stale(directory: Path | str, record: Owner, lock: str | None = None) -> None:
+    """Owned unless ``record`` (of the lock file ``lock``, default ``<directory>/owner.json``) names
+    a process on this host that is gone."""
+    lock = lock or str(lock_path(Path(directory)))
     namespace = _pid_namespace()
     elsewhere = record.host != socket.gethostname()
     if elsewhere or (record.pid_namespace and namespace and record.pid_namespace != namespace):
         where = "this host" if elsewhere else "this process (another pid namespace: a container?)"
         raise Owned(
             f"{str(directory)!r} is being written by {record.describe()}, which {where} cannot "
-            f"check; if no process there writes it any more, remove {str(lock_path(directory))!r}"
+            f"check; if no process there writes it any more, remove {lock!r}"
         )
     if _alive(record):
         raise Owned(

@@ -16,7 +16,7 @@ import time
 import tomllib
 import typing
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager, nullcontext
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -482,15 +482,18 @@ def run_study(
     from conseq.executors import make_executor
 
     store = open_storage(study_dir)
-    lockable = store.local  # a local (or mounted) directory: owned while written
-    if lockable is not None:
-        ownership.check(lockable)
+    local = store.local  # a local (or mounted) directory, or None: an object store
+    if local is not None:
+        ownership.check(local)
+    else:
+        ownership.check_stored(store)
     _check_study_dir(store, preset)
     store.probe()
     jobs = expand_grid(preset, store.location)
     pool = make_executor(executor, address=address, workers=workers)  # fails early on a bad address
-    in_place = executor == "local" and lockable is not None and scratch is None
-    with ownership.own(lockable, "conseq study") if lockable is not None else nullcontext():
+    in_place = executor == "local" and local is not None and scratch is None
+    command = "conseq study"
+    with ownership.own(local, command) if local is not None else ownership.own_stored(store, command):
         _check_study_dir(store, preset)  # again, now that no one else writes it
         listing = json_bytes({"preset": preset.raw, "runs": [j.listing() for j in jobs]})
         store.write_bytes("study.json", listing)
