@@ -17,10 +17,12 @@ when it completes (a single PUT, or a multipart upload's completion).
 from __future__ import annotations
 
 import re
+import shutil
 import uuid
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
+from typing import Any
 
 import pyarrow.fs as pafs
 
@@ -30,6 +32,8 @@ from conseq.config import ConfigError
 SCHEMES = ("file", "s3", "gs", "gcs", "hdfs", "viewfs")
 #: Object stores: no atomic rename, but an object appears whole when its upload completes.
 _OBJECT_STORES = ("s3", "gcs")
+#: Bytes per read while a file is copied to or from storage (8 MiB).
+_CHUNK_BYTES = 8 << 20
 _URI = re.compile(r"^([A-Za-z][A-Za-z0-9+.-]*)://")
 
 
@@ -110,9 +114,20 @@ class Storage:
         infos = self.fs.get_file_info(pafs.FileSelector(self.root, allow_not_found=True))
         return sorted(i.base_name for i in infos if not hidden(i.base_name))
 
+    # ----- writing ------------------------------------------------------------------------
+    def write_bytes(self, rel: str, data: bytes) -> None:
+        """Write ``data`` to ``rel`` atomically (see the module's docstring)."""
+        self._write(rel, lambda stream: stream.write(data))
+
+    def upload(self, source: Path, rel: str) -> None:
+        """Copy the local file ``source`` to ``rel`` atomically, streamed in chunks (a checkpoint
+        is not read into memory whole)."""
+        with open(source, "rb") as f:
+            self._write(rel, lambda stream: shutil.copyfileobj(f, stream, _CHUNK_BYTES))
+
     def download(self, rel: str, target: Path, skip: Iterable[str] = ()) -> list[str]:
         """Copy the files under ``rel`` into the local directory ``target`` (except the names in
-        ``skip``); returns the files copied."""
+        ``skip``), streamed in chunks; returns the files copied."""
         skip = set(skip)
         copied = []
         for name in self.files(rel):
@@ -120,34 +135,31 @@ class Storage:
                 continue
             out = Path(target) / name
             out.parent.mkdir(parents=True, exist_ok=True)
-            out.write_bytes(self.read_bytes(f"{rel}/{name}" if rel else name))
+            with self.fs.open_input_stream(self._path(f"{rel}/{name}" if rel else name)) as stream:
+                with open(out, "wb") as f:
+                    shutil.copyfileobj(stream, f, _CHUNK_BYTES)
             copied.append(name)
         return copied
 
-    # ----- writing ------------------------------------------------------------------------
-    def write_bytes(self, rel: str, data: bytes) -> None:
-        """Write ``data`` to ``rel`` atomically (see the module's docstring)."""
+    def _write(self, rel: str, fill: Callable[[Any], object]) -> None:
+        """Create ``rel`` atomically with what ``fill`` writes into an output stream."""
         path = self._path(rel)
         parent = path.rsplit("/", 1)[0]
         self.fs.create_dir(parent, recursive=True)
         if self.fs.type_name in _OBJECT_STORES:
             with self.fs.open_output_stream(path) as stream:
-                stream.write(data)
+                fill(stream)
             return
         name = path.rsplit("/", 1)[1]
         tmp = f"{parent}/.{name}.{uuid.uuid4().hex}.tmp"
         try:
             with self.fs.open_output_stream(tmp) as stream:
-                stream.write(data)
+                fill(stream)
             self.fs.move(tmp, path)
         except BaseException:
             if self.fs.get_file_info(tmp).type != pafs.FileType.NotFound:
                 self.fs.delete_file(tmp)
             raise
-
-    def upload(self, source: Path, rel: str) -> None:
-        """Copy the local file ``source`` to ``rel`` atomically."""
-        self.write_bytes(rel, Path(source).read_bytes())
 
     def delete(self, rel: str) -> None:
         path = self._path(rel)
