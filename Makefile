@@ -29,10 +29,11 @@ demo: install
 system-deps: install-test
 	tools/system-deps $(BIN)/python
 
+# The suite on every core (pytest-xdist; the tests that start Ray share one worker).
 test: install-test system-deps
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n auto --dist loadgroup
 
 clean:
 	rm -rf $(VENV) out

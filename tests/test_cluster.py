@@ -19,7 +19,8 @@ import pytest
 
 from conseq.study import parse_preset, run_study
 
-pytestmark = pytest.mark.long
+#: One xdist worker runs every test that starts Ray: the cluster's ``ray stop --force`` ends them all.
+pytestmark = [pytest.mark.long, pytest.mark.xdist_group("ray")]
 ray = pytest.importorskip("ray")
 
 #: Two jobs (one per node), each long enough to be caught between its first checkpoint and its end.

@@ -110,7 +110,16 @@ def test_a_live_writer_is_refused_and_a_killed_ones_lock_is_taken_over(tmp_path)
     assert sorted(p.name for p in run.iterdir() if "owner" in p.name) == []  # released, no leftovers
 
 
-def test_the_lock_is_held_while_writing_and_released_however_the_writer_ends(tmp_path):
+@pytest.fixture
+def default_sigterm():
+    """SIGTERM's handler as a fresh ``conseq`` process has it (a Ray driver started earlier in
+    this test process installs its own), restored afterwards."""
+    previous = signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    yield
+    signal.signal(signal.SIGTERM, previous)
+
+
+def test_the_lock_is_held_while_writing_and_released_however_the_writer_ends(tmp_path, default_sigterm):
     run = tmp_path / "run"
     seen = []
 

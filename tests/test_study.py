@@ -244,6 +244,7 @@ def test_output_directory_holding_another_study_is_refused(tmp_path):
     assert (tmp_path / "s" / "study.json").read_text() == before
 
 
+@pytest.mark.xdist_group("ray")  # beside tests/test_cluster.py, whose `ray stop --force` would end it
 def test_ray_executor_on_a_local_instance(tmp_path):
     """A study on a fitted approximator, whose bytes reach the Ray tasks through the object store."""
     ray = pytest.importorskip("ray")
