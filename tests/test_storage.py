@@ -15,7 +15,7 @@ from conseq.approx import load_approximator
 from conseq.cli import app
 from conseq.rundir import json_bytes
 from conseq.runstore import RunPusher
-from conseq.storage import Storage, StorageError, open_storage
+from conseq.storage import Storage, StorageError, join, open_storage
 from conseq.study import (
     Placement,
     _fitted_files,
@@ -68,6 +68,12 @@ def test_writes_are_atomic_and_listings_skip_temporary_files(tmp_path):
         "b.json",
         "owner.json",
     ]
+
+
+def test_locations_join_before_a_uris_options():
+    assert join("s3://b/s?region=eu-west-1", "runs", "r") == "s3://b/s/runs/r?region=eu-west-1"
+    assert join("gs://b/s/", "approx") == "gs://b/s/approx"
+    assert join("/data/s", "runs") == "/data/s/runs"
 
 
 @pytest.mark.parametrize(

@@ -32,6 +32,9 @@ from conseq.config import ConfigError
 SCHEMES = ("file", "s3", "gs", "gcs", "hdfs", "viewfs")
 #: Object stores: no atomic rename, but an object appears whole when its upload completes.
 _OBJECT_STORES = ("s3", "gcs")
+#: How long [s] a GCS client retries a request (a URI's ``?retry_limit_seconds=`` overrides it):
+#: pyarrow's default, 15 minutes, would keep an unreachable bucket's refusal waiting that long.
+GCS_RETRY_LIMIT_S = 15
 #: Bytes per read while a file is copied to or from storage (8 MiB).
 _CHUNK_BYTES = 8 << 20
 _URI = re.compile(r"^([A-Za-z][A-Za-z0-9+.-]*)://")
@@ -49,7 +52,8 @@ def join(location: str | Path, *parts: str) -> str:
     """``location`` / ``parts``, as a location string (``s3://b/x`` stays a URI)."""
     text = str(location)
     if is_uri(text):
-        return "/".join([text.rstrip("/"), *parts])
+        base, mark, query = text.partition("?")  # options (``?region=``) stay at the end
+        return "/".join([base.rstrip("/"), *parts]) + mark + query
     return str(Path(text, *parts))
 
 
@@ -168,6 +172,14 @@ class Storage:
         elif self.fs.get_file_info(path).type == pafs.FileType.File:
             self.fs.delete_file(path)
 
+    def check_reachable(self) -> None:
+        """:class:`StorageError` (one line) where the storage does not answer a look-up of its
+        directory; reads only."""
+        try:
+            self.fs.get_file_info(self.root)
+        except OSError as exc:
+            raise StorageError(f"cannot reach storage {self.location!r}: {_first_line(exc)}") from None
+
     def probe(self) -> None:
         """Create the directory, write a small file in it, read it back and remove it (and the
         directories it created): :class:`StorageError` (one line) where the storage cannot be
@@ -205,8 +217,11 @@ def open_storage(location: str | Path) -> Storage:
             f"unknown storage scheme {scheme + '://'!r} in {text!r}; give a local path or a URI "
             f"of {', '.join(s + '://' for s in SCHEMES)}"
         )
+    uri = text
+    if scheme in ("gs", "gcs") and "retry_limit_seconds=" not in text:  # its client retries for minutes
+        uri += f"{'&' if '?' in text else '?'}retry_limit_seconds={GCS_RETRY_LIMIT_S}"
     try:
-        fs, path = pafs.FileSystem.from_uri(text)
+        fs, path = pafs.FileSystem.from_uri(uri)
     except (OSError, ValueError) as exc:
         raise StorageError(f"cannot reach storage {text!r}: {_first_line(exc)}") from None
     return Storage(fs, path.rstrip("/") or "/", text)

@@ -483,6 +483,7 @@ def run_study(
 
     store = open_storage(study_dir)
     local = store.local  # a local (or mounted) directory, or None: an object store
+    store.check_reachable()
     if local is not None:
         ownership.check(local)
     else:
