@@ -12,7 +12,8 @@ from typer.testing import CliRunner
 
 import conseq
 from conseq.cli import app
-from conseq.planner import plan_episode, solve
+from conseq.planner import fastest_entries, plan_episode, solve, step_fraction
+from conseq.tasks import FAST_STEP_DISTANCE
 
 SEED = 100
 
@@ -81,3 +82,30 @@ def test_cli_bad_input_in_a_real_process():
     assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0 and "'bogus'" in proc.stderr
     proc = subprocess.run(cmd + ["reach", "--episodes", "many"], capture_output=True, text=True)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr and "--episodes" in proc.stderr
+
+
+def test_on_mujoco_the_planner_models_the_servo_lag_and_runs_there():
+    """In dynamic mode a step carries out about 63% of its joint change; the planner's model and
+    the episodes follow the backend, and every episode it solves admits a fast entry under that
+    step model (the ceiling bounds it from above), while at the full step every episode does."""
+    pytest.importorskip("mujoco")
+    assert step_fraction() == 1.0
+    fraction = step_fraction("mujoco", {"mode": "dynamic"})
+    assert 0.55 < fraction < 0.72
+    result = solve("velocity", 12, 0, backend="mujoco", backend_options={"mode": "dynamic"})
+    assert result.backend == "mujoco" and result.step_fraction == fraction
+    assert result.to_dict()["backend_options"] == {"mode": "dynamic"}
+    fastest = fastest_entries(12, 0, fraction, points=500)
+    assert np.all(fastest[result.success] > FAST_STEP_DISTANCE)
+    assert np.all(fastest_entries(12, 0, 1.0, points=500) > FAST_STEP_DISTANCE)
+    assert np.all(fastest_entries(12, 0, 0.3, points=500) <= fastest)
+
+
+def test_cli_runs_the_planner_on_another_backend_and_refuses_bad_options():
+    pytest.importorskip("mujoco")
+    res = CliRunner().invoke(app, ["oracle", "--task", "reach", "--episodes", "3", "--backend", "mujoco"])
+    assert res.exit_code == 0 and "reach on mujoco {}: success 1.000 (3/3)" in res.output
+    res = CliRunner().invoke(
+        app, ["oracle", "--task", "reach", "--backend", "mujoco", "--backend-option", "mode=fast"]
+    )
+    assert res.exit_code == 2 and res.output.strip().startswith("error: ") and "'fast'" in res.output

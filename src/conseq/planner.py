@@ -59,11 +59,12 @@ def action_grid(n: int) -> np.ndarray:
     return np.array(list(itertools.product(values, repeat=3)))
 
 
-def _steps(q: np.ndarray, targets: np.ndarray) -> np.ndarray:
+def _steps(q: np.ndarray, targets: np.ndarray, step: float = robot.ACTION_SCALE) -> np.ndarray:
     """Joint-space distance in steps from q (..., 3) to targets (..., K, 3): the Chebyshev norm
-    over 0.125 rad, plus a small Euclidean tie-break; min over K. Shape (...)."""
+    over the joint change of one full step (``step`` [rad]), plus a small Euclidean tie-break; min
+    over K. Shape (...)."""
     diff = np.abs(q[..., None, :] - targets)
-    cheb = diff.max(axis=-1) / robot.ACTION_SCALE
+    cheb = diff.max(axis=-1) / step
     return (cheb + 1e-3 * np.sqrt((diff * diff).sum(axis=-1))).min(axis=-1)
 
 
@@ -78,6 +79,9 @@ class PlanResult:
     actions: np.ndarray  # (E, 50, 3) executed actions; NaN after the episode ended
     seconds: float
     notes: dict[int, str] = field(default_factory=dict)  # why failed episodes failed
+    backend: str = "kinematic"
+    backend_options: dict = field(default_factory=dict)
+    step_fraction: float = 1.0  # the planner's model: the share of a commanded joint change done
 
     @property
     def episodes(self) -> int:
@@ -101,6 +105,9 @@ class PlanResult:
             "failure_notes": {str(k): v for k, v in self.notes.items()},
             "mean_steps": float(self.steps.mean()),
             "seconds": self.seconds,
+            "backend": self.backend,
+            "backend_options": self.backend_options,
+            "step_fraction": self.step_fraction,
             "seeding": "episode i: gymnasium.utils.seeding.np_random(seed + i), as env.reset(seed=seed + i)",
         }
 
@@ -108,8 +115,14 @@ class PlanResult:
 class _Planner:
     """Search state for all episodes of one :func:`solve` call."""
 
-    def __init__(self, batch: TaskBatch, grid: int, lookahead: int, pre_points: int) -> None:
+    def __init__(
+        self, batch: TaskBatch, grid: int, lookahead: int, pre_points: int, fraction: float = 1.0
+    ) -> None:
         self.batch = batch
+        #: The planner's model of the arm: one step carries out ``fraction`` of the commanded
+        #: joint change (1: the kinematic simulator).
+        self.fraction = fraction
+        self.step = fraction * robot.ACTION_SCALE
         self.task = batch.task
         self.name = batch.task.name
         self.grid = action_grid(grid)
@@ -124,7 +137,7 @@ class _Planner:
             qv, okv = robot.inverse_kinematics(self.task.via)
             self.via_q = np.where(okv[..., None], qv, big)
             # Steps from each via branch to the nearest goal branch.
-            self.via_to_goal = _steps(self.via_q, self.goal_q[:, None])
+            self.via_to_goal = _steps(self.via_q, self.goal_q[:, None], self.step)
             self.no_ik |= ~okv.any(axis=1)
         if self.name == "velocity":
             self.pre_q = self._pre_points(batch.q.copy(), pre_points)
@@ -140,7 +153,7 @@ class _Planner:
         """
         n = self.batch.num_envs
         finals = self.grid[np.abs(self.grid).max(axis=1) == 1.0]  # (F, 3)
-        move = robot.ACTION_SCALE * finals
+        move = self.step * finals
         line = -np.array([0.0, 0.25, 0.5, 0.75])[:, None, None] * move  # (4, F, 3)
         pre, ok = self._pre_candidates(np.arange(n), line, move)
         chosen, found = self._nearest(start, pre, ok, keep)
@@ -177,15 +190,20 @@ class _Planner:
         )
         return pre, ok
 
-    @staticmethod
-    def _nearest(start: np.ndarray, pre: np.ndarray, ok: np.ndarray, keep: int):
+    def _nearest(self, start: np.ndarray, pre: np.ndarray, ok: np.ndarray, keep: int):
         """The ``keep`` valid pre-points nearest to ``start`` per row (padded far away) and
         whether a row has any."""
-        cost = np.where(ok, _steps(start[:, None, :], pre[:, :, None, :]), np.inf)
+        cost = np.where(ok, _steps(start[:, None, :], pre[:, :, None, :], self.step), np.inf)
         order = np.argsort(cost, axis=1)[:, :keep]
         chosen = np.take_along_axis(pre, order[..., None], axis=1)
         chosen_ok = np.take_along_axis(ok, order, axis=1)
         return np.where(chosen_ok[..., None], chosen, 1e3), ok.any(axis=1)
+
+    def _moved(self, q: np.ndarray, action: np.ndarray) -> np.ndarray:
+        """Where the model puts the arm after ``action`` from ``q``: ``fraction`` of the way to
+        the environment's joint targets."""
+        target = robot.joint_step(q, action)
+        return target if self.fraction == 1.0 else q + self.fraction * (target - q)
 
     # -- scoring ---------------------------------------------------------------------------
     def _evaluate(
@@ -207,21 +225,21 @@ class _Planner:
                 success,
                 np.zeros_like(success),
                 None,
-                _steps(q, self.goal_q[rows][:, None]) if cost else None,
+                _steps(q, self.goal_q[rows][:, None], self.step) if cost else None,
             )
         if self.name == "velocity":
             v = distance(p, p_prev)
             reward = velocity_reward(error(p, goal), distance(p, goal), v)
             success, lost = reward == 10.0, reward == 1.0
-            return success, lost, None, _steps(q, self.pre_q[rows][:, None]) if cost else None
+            return success, lost, None, _steps(q, self.pre_q[rows][:, None], self.step) if cost else None
         via = self.task.via[rows][:, None, :]
         _, reached, success, _ = via_point_reward(p, goal, via, via_reached)
         if not cost:
             return success, np.zeros_like(success), reached, None
-        to_goal = _steps(q, self.goal_q[rows][:, None])
+        to_goal = _steps(q, self.goal_q[rows][:, None], self.step)
         # Via phase: to a via branch, then on to the goal.
         diff = np.abs(q[..., None, :] - self.via_q[rows][:, None])
-        to_via = diff.max(axis=-1) / robot.ACTION_SCALE + 1e-3 * np.sqrt((diff * diff).sum(axis=-1))
+        to_via = diff.max(axis=-1) / self.step + 1e-3 * np.sqrt((diff * diff).sum(axis=-1))
         via_cost = (to_via + self.via_to_goal[rows][:, None]).min(axis=-1)
         return success, np.zeros_like(success), reached, np.where(reached, to_goal, via_cost + 1.0)
 
@@ -239,9 +257,9 @@ class _Planner:
         else:
             targets = self.goal_q[rows]
         nearest = np.abs(q0[:, None] - targets).max(axis=-1).argmin(axis=1)
-        straight = np.clip((targets[np.arange(r), nearest] - q0) / robot.ACTION_SCALE, -1.0, 1.0)
+        straight = np.clip((targets[np.arange(r), nearest] - q0) / self.step, -1.0, 1.0)
         cand = np.concatenate([np.broadcast_to(self.grid, (r,) + self.grid.shape), straight[:, None]], axis=1)
-        q1 = robot.joint_step(q0[:, None], cand)
+        q1 = self._moved(q0[:, None], cand)
         via0 = None
         if self.name == "via_point":
             via0 = np.broadcast_to(self.task.via_reached[rows][:, None], q1.shape[:2])
@@ -256,7 +274,7 @@ class _Planner:
                 sub = np.flatnonzero(near)
                 qs = q1[sub]
                 m, c = qs.shape[:2]
-                q2 = robot.joint_step(qs[:, :, None], self.second)  # (m, C, S, 3)
+                q2 = self._moved(qs[:, :, None], self.second)  # (m, C, S, 3)
                 s = q2.shape[2]
                 via1b = None if via1 is None else np.repeat(via1[sub], s, axis=1)
                 p1 = np.repeat(robot.flange_position(qs), s, axis=1)
@@ -280,12 +298,16 @@ def solve(
     lookahead: int | None = None,
     pre_points: int = 16,
     chunk: int = 250,
+    backend: str = "kinematic",
+    backend_options: dict | None = None,
 ) -> PlanResult:
     """Run the planner on ``episodes`` episodes of ``task`` (episode i seeded ``seed + i``).
 
     ``grid``: actions per joint in the search (grid^3 candidates per step); ``lookahead``: search
     depth (default :data:`LOOKAHEAD`); ``pre_points``: velocity pre-points kept per episode;
-    ``chunk``: episodes simulated side by side (memory).
+    ``chunk``: episodes simulated side by side (memory). On another ``backend`` (MuJoCo, with its
+    ``backend_options``) the episodes run there, and the planner's model of a step carries out the
+    fraction of a commanded joint change that the backend does (:func:`step_fraction`).
     """
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; valid tasks: {', '.join(TASKS)}")
@@ -294,6 +316,7 @@ def solve(
     if lookahead is None:
         lookahead = LOOKAHEAD[task]
     start = time.perf_counter()
+    fraction = step_fraction(backend, backend_options)
     success = np.zeros(episodes, dtype=bool)
     steps = np.zeros(episodes, dtype=np.int64)
     actions = np.full((episodes, MAX_EPISODE_STEPS, 3), np.nan)
@@ -301,9 +324,9 @@ def solve(
     for lo in range(0, episodes, chunk):
         hi = min(lo + chunk, episodes)
         n = hi - lo
-        batch = TaskBatch(task, n)
+        batch = TaskBatch(task, n, backend, backend_options=backend_options)
         batch.reset(np.arange(n), [seeding.np_random(seed + i)[0] for i in range(lo, hi)])
-        planner = _Planner(batch, grid, lookahead, pre_points)
+        planner = _Planner(batch, grid, lookahead, pre_points, fraction)
         live = np.ones(n, dtype=bool)
         for t in range(MAX_EPISODE_STEPS):
             rows = np.flatnonzero(live)
@@ -326,7 +349,56 @@ def solve(
             else:
                 why = "ended without success (slow arrival)"
             notes[lo + int(i)] = why
-    return PlanResult(task, seed, success, steps, actions, time.perf_counter() - start, notes)
+    seconds = time.perf_counter() - start
+    options = dict(backend_options or {})
+    return PlanResult(task, seed, success, steps, actions, seconds, notes, backend, options, fraction)
+
+
+def step_fraction(backend: str = "kinematic", backend_options: dict | None = None) -> float:
+    """The fraction of a commanded joint change that one step of ``backend`` carries out: 1 on
+    the kinematic simulator; on MuJoCo, measured once from rest (the mean over the three joints of
+    a full step from the middle of their range): about 0.64 in dynamic mode's 0.2 s period, where
+    the servos lag, and 1 in settle mode."""
+    if backend == "kinematic":
+        return 1.0
+    from conseq.sim import make_backend
+
+    arm = make_backend(backend, 1, **(backend_options or {}))
+    q = (robot.JOINT_LOW + robot.JOINT_HIGH)[None] / 2
+    arm.reset(np.array([0]), q)
+    target = robot.joint_step(q, np.ones((1, 3)))
+    arm.move_to(target)
+    return float(np.mean((arm.q - q) / (target - q)))
+
+
+#: Final actions of :func:`fastest_entries`: the faces of a 9^3 grid (some joint at full speed).
+FINAL_ACTIONS = np.array(
+    [a for a in itertools.product(np.linspace(-1.0, 1.0, 9), repeat=3) if max(map(abs, a)) == 1.0]
+)
+
+
+def fastest_entries(episodes: int, seed: int, fraction: float, points: int = 3000) -> np.ndarray:
+    """(episodes,) the longest one-step entry into each velocity episode's goal region [m] (episode
+    i seeded ``seed + i``) when a step moves ``fraction`` of 0.125 rad per unit action (0 where
+    none starts outside the region): over ``points`` landing points drawn in the goal box (all
+    their IK branches) and the :data:`FINAL_ACTIONS`, from joint vectors inside the limits. Where
+    it is at most 0.07 m no policy can succeed under that step model: the share of episodes above
+    bounds success from above (benchmarks/physics_bound.py), as :func:`solve` bounds it from below."""
+    batch = TaskBatch("velocity", episodes)
+    batch.reset(np.arange(episodes), [seeding.np_random(seed + i)[0] for i in range(episodes)])
+    rng = np.random.default_rng(0)
+    move = fraction * robot.ACTION_SCALE * FINAL_ACTIONS
+    best = np.zeros(episodes)
+    for i, goal in enumerate(batch.task.goal):
+        q, ok = robot.inverse_kinematics(goal + rng.uniform(-GOAL_TOLERANCE, GOAL_TOLERANCE, (points, 3)))
+        land = q[ok][:, None, :]
+        pre = land - move
+        inside = np.all((pre >= robot.JOINT_LOW) & (pre <= robot.JOINT_HIGH), axis=-1)
+        p_land, p_pre = robot.flange_position(land), robot.flange_position(pre)
+        length = np.linalg.norm(p_land - p_pre, axis=-1)
+        length = np.where(inside & (error(p_pre, goal) >= GOAL_TOLERANCE), length, 0.0)
+        best[i] = length.max(initial=0.0)
+    return best
 
 
 def plan_episode(task: str, seed: int, **options) -> PlanResult:
