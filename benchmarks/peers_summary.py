@@ -3,19 +3,17 @@ study's runs, one table per task, mean over seeds with a 95% bootstrap interval.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from conseq.analysis import measures
 from conseq.analysis import stats as S
+from conseq.analysis.peers import OBS_LABELS, PEER_LABELS, peer_results
+from conseq.analysis.peers import converged_before_the_end as _converged
 from conseq.analysis.studydata import load_study
 
 TASK_LABELS = {"reach": "task 1: reach", "via_point": "task 2: via point", "velocity": "task 3: velocity"}
-PEER_LABELS = {"sac_her": "SB3 SAC + HER (zoo)", "tqc_her": "sb3-contrib TQC + HER (zoo)"}
-OBS_LABELS = {"zoo": "thesis observation", "strong": "strong recipe's observation"}
 
 
 def _cell(values, scale: float = 1.0, digits: int = 1) -> str:
@@ -24,11 +22,6 @@ def _cell(values, scale: float = 1.0, digits: int = 1) -> str:
         return "–"
     e = S.bootstrap_ci(values * scale, reps=2000, rng=0)
     return f"{e.value:.{digits}f} [{e.low:.{digits}f}, {e.high:.{digits}f}]"
-
-
-def peer_results(out: Path) -> pd.DataFrame:
-    rows = [json.loads(p.read_text()) for p in sorted(Path(out).glob("*/seed*/result.json"))]
-    return pd.DataFrame(rows)
 
 
 def strong_rows(strong_dir: Path, fresh_episodes: int = 1000) -> dict[str, dict]:
@@ -57,14 +50,8 @@ def strong_rows(strong_dir: Path, fresh_episodes: int = 1000) -> dict[str, dict]
     return out
 
 
-def _converged(conv: pd.Series, episodes: pd.Series) -> str:
-    """'k / n' seeds whose convergence episode lies before the last 10% of their run."""
-    cutoff = episodes - np.maximum(1, np.round(0.1 * episodes))
-    return f"{int((conv.notna() & (conv < cutoff)).sum())} / {len(conv)}"
-
-
 def summary_markdown(out: Path, strong_dir: Path) -> str:
-    peers = peer_results(out)
+    peers = peer_results(out)  # conseq report STUDY --peers OUT puts the same in a study's report
     strong = strong_rows(strong_dir)
     lines = [
         "| task | learner | observation | seeds | final training success % | convergence episode "
@@ -83,10 +70,11 @@ def summary_markdown(out: Path, strong_dir: Path) -> str:
         if peers.empty:
             continue
         for (peer, obs), g in peers[peers.task == task].groupby(["peer", "obs"], sort=True):
+            conv, episodes = (g[c].to_numpy(np.float64) for c in ("convergence_episode", "episodes"))
             lines.append(
                 f"| {TASK_LABELS[task]} | {PEER_LABELS.get(peer, peer)} | {OBS_LABELS.get(obs, obs)} "
                 f"| {len(g)} | {_cell(g.final_success, 100)} | {_cell(g.convergence_episode, digits=0)} "
-                f"| {_converged(g.convergence_episode, g.episodes)} "
+                f"| {_converged(conv, episodes)} "
                 f"| {_cell(g.fresh_success, 100)} | {_cell(g.env_steps, digits=0)} "
                 f"| {_cell(g.train_wall_s, digits=0)} |"
             )

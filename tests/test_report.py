@@ -449,3 +449,41 @@ def test_action_space_table_sets_task_space_beside_joint_space(tmp_path):
     contents = report_contents(path)
     assert "fig_4_1_step_distance_task_space.png" in contents["figures"]
     assert "fig_4_2_step_distance_density_action_space.png" in contents["figures"]
+
+
+def _peer_result(root, peer, seed, final, fresh, convergence):
+    """A result.json as benchmarks/peers.py writes it (the fields the report reads)."""
+    job = root / f"reach__{peer}__zoo" / f"seed{seed}"
+    job.mkdir(parents=True)
+    result = {
+        "task": "reach", "peer": peer, "obs": "zoo", "seed": seed, "episodes": 8,
+        "final_success": final, "convergence_episode": convergence, "fresh_success": fresh,
+        "fresh_episodes": 3, "env_steps": 300 + seed, "train_wall_s": 1.0,
+    }  # fmt: skip
+    (job / "result.json").write_text(json.dumps(result))
+
+
+def test_peers_table_sets_the_field_s_recipes_beside_the_study_s_sac(study, tmp_path):
+    from conseq.evaluation import FRESH_SEED, evaluate_run
+
+    peers = tmp_path / "peers"
+    _peer_result(peers, "tqc_her", 0, 0.5, 0.4, 6)
+    _peer_result(peers, "tqc_her", 1, 0.7, 0.6, None)
+    path = build_report(study, out_dir=tmp_path / "r", reps=20, fresh_episodes=0, peers_dir=peers)
+    rows = _table_rows(path, "Against the field's recipes")
+    assert [r[:4] for r in rows] == [
+        ["task 1: reach", "**this study's SAC**", "its own", "2"],
+        ["task 1: reach", "sb3-contrib TQC + HER (zoo)", "thesis observation", "2"],
+    ]
+    assert rows[1][4].startswith("60.0 [") and rows[1][7].startswith("50.0 [") and rows[1][6] == "1 / 2"
+    summary = pd.read_csv(path.parent / "summary.csv")
+    ours = summary[(summary.table == "peers") & (summary.variant == "sac")].set_index("metric")
+    direct = evaluate_run(study / "runs" / "reach__sac", 3, FRESH_SEED, modes=("deterministic",))
+    assert ours.loc["fresh_success", "value"] == pytest.approx(
+        np.mean([r.success_rate for r in direct["deterministic"].values()])
+    )  # on the peers' fresh episodes
+    (peers / "reach__tqc_her__zoo" / "seed1" / "result.json").write_text('{"task": "reach"}')
+    for bad, message in ((peers, "is not a peer result (no 'peer')"), (tmp_path / "none", "holds no peer")):
+        args = ["report", str(study), "--out", str(tmp_path / "x"), "--peers", str(bad)]
+        result = CliRunner().invoke(app, args)
+        assert result.exit_code == 2 and message in result.stderr and not (tmp_path / "x").exists()

@@ -32,6 +32,7 @@ from conseq.analysis import stats as S
 from conseq.analysis.action_spaces import fig_action_space, table_action_space
 from conseq.analysis.figures import FIGURES
 from conseq.analysis.fresh import table_fresh
+from conseq.analysis.peers import table_peers
 from conseq.analysis.physics import table_physics
 from conseq.analysis.recipe import fig_recipe, table_recipe
 from conseq.analysis.reportparts import ReportParts
@@ -80,7 +81,7 @@ def _write_text(path: Path, text: str) -> None:
 FRESH_EPISODES = 200
 
 #: The report's tables in the order they are computed (then the figures).
-REPORT_TABLES = (*TABLES, table_recipe, table_action_space, table_fresh, table_physics)
+REPORT_TABLES = (*TABLES, table_recipe, table_action_space, table_fresh, table_physics, table_peers)
 
 #: Tables that make up the section "Solving the tasks" (the rest go under "Tables").
 SOLVING_TABLES = ("table-recipe",)
@@ -93,15 +94,18 @@ def build_report(
     seed: int = S.DEFAULT_SEED,
     fresh_episodes: int = FRESH_EPISODES,
     physics_episodes: int = 0,
+    peers_dir: Path | None = None,
 ) -> Path:
     """Write the report of the study in ``study_dir`` (to ``study_dir/report`` unless ``out_dir``);
     returns the path of ``report.md``. ``fresh_episodes``: episodes per agent of the fresh-episode
     table (0: none); ``physics_episodes``: those of the physics table (MuJoCo settle and dynamic;
-    0, the default: none). Raises :class:`StudyError` when there is no study."""
+    0, the default: none); ``peers_dir``: the head-to-head's results (benchmarks/peers.py) for the
+    table "Against the field's recipes" (None: none). Raises :class:`StudyError` when there is no
+    study (and :class:`conseq.analysis.peers.PeersError` for a peers directory without results)."""
     study = load_study(Path(study_dir))
     out = Path(out_dir) if out_dir is not None else Path(study_dir) / "report"
     (out / "figures").mkdir(parents=True, exist_ok=True)
-    b = ReportParts(study, out, reps, seed, fresh_episodes, physics_episodes)
+    b = ReportParts(study, out, reps, seed, fresh_episodes, physics_episodes, peers_dir)
     for step in (*REPORT_TABLES, *FIGURES, fig_recipe, fig_action_space):
         step(b)
     created = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
@@ -127,6 +131,7 @@ def build_report(
         "table-selection",
         "table-fresh",
         "table-physics",
+        "table-peers",
         "runs",
     ]
     ordered = [tables[k] for k in order if k in tables]

@@ -99,8 +99,11 @@ class ReportParts:
         seed: int,
         fresh_episodes: int = 0,
         physics_episodes: int = 0,
+        peers_dir: Path | None = None,
     ) -> None:
         self.study = study
+        #: The head-to-head's results (benchmarks/peers.py), or None: no such table.
+        self.peers_dir = peers_dir
         #: Fresh episodes per agent of the fresh-episode table (0: no such table).
         self.fresh_episodes = fresh_episodes
         #: Fresh episodes per agent of the physics table (0: no such table).

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import typer
 
 
@@ -20,8 +22,12 @@ def register(app: typer.Typer) -> None:
         physics_episodes: int = typer.Option(
             0, help="Fresh episodes per agent of the physics table (MuJoCo settle and dynamic); 0: none."
         ),
+        peers: Path = typer.Option(
+            None, help="The head-to-head's results (benchmarks/peers.py --out DIR), beside the study's SAC."
+        ),
     ) -> None:
         """Build the study report: Tables 4.1/4.2, IQM and P(improvement), Figures 4.1-4.7, D.1/D.2."""
+        from conseq.analysis.peers import PeersError, peer_results
         from conseq.analysis.report import StudyError
         from conseq.study import build_study_report
 
@@ -32,6 +38,12 @@ def register(app: typer.Typer) -> None:
             if value < 0:
                 typer.echo(f"error: {flag} must not be negative, got {value}", err=True)
                 raise typer.Exit(2)
+        if peers is not None:
+            try:
+                peer_results(peers)  # before anything is built
+            except PeersError as exc:
+                typer.echo(f"error: {exc}", err=True)
+                raise typer.Exit(2) from None
         try:
             path = build_study_report(
                 study_dir,
@@ -40,6 +52,7 @@ def register(app: typer.Typer) -> None:
                 seed=seed,
                 fresh_episodes=fresh_episodes,
                 physics_episodes=physics_episodes,
+                peers_dir=peers,
             )
         except StudyError as exc:
             typer.echo(f"error: {exc}", err=True)
