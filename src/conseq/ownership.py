@@ -126,19 +126,12 @@ def own(
     """Own ``directory`` (created if missing) for the ``with`` block: :class:`Owned` if another
     process does; a stale lock is taken over, saying so through ``log`` (default: stderr)."""
     directory = Path(directory)
-    restore = _exit_on_termination()
-    try:
+    with _exit_on_termination():
         me = _acquire(directory, command, log or _stderr)
-    except BaseException:
-        for sig, handler in restore.items():
-            signal.signal(sig, handler)
-        raise
-    try:
-        yield me
-    finally:
-        _release(lock_path(directory), me)
-        for sig, handler in restore.items():
-            signal.signal(sig, handler)
+        try:
+            yield me
+        finally:
+            _release(lock_path(directory), me)
 
 
 #: How long [s] a writer waits between writing its lock into storage and reading it back.
@@ -146,7 +139,9 @@ STORED_SETTLE_S = 1.0
 
 
 def check_stored(store: Storage) -> None:
-    """:func:`check` for a directory in storage that is not a local one (an object store)."""
+    """:func:`check` for a directory in storage: a local one's own, an object store's below."""
+    if store.local is not None:
+        return check(store.local)
     record = _read_stored(store)
     if record is not None:
         _refuse_unless_stale(store.location, record, join(store.location, LOCK_NAME))
@@ -156,15 +151,18 @@ def check_stored(store: Storage) -> None:
 def own_stored(
     store: Storage, command: str = "conseq", log: Callable[[str], None] | None = None
 ) -> Iterator[Owner]:
-    """:func:`own` for a directory in storage that is not a local one (an object store, whose
-    ``pyarrow.fs`` interface has no exclusive create): the lock is written where none is (or a
-    stale one is), then read back :data:`STORED_SETTLE_S` later, and the writer whose record is
-    not there any more gives way (:class:`Owned`). Two writers that both write within that pause of
-    each other's check could both go on: a guard against the usual mistake (a study started twice,
-    or resumed while it runs), not a consensus protocol."""
+    """:func:`own` for a directory in storage. A local (or mounted) one is owned by :func:`own`;
+    an object store's ``pyarrow.fs`` interface has no exclusive create, so there the lock is
+    written where none is (or a stale one is), then read back :data:`STORED_SETTLE_S` later, and
+    the writer whose record is not there any more gives way (:class:`Owned`). Two writers that
+    both write within that pause of each other's check could both go on: a guard against the usual
+    mistake (a study started twice, or resumed while it runs), not a consensus protocol."""
+    if store.local is not None:
+        with own(store.local, command, log) as me:
+            yield me
+        return
     lock = join(store.location, LOCK_NAME)
-    restore = _exit_on_termination()
-    try:
+    with _exit_on_termination():
         stale = _read_stored(store)
         if stale is not None:
             _refuse_unless_stale(store.location, stale, lock)
@@ -178,22 +176,16 @@ def own_stored(
         if stale is not None:
             gone = f"its owner, {stale.describe()}, is gone"
             (log or _stderr)(f"conseq: taking over {store.location!r}: {gone}")
-    except BaseException:
-        for sig, handler in restore.items():
-            signal.signal(sig, handler)
-        raise
-    try:
-        yield me
-    finally:
-        if os.getpid() == me.pid:
-            try:
-                record = _read_stored(store)
-            except Owned:
-                record = None
-            if record is not None and record.token == me.token:
-                store.delete(LOCK_NAME)
-        for sig, handler in restore.items():
-            signal.signal(sig, handler)
+        try:
+            yield me
+        finally:
+            if os.getpid() == me.pid:
+                try:
+                    record = _read_stored(store)
+                except Owned:
+                    record = None
+                if record is not None and record.token == me.token:
+                    store.delete(LOCK_NAME)
 
 
 def _read_stored(store: Storage) -> Owner | None:
@@ -407,13 +399,17 @@ def _raise_exit(signum, _frame) -> None:
     raise SystemExit(128 + signum)
 
 
-def _exit_on_termination() -> dict:
-    """Make SIGTERM and SIGHUP raise SystemExit (so that the lock's ``finally`` runs) where they
-    would kill the process outright; returns the handlers to restore."""
-    if threading.current_thread() is not threading.main_thread():
-        return {}
+@contextlib.contextmanager
+def _exit_on_termination() -> Iterator[None]:
+    """Within the block, SIGTERM and SIGHUP raise SystemExit (so that the lock's ``finally``
+    runs) where they would kill the process outright; their handlers are restored after it."""
     restore = {}
-    for sig in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):
-        if sig is not None and signal.getsignal(sig) == signal.SIG_DFL:
-            restore[sig] = signal.signal(sig, _raise_exit)
-    return restore
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):
+            if sig is not None and signal.getsignal(sig) == signal.SIG_DFL:
+                restore[sig] = signal.signal(sig, _raise_exit)
+    try:
+        yield
+    finally:
+        for sig, handler in restore.items():
+            signal.signal(sig, handler)

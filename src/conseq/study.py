@@ -482,19 +482,15 @@ def run_study(
     from conseq.executors import make_executor
 
     store = open_storage(study_dir)
-    local = store.local  # a local (or mounted) directory, or None: an object store
+    local = store.local  # a local (or mounted) directory, or None: an object store (trains in scratch)
     store.check_reachable()
-    if local is not None:
-        ownership.check(local)
-    else:
-        ownership.check_stored(store)
+    ownership.check_stored(store)
     _check_study_dir(store, preset)
     store.probe()
     jobs = expand_grid(preset, store.location)
     pool = make_executor(executor, address=address, workers=workers)  # fails early on a bad address
     in_place = executor == "local" and local is not None and scratch is None
-    command = "conseq study"
-    with ownership.own(local, command) if local is not None else ownership.own_stored(store, command):
+    with ownership.own_stored(store, "conseq study"):
         _check_study_dir(store, preset)  # again, now that no one else writes it
         listing = json_bytes({"preset": preset.raw, "runs": [j.listing() for j in jobs]})
         store.write_bytes("study.json", listing)
