@@ -137,15 +137,25 @@ def _mid_job(
             raise AssertionError(f"{ended}: {out[-1000:]} {err[-2000:]}")
         runs = RUNS if node is None else _runs_on(node)
         status = [storage / "runs" / r / "status.json" for r in runs]
-        checkpointed = runs and all((storage / "runs" / r / "checkpoint.pt").exists() for r in runs)
+        checkpointed = runs and all(
+            (storage / "runs" / r / "checkpoint.pt").exists() and s.exists() for r, s in zip(runs, status)
+        )  # a checkpoint is uploaded before its status
         if checkpointed:
-            finished = ['"finished"' in s.read_text() for s in status]
+            finished = ['"finished"' in _read_if_there(s) for s in status]
             if node is not None and any(finished):
                 raise AssertionError(f"the job on {node.name} finished before it could be caught")
             if not all(finished):
                 return
         time.sleep(0.05)
     raise AssertionError("the jobs never checkpointed")
+
+
+def _read_if_there(path: Path) -> str:
+    """The file's text, or "" where it was replaced between the check and the read."""
+    try:
+        return path.read_text()
+    except FileNotFoundError:
+        return ""
 
 
 def _runs_on(node: Path) -> tuple[str, ...]:
