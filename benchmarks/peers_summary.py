@@ -7,9 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from conseq.analysis import measures
 from conseq.analysis import stats as S
-from conseq.analysis.peers import OBS_LABELS, PEER_LABELS, peer_results
+from conseq.analysis.peers import OBS_LABELS, PEER_LABELS, peer_results, sac_measures
 from conseq.analysis.peers import converged_before_the_end as _converged
 from conseq.analysis.studydata import load_study
 
@@ -25,28 +24,14 @@ def _cell(values, scale: float = 1.0, digits: int = 1) -> str:
 
 
 def strong_rows(strong_dir: Path, fresh_episodes: int = 1000) -> dict[str, dict]:
-    """Per task: the strong study's per-seed final success, convergence, env steps, and its
-    deterministic policies on the same fresh episodes as the peers' (``evaluate_run``)."""
-    from conseq.evaluation import FRESH_SEED, evaluate_run
-
+    """Per task: the strong study's SAC run measured as the report measures it
+    (``analysis.peers.sac_measures``), with its number of seeds."""
     study = load_study(Path(strong_dir))
     out = {}
     for (task, variant), run in study.runs.items():
-        if variant != "sac":
-            continue
-        fresh = []
-        for root in run.roots:
-            rollouts = evaluate_run(root, fresh_episodes, FRESH_SEED, modes=("deterministic",))
-            fresh += [r.success_rate for r in rollouts["deterministic"].values()]
-        conv = measures.convergence(run)
-        out[task] = {
-            "final": measures.final_success(run),
-            "conv": conv,
-            "converged": measures.converged_count(run, conv),
-            "fresh": np.array(fresh),
-            "steps": np.array([s.sum() for s in run.per_seed("length")], dtype=np.float64),
-            "seeds": len(conv),
-        }
+        if variant == "sac":
+            out[task] = sac_measures(run, fresh_episodes)
+            out[task]["seeds"] = len(out[task]["conv"])
     return out
 
 

@@ -74,27 +74,41 @@ def converged_before_the_end(conv: np.ndarray, episodes: np.ndarray) -> str:
     return f"{int((np.isfinite(conv) & (conv < cutoff)).sum())} / {len(conv)}"
 
 
-def _ours(parts: ReportParts, task: str, fresh_episodes: int) -> list[str] | None:
-    run = parts.study.get(task, "sac")
-    if not finished_with_policy(run):
-        return None
-    rec = Recorder(parts, "peers", task, "sac")
+def sac_measures(run, fresh_episodes: int) -> dict[str, np.ndarray | str]:
+    """A study run's side of the head-to-head, per seed: final training success (``final``),
+    convergence episode (``conv``), seeds converged before the end (``converged``, 'k / n'), its
+    deterministic policies' success on ``fresh_episodes`` episodes seeded ``FRESH_SEED + i``
+    (``fresh``) and env steps (``steps``)."""
     fresh: list[float] = []
     for root in run.roots:
         results = evaluate_run(root, fresh_episodes, FRESH_SEED, modes=("deterministic",))
         fresh += [r.success_rate for r in results["deterministic"].values()]
     conv = convergence(run)
-    steps = np.array([s.sum() for s in run.per_seed("length")], dtype=np.float64)
+    return {
+        "final": final_success(run),
+        "conv": conv,
+        "converged": converged_count(run, conv),
+        "fresh": np.array(fresh),
+        "steps": np.array([s.sum() for s in run.per_seed("length")], dtype=np.float64),
+    }
+
+
+def _ours(parts: ReportParts, task: str, fresh_episodes: int) -> list[str] | None:
+    run = parts.study.get(task, "sac")
+    if not finished_with_policy(run):
+        return None
+    rec = Recorder(parts, "peers", task, "sac")
+    m = sac_measures(run, fresh_episodes)
     return [
         task_label(task),
         "**this study's SAC**",
         "its own",
-        str(len(conv)),
-        percent(rec.ci("success_rate", final_success(run))),
-        _count(rec.ci("convergence_episode", conv)),
-        converged_count(run, conv),
-        percent(rec.ci("fresh_success", np.array(fresh))),
-        _count(rec.ci("env_steps", steps)),
+        str(len(m["conv"])),
+        percent(rec.ci("success_rate", m["final"])),
+        _count(rec.ci("convergence_episode", m["conv"])),
+        m["converged"],
+        percent(rec.ci("fresh_success", m["fresh"])),
+        _count(rec.ci("env_steps", m["steps"])),
     ]
 
 
