@@ -154,6 +154,18 @@ def test_onnx_acts_as_the_trained_policy_without_torch_or_conseq(runs, tmp_path,
         assert meta["policy"] == "deterministic: tanh of the Gaussian mean"
 
 
+def test_the_metadata_says_what_an_action_means_in_each_action_space(runs, tmp_path):
+    joint = json.loads(export_policy(runs / "gaussian", tmp_path / "j.onnx", seed=3)["action_space"])
+    assert (
+        joint["meaning"] == "joint change of shoulder_pan, shoulder_lift, elbow: 0.125 rad per unit, per step"
+    )
+    train(load_config(assignments=[*TINY, "task_options.action_space=task"]), tmp_path / "task")
+    meta = export_policy(tmp_path / "task", tmp_path / "t.onnx", seed=3)
+    assert json.loads(meta["task_options"])["action_space"] == "task"
+    meaning = json.loads(meta["action_space"])["meaning"]
+    assert meaning == "flange displacement along base_link x, y, z: 0.055 m per unit, per step"
+
+
 def test_python_api_replaces_with_force_and_needs_a_seed_for_several_agents(runs, tmp_path):
     out = tmp_path / "deep" / "p.onnx"
     meta = export_policy(runs / "gaussian" / "policy.pt", out, seed=3)

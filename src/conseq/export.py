@@ -31,7 +31,7 @@ import conseq
 from conseq.actor import GaussianHead
 from conseq.config import ConfigError
 from conseq.policy import TrainedPolicy
-from conseq.robot import ACTION_SCALE, JOINT_NAMES
+from conseq.robot import ACTION_SCALE, JOINT_NAMES, TASK_ACTION_SCALE
 from conseq.rundir import RunDir, atomic_write
 from conseq.sac import StackedMLP
 from conseq.tasks import make_task
@@ -75,6 +75,13 @@ class DeterministicActor(torch.nn.Module):
         return self.head.deterministic(self.actor(obs[None])[0])
 
 
+def action_meaning(action_space: str) -> str:
+    """What one step's action in [-1, 1]^3 commands, in the policy's action space."""
+    if action_space == "task":
+        return f"flange displacement along base_link x, y, z: {TASK_ACTION_SCALE} m per unit, per step"
+    return f"joint change of {', '.join(JOINT_NAMES)}: {ACTION_SCALE} rad per unit, per step"
+
+
 def metadata(policy: TrainedPolicy, source: Path) -> dict[str, str]:
     """The metadata_props of ``policy``'s file (strings; JSON where structured); ``source`` is
     its run directory or policy.pt (``source_run``: the run directory)."""
@@ -92,7 +99,7 @@ def metadata(policy: TrainedPolicy, source: Path) -> dict[str, str]:
         "dtype": "float32",
         "low": -1.0,
         "high": 1.0,
-        "meaning": f"joint change of {', '.join(JOINT_NAMES)}: {ACTION_SCALE} rad per unit, per step",
+        "meaning": action_meaning(policy.task_options.get("action_space", "joint")),
     }
     layout = make_task(policy.task, 1, **policy.task_options).observation_names()
     return {
