@@ -10,17 +10,19 @@ import numpy as np
 from conseq.analysis import stats as S
 from conseq.analysis.peers import OBS_LABELS, PEER_LABELS, peer_results, sac_measures
 from conseq.analysis.peers import converged_before_the_end as _converged
+from conseq.analysis.reportparts import data_rng
 from conseq.analysis.studydata import load_study
 
 TASK_LABELS = {"reach": "task 1: reach", "via_point": "task 2: via point", "velocity": "task 3: velocity"}
 
 
 def _cell(values, scale: float = 1.0, digits: int = 1) -> str:
-    values = np.asarray([v for v in values if v is not None and np.isfinite(v)], dtype=np.float64)
-    if not len(values):
+    values = np.asarray(values, dtype=np.float64)
+    if not np.isfinite(values).any():
         return "–"
-    e = S.bootstrap_ci(values * scale, reps=2000, rng=0)
-    return f"{e.value:.{digits}f} [{e.low:.{digits}f}, {e.high:.{digits}f}]"
+    # the interval the report gives the same values (a NaN seed, one that never converged, dropped)
+    e = S.bootstrap_ci(values, reps=S.DEFAULT_REPS, rng=data_rng(S.DEFAULT_SEED, values))
+    return f"{e.value * scale:.{digits}f} [{e.low * scale:.{digits}f}, {e.high * scale:.{digits}f}]"
 
 
 def strong_rows(strong_dir: Path, fresh_episodes: int = 1000) -> dict[str, dict]:

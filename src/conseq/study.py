@@ -106,8 +106,14 @@ class Preset:
         return tuple(dict.fromkeys([*APPROX_MODELS, *fits])) if fits else ()
 
 
+def builtin_presets() -> list[str]:
+    """The names of the presets shipped in ``conseq/presets``."""
+    presets = resources.files("conseq") / "presets"
+    return sorted(p.name.removesuffix(".toml") for p in presets.iterdir() if p.name.endswith(".toml"))
+
+
 def load_preset(name_or_path: str | Path) -> Preset:
-    """A built-in preset by name ('quick', 'paper') or a user's TOML file."""
+    """A built-in preset by name (:func:`builtin_presets`) or a user's TOML file."""
     path = Path(name_or_path)
     if path.suffix == ".toml":
         try:
@@ -117,13 +123,8 @@ def load_preset(name_or_path: str | Path) -> Preset:
     else:
         builtin = resources.files("conseq") / "presets" / f"{name_or_path}.toml"
         if not builtin.is_file():
-            names = sorted(
-                p.name.removesuffix(".toml")
-                for p in (resources.files("conseq") / "presets").iterdir()
-                if p.name.endswith(".toml")
-            )
             raise ConfigError(
-                f"unknown preset {str(name_or_path)!r}; built-in presets: {', '.join(names)}, "
+                f"unknown preset {str(name_or_path)!r}; built-in presets: {', '.join(builtin_presets())}, "
                 "or a path to a .toml file"
             )
         text = builtin.read_text()

@@ -83,6 +83,16 @@ class Figure:
     caption: str
 
 
+def data_rng(seed: int, *data: np.ndarray) -> np.random.Generator:
+    """A generator that depends only on ``seed`` and on ``data`` (its values and shapes): the same
+    values get the same bootstrap interval wherever they are shown."""
+    key = 0
+    for a in data:
+        a = np.ascontiguousarray(a, dtype=np.float64)
+        key = zlib.crc32(a.tobytes(), zlib.crc32(str(a.shape).encode(), key))
+    return np.random.default_rng([seed, key])
+
+
 class ReportParts:
     """Collects the tables, figures and summary rows of one report (figures are drawn into
     ``out/figures``).
@@ -118,12 +128,8 @@ class ReportParts:
 
     # ----- statistics helpers --------------------------------------------------------------
     def rng_for(self, *data: np.ndarray) -> np.random.Generator:
-        """A generator that depends only on the report's seed and on ``data`` (its values and shapes)."""
-        key = 0
-        for a in data:
-            a = np.ascontiguousarray(a, dtype=np.float64)
-            key = zlib.crc32(a.tobytes(), zlib.crc32(str(a.shape).encode(), key))
-        return np.random.default_rng([self.seed, key])
+        """A generator that depends only on the report's seed and on ``data`` (:func:`data_rng`)."""
+        return data_rng(self.seed, *data)
 
     def ci(self, values: np.ndarray) -> S.Estimate:
         return S.bootstrap_ci(values, reps=self.reps, rng=self.rng_for(values))

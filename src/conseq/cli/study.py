@@ -8,12 +8,15 @@ import typer
 
 from conseq.config import ConfigError
 from conseq.ownership import Owned
+from conseq.study import builtin_presets
 
 
 def register(app: typer.Typer) -> None:
     @app.command()
     def study(
-        preset: str = typer.Option("quick", help="Built-in preset (quick, paper) or a path to a .toml file."),
+        preset: str = typer.Option(
+            "quick", help=f"Built-in preset ({', '.join(builtin_presets())}) or a path to a .toml file."
+        ),
         out: str = typer.Option(
             None,
             help="Study directory or storage URI (file://, s3://, gs://, hdfs://) that every worker "
