@@ -286,6 +286,7 @@ def test_cli_report(study, tmp_path):
     result = runner.invoke(app, ["report", str(study), "--out", str(tmp_path / "r"), "--reps", "50"])
     assert result.exit_code == 0, result.output
     assert result.output.strip().endswith("report.md") and (tmp_path / "r" / "report.md").exists()
+    assert f"Study directory: `{study}`" in (tmp_path / "r" / "report.md").read_text()
     empty = tmp_path / "empty"
     empty.mkdir()
     result = runner.invoke(app, ["report", str(empty)])

@@ -166,6 +166,7 @@ def test_the_report_of_a_study_in_remote_storage_is_built_from_a_copy_and_writte
     assert build_study_report(location, reps=10, fresh_episodes=0) == f"{location}/report/report.md"
     text = (tmp_path / "s" / "report" / "report.md").read_text()
     assert "reach" in text and any((tmp_path / "s" / "report" / "figures").iterdir())
+    assert f"Study directory: `{location}`" in text  # named as given, not as the copy read
 
 
 def test_a_job_cut_off_resumes_from_its_checkpoint_in_storage(tmp_path):

@@ -584,7 +584,7 @@ def build_study_report(study_dir: str | Path, out_dir: str | Path | None = None,
             source = Path(tmp) / "study"
             store.download("", source, skip=("checkpoint.pt",))
         out = target.local or Path(tmp) / "report"
-        path = build_report(source, out_dir=out, **options)
+        path = build_report(source, out_dir=out, location=store.location, **options)
         if target.local is not None:
             return str(path)
         for name in sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()):

@@ -55,7 +55,7 @@ code { background: #f5f5f5; padding: 0 0.2em; }
 """
 
 
-def _study_summary(study: StudyData) -> str:
+def _study_summary(study: StudyData, location: str) -> str:
     seeds = sorted({s for run in study.runs.values() for s in run.seeds})
     preset = study.meta.get("preset", {})
     name = preset.get("name") if isinstance(preset, dict) else None
@@ -64,7 +64,7 @@ def _study_summary(study: StudyData) -> str:
     )
     backend = sorted({str(r.config.get("backend", "?")) for r in study.runs.values()})
     parts = [
-        f"Study directory: `{study.root}`" + (f" (preset `{name}`)" if name else "") + ".",
+        f"Study directory: `{location}`" + (f" (preset `{name}`)" if name else "") + ".",
         f"{len(study.runs)} runs over tasks {', '.join(study.tasks)}; seeds {', '.join(map(str, seeds))} "
         f"({len(seeds)} per run at most); backend {', '.join(backend)}.",
     ]
@@ -95,13 +95,16 @@ def build_report(
     fresh_episodes: int = FRESH_EPISODES,
     physics_episodes: int = 0,
     peers_dir: Path | None = None,
+    location: str | None = None,
 ) -> Path:
     """Write the report of the study in ``study_dir`` (to ``study_dir/report`` unless ``out_dir``);
     returns the path of ``report.md``. ``fresh_episodes``: episodes per agent of the fresh-episode
     table (0: none); ``physics_episodes``: those of the physics table (MuJoCo settle and dynamic;
     0, the default: none); ``peers_dir``: the head-to-head's results (benchmarks/peers.py) for the
-    table "Against the field's recipes" (None: none). Raises :class:`StudyError` when there is no
-    study (and :class:`conseq.analysis.peers.PeersError` for a peers directory without results)."""
+    table "Against the field's recipes" (None: none); ``location``: the study's place as the report
+    names it (default: ``study_dir``; a storage URI where it was read from a copy). Raises
+    :class:`StudyError` when there is no study (and :class:`conseq.analysis.peers.PeersError` for a
+    peers directory without results)."""
     study = load_study(Path(study_dir))
     out = Path(out_dir) if out_dir is not None else Path(study_dir) / "report"
     (out / "figures").mkdir(parents=True, exist_ok=True)
@@ -110,7 +113,8 @@ def build_report(
         step(b)
     created = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
     intro = (
-        _study_summary(study) + " Every number is over seeds (one agent per seed): the mean with a 95% "
+        _study_summary(study, location or str(study_dir))
+        + " Every number is over seeds (one agent per seed): the mean with a 95% "
         f"percentile-bootstrap interval ({reps} resamples) in brackets; success rate = the final "
         "success rate, "
         "the mean success over the last 10% of a seed's episodes; convergence = the first episode from which "
