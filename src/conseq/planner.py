@@ -59,13 +59,22 @@ def action_grid(n: int) -> np.ndarray:
     return np.array(list(itertools.product(values, repeat=3)))
 
 
-def _steps(q: np.ndarray, targets: np.ndarray, step: float = robot.ACTION_SCALE) -> np.ndarray:
-    """Joint-space distance in steps from q (..., 3) to targets (..., K, 3): the Chebyshev norm
-    over the joint change of one full step (``step`` [rad]), plus a small Euclidean tie-break; min
-    over K. Shape (...)."""
+def grid_faces(grid: np.ndarray) -> np.ndarray:
+    """The actions of ``grid`` (:func:`action_grid`) with some joint at full speed, shape (F, 3)."""
+    return grid[np.abs(grid).max(axis=1) == 1.0]
+
+
+def _step_costs(q: np.ndarray, targets: np.ndarray, step: float = robot.ACTION_SCALE) -> np.ndarray:
+    """Joint-space distance in steps from q (..., 3) to each of targets (..., K, 3): the Chebyshev
+    norm over the joint change of one full step (``step`` [rad]), plus a small Euclidean
+    tie-break. Shape (..., K)."""
     diff = np.abs(q[..., None, :] - targets)
-    cheb = diff.max(axis=-1) / step
-    return (cheb + 1e-3 * np.sqrt((diff * diff).sum(axis=-1))).min(axis=-1)
+    return diff.max(axis=-1) / step + 1e-3 * np.sqrt((diff * diff).sum(axis=-1))
+
+
+def _steps(q: np.ndarray, targets: np.ndarray, step: float = robot.ACTION_SCALE) -> np.ndarray:
+    """:func:`_step_costs` to the nearest of the K targets. Shape (...)."""
+    return _step_costs(q, targets, step).min(axis=-1)
 
 
 @dataclass
@@ -152,7 +161,7 @@ class _Planner:
         The ``keep`` nearest to the start (in steps) are kept; missing ones are padded far away.
         """
         n = self.batch.num_envs
-        finals = self.grid[np.abs(self.grid).max(axis=1) == 1.0]  # (F, 3)
+        finals = grid_faces(self.grid)  # (F, 3)
         move = self.step * finals
         line = -np.array([0.0, 0.25, 0.5, 0.75])[:, None, None] * move  # (4, F, 3)
         pre, ok = self._pre_candidates(np.arange(n), line, move)
@@ -238,8 +247,7 @@ class _Planner:
             return success, np.zeros_like(success), reached, None
         to_goal = _steps(q, self.goal_q[rows][:, None], self.step)
         # Via phase: to a via branch, then on to the goal.
-        diff = np.abs(q[..., None, :] - self.via_q[rows][:, None])
-        to_via = diff.max(axis=-1) / self.step + 1e-3 * np.sqrt((diff * diff).sum(axis=-1))
+        to_via = _step_costs(q, self.via_q[rows][:, None], self.step)
         via_cost = (to_via + self.via_to_goal[rows][:, None]).min(axis=-1)
         return success, np.zeros_like(success), reached, np.where(reached, to_goal, via_cost + 1.0)
 
@@ -372,9 +380,7 @@ def step_fraction(backend: str = "kinematic", backend_options: dict | None = Non
 
 
 #: Final actions of :func:`fastest_entries`: the faces of a 9^3 grid (some joint at full speed).
-FINAL_ACTIONS = np.array(
-    [a for a in itertools.product(np.linspace(-1.0, 1.0, 9), repeat=3) if max(map(abs, a)) == 1.0]
-)
+FINAL_ACTIONS = grid_faces(action_grid(9))
 
 
 def fastest_entries(episodes: int, seed: int, fraction: float, points: int = 3000) -> np.ndarray:
