@@ -11,7 +11,7 @@ import conseq
 from conseq import robot
 from conseq.envs import UR5eTaskEnv, UR5eTaskVectorEnv
 from conseq.sim import make_backend
-from conseq.sim.mujoco import MujocoBackend, load_model, rendering_unavailable
+from conseq.sim.mujoco import SERVOS, MujocoBackend, load_model, rendering_unavailable
 from conseq.tasks import distance, error, reach_reward
 
 mujoco = pytest.importorskip("mujoco")
@@ -67,8 +67,12 @@ def test_model_facts():
     assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     masses = [model.body(n).mass[0] for n in ("shoulder_link", "upper_arm_link", "forearm_link")]
     assert masses == pytest.approx([3.761, 8.058, 2.846])
-    assert model.actuator("shoulder_lift").gainprm[0] == 2000
+    assert model.actuator("shoulder_lift").gainprm[0] == SERVOS["ur5e"].kp == 8000
+    assert model.actuator("shoulder_lift").biasprm[2] == -SERVOS["ur5e"].kd
     assert model.actuator("wrist_1").gainprm[0] == 500
+    # Setpoints are integrated speeds, capped at the UR5e's pi rad/s.
+    assert model.actuator("elbow").dyntype == mujoco.mjtDyn.mjDYN_INTEGRATOR
+    assert model.actuator("elbow").ctrlrange[1] == pytest.approx(np.pi, abs=1e-4)
 
 
 def test_reset_places_arm_at_rest():
@@ -112,20 +116,63 @@ def test_settle_reaches_commanded_joints():
         assert backend.last_step_time[0] < 2.0
 
 
-def test_dynamic_mode_runs_and_lags():
+def test_dynamic_mode_streams_commands_and_carries_them_out_once_moving():
+    """The default servo: a step accumulates from the previous command and is streamed over the
+    period; identical steps are carried out in full once moving (at least 95%), the first from
+    rest about 3/4, and the arm trails the command by the servo's lag times the joint speed."""
     backend = MujocoBackend(1, mode="dynamic")
+    assert backend.servo_name == "ur5e" and backend.servo.streamed
     q0 = np.array([[0.2, -1.2, 1.2]])
     backend.reset(np.array([0]), q0)
-    target = q0 + 0.125
-    backend.move_to(target)
+    np.testing.assert_array_equal(backend.step_origin, q0)
+    steps = []
+    for _ in range(6):
+        previous = backend.q
+        backend.move_to(backend.step_origin + 0.125)
+        steps.append((backend.q - previous)[0] / 0.125)
     assert backend.last_step_time[0] == pytest.approx(0.2)
-    moved = backend.q - q0
-    assert np.all(moved > 0.03) and np.all(moved < 0.125)  # part of the way in one period
+    np.testing.assert_allclose(backend.command, q0 + 6 * 0.125, atol=1e-12)
+    np.testing.assert_array_equal(backend.step_origin, backend.command)
+    assert np.all(steps[0] > 0.6) and np.all(steps[0] < 0.9)
+    assert np.all(np.array(steps[1:]) >= 0.95)
+    lag = backend.servo.lag * 0.125 / backend.control_period  # kd/kp times the joint speed [rad]
+    np.testing.assert_allclose(backend.command - backend.q, lag, rtol=0.05)
     np.testing.assert_allclose(backend.ee_pos[0], backend.data[0].site_xpos[backend._flange])
+    # Within the UR5e's limits: pi rad/s joint speed, 150 N m torque.
+    assert np.abs(backend.data[0].qvel[:3]).max() < np.pi
+    assert np.abs(backend.data[0].actuator_force[:3]).max() <= 150
+
+
+def test_soft_servo_is_the_named_stress_setting_that_loses_a_third_of_every_step():
+    backend = MujocoBackend(1, servo="soft")
+    q0 = np.array([[0.2, -1.2, 1.2]])
+    backend.reset(np.array([0]), q0)
     for _ in range(5):  # each period covers about 1 - exp(-T / (kd/kp)) of the commanded change
         previous = backend.q
-        backend.move_to(backend.q + 0.125)
+        assert backend.step_origin is backend.q
+        backend.move_to(backend.step_origin + 0.125)
     np.testing.assert_allclose(backend.q - previous, 0.125 * (1 - np.exp(-1)), atol=0.01)
+
+
+def test_perturbations_change_the_response_as_named():
+    """Latency delays the stream, a payload and softer gains add lag, joint noise is on q only."""
+
+    def response(**options):
+        b = MujocoBackend(1, **options)
+        b.reset(np.array([0]), np.array([[0.2, -1.2, 1.2]]))
+        b.move_to(b.step_origin + 0.125)
+        return b
+
+    base = response()
+    assert (response(latency=4).q < base.q).all()
+    assert (response(gain_scale=0.7).q < base.q).all()
+    assert (response(gain_scale=1.3).q > base.q).all()
+    heavy = response(payload=5.0)
+    assert heavy.model.body("payload").mass[0] == 5.0 and not np.array_equal(heavy.q, base.q)
+    noisy = response(joint_noise=1e-4)
+    np.testing.assert_array_equal(noisy.command, base.command)
+    np.testing.assert_array_equal(noisy.ee_pos, base.ee_pos)
+    assert 0 < np.abs(noisy.q - base.q).max() < 1e-3
 
 
 def test_move_to_returns_new_arrays():
@@ -140,6 +187,19 @@ def test_bad_options():
         MujocoBackend(1, mode="fast")
     with pytest.raises(ValueError, match="control_period"):
         MujocoBackend(1, control_period=0.003)
+    for options, name in [
+        ({"servo": "stiff"}, "servo"),
+        ({"servo": 1}, "servo"),
+        ({"latency": -1}, "latency"),
+        ({"latency": 1.5}, "latency"),
+        ({"latency": 100}, "latency"),
+        ({"payload": 5.5}, "payload"),
+        ({"payload": "1"}, "payload"),
+        ({"gain_scale": True}, "gain_scale"),
+        ({"joint_noise": -1e-3}, "joint_noise"),
+    ]:
+        with pytest.raises(ValueError, match=name):
+            MujocoBackend(1, **options)
 
 
 def test_same_task_code_on_both_backends():

@@ -12,7 +12,8 @@ from typer.testing import CliRunner
 
 import conseq
 from conseq.cli import app
-from conseq.planner import fastest_entries, plan_episode, solve, step_fraction
+from conseq.batch import TaskBatch
+from conseq.planner import _Planner, fastest_entries, plan_episode, solve, step_fraction
 from conseq.tasks import FAST_STEP_DISTANCE
 
 SEED = 100
@@ -85,20 +86,52 @@ def test_cli_bad_input_in_a_real_process():
 
 
 def test_on_mujoco_the_planner_models_the_servo_lag_and_runs_there():
-    """In dynamic mode a step carries out about 63% of its joint change; the planner's model and
-    the episodes follow the backend, and every episode it solves admits a fast entry under that
-    step model (the ceiling bounds it from above), while at the full step every episode does."""
+    """The streamed servo carries out about 3/4 of a step from rest (its lag trails by a quarter
+    of a step at speed); the soft servo about 63%. The planner's model and the episodes follow the
+    backend, and every episode it solves under the soft servo admits a fast entry under that step
+    model (the ceiling bounds it from above), while at the full step every episode does."""
     pytest.importorskip("mujoco")
     assert step_fraction() == 1.0
-    fraction = step_fraction("mujoco", {"mode": "dynamic"})
+    assert 0.7 < step_fraction("mujoco", {"mode": "dynamic"}) < 0.85
+    soft = {"mode": "dynamic", "servo": "soft"}
+    fraction = step_fraction("mujoco", soft)
     assert 0.55 < fraction < 0.72
-    result = solve("velocity", 12, 0, backend="mujoco", backend_options={"mode": "dynamic"})
+    result = solve("velocity", 12, 0, backend="mujoco", backend_options=soft)
     assert result.backend == "mujoco" and result.step_fraction == fraction
-    assert result.to_dict()["backend_options"] == {"mode": "dynamic"}
+    assert result.to_dict()["backend_options"] == soft
     fastest = fastest_entries(12, 0, fraction, points=500)
     assert np.all(fastest[result.success] > FAST_STEP_DISTANCE)
     assert np.all(fastest_entries(12, 0, 1.0, points=500) > FAST_STEP_DISTANCE)
     assert np.all(fastest_entries(12, 0, 0.3, points=500) <= fastest)
+
+
+@pytest.mark.parametrize("servo", ["ur5e", "soft"])
+def test_the_planners_step_model_matches_the_backends_response(servo):
+    """From the backend's step origin, the model's measured joints after a step are within a few
+    milliradians of the arm's, at rest and in motion, for random actions."""
+    pytest.importorskip("mujoco")
+    options = {"mode": "dynamic", "servo": servo}
+    batch = TaskBatch("reach", 8, "mujoco", backend_options=options)
+    batch.reset(np.arange(8), [np.random.default_rng(i) for i in range(8)])
+    planner = _Planner(batch, 3, 1, 4, step_fraction("mujoco", options))
+    rng = np.random.default_rng(0)
+    action = rng.uniform(-1, 1, (8, 3))
+    worst = 0.0
+    for t in range(10):
+        if t % 3 == 0:
+            action = rng.uniform(-1, 1, (8, 3))
+        origin, predicted = planner._moved(batch.backend.step_origin, action)
+        batch.step(action)
+        if servo == "ur5e":  # the next step starts from the command, which the model knows
+            np.testing.assert_allclose(origin, batch.backend.step_origin, atol=1e-12)
+        worst = max(worst, float(np.abs(predicted - batch.q).max()))
+    assert worst < 0.006
+
+
+def test_on_the_streamed_servo_the_planner_solves_every_task():
+    pytest.importorskip("mujoco")
+    for task in ("reach", "via_point", "velocity"):
+        assert solve(task, 10, 2_000_000, backend="mujoco").success_rate == 1.0
 
 
 def test_cli_runs_the_planner_on_another_backend_and_refuses_bad_options():

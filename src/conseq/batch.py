@@ -80,16 +80,17 @@ class TaskBatch:
         self.step_distance[rows] = 0.0
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
-        """Apply clipped actions (N, 3) to all arms: q' = :func:`conseq.robot.joint_step` (q, a),
-        or :func:`conseq.robot.task_step` in the task action space; the backend gets those joint
-        targets.
+        """Apply clipped actions (N, 3) to all arms: the new command c' =
+        :func:`conseq.robot.joint_step` (c, a), or :func:`conseq.robot.task_step` in the task action
+        space, from the backend's ``step_origin`` c (the previous command; the joints on the
+        kinematic backend); the backend carries out those joint targets.
 
         Returns ``(reward, terminated, is_success, info)``, arrays of length N; ``info`` holds
         ``distance``, ``error``, ``step_distance``, ``ee_pos`` and the task's own keys.
         """
         backend = self.backend
         previous = backend.ee_pos.copy()  # a backend may update ee_pos in place
-        backend.move_to(self._joint_update(backend.q, action))
+        backend.move_to(self._joint_update(backend.step_origin, action))
         ee_pos = backend.ee_pos
         self.step_distance = distance(ee_pos, previous)
         reward, terminated, success, info = self.task.evaluate(ee_pos, self.step_distance)
@@ -98,13 +99,15 @@ class TaskBatch:
         return reward, terminated, success, info
 
     def observation(self) -> np.ndarray:
-        """Observations (N, dim) float32: theta 1-3, flange xyz, then the task's part."""
+        """Observations (N, dim) float32: theta 1-3, flange xyz, the task's part, the goal-relative
+        columns and, with the task option ``command_in_obs``, the commanded joints [rad]."""
         ee_pos = self.backend.ee_pos
         parts = [
             self.backend.q,
             ee_pos,
             *self.task.observation_parts(self.step_distance),
             *self.task.relative_parts(ee_pos),
+            *([self.backend.command] if self.task.command_in_obs else []),
         ]
         return np.concatenate(parts, axis=1, dtype=np.float32)
 
@@ -112,6 +115,7 @@ class TaskBatch:
         """Low and high bounds of one observation."""
         task_low, task_high = self.task.observation_bounds()
         rel_low, rel_high = self.task.relative_bounds()
-        low = [robot.JOINT_LOW, -robot.EE_BOUND, task_low, rel_low]
-        high = [robot.JOINT_HIGH, robot.EE_BOUND, task_high, rel_high]
+        command = [robot.JOINT_LOW, robot.JOINT_HIGH] if self.task.command_in_obs else [[], []]
+        low = [robot.JOINT_LOW, -robot.EE_BOUND, task_low, rel_low, command[0]]
+        high = [robot.JOINT_HIGH, robot.EE_BOUND, task_high, rel_high, command[1]]
         return np.concatenate(low).astype(np.float32), np.concatenate(high).astype(np.float32)

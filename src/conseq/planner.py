@@ -132,6 +132,13 @@ class _Planner:
         #: joint change (1: the kinematic simulator).
         self.fraction = fraction
         self.step = fraction * robot.ACTION_SCALE
+        #: Whether the next step starts from this step's command (a streamed servo, the kinematic
+        #: simulator) or from the measured joints (the soft servo).
+        self.streamed = bool(getattr(getattr(batch.backend, "servo", None), "streamed", True))
+        #: The joint change [rad per unit action] of a last step taken at speed: a streamed arm
+        #: that keeps its action carries out all of it (its lag stays constant), the soft one
+        #: ``fraction`` of it.
+        self.arrival_step = robot.ACTION_SCALE if self.streamed else self.step
         self.task = batch.task
         self.name = batch.task.name
         self.grid = action_grid(grid)
@@ -162,7 +169,7 @@ class _Planner:
         """
         n = self.batch.num_envs
         finals = grid_faces(self.grid)  # (F, 3)
-        move = self.step * finals
+        move = self.arrival_step * finals
         line = -np.array([0.0, 0.25, 0.5, 0.75])[:, None, None] * move  # (4, F, 3)
         pre, ok = self._pre_candidates(np.arange(n), line, move)
         chosen, found = self._nearest(start, pre, ok, keep)
@@ -208,11 +215,17 @@ class _Planner:
         chosen_ok = np.take_along_axis(ok, order, axis=1)
         return np.where(chosen_ok[..., None], chosen, 1e3), ok.any(axis=1)
 
-    def _moved(self, q: np.ndarray, action: np.ndarray) -> np.ndarray:
-        """Where the model puts the arm after ``action`` from ``q``: ``fraction`` of the way to
-        the environment's joint targets."""
-        target = robot.joint_step(q, action)
-        return target if self.fraction == 1.0 else q + self.fraction * (target - q)
+    def _moved(self, origin: np.ndarray, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The model of one step of ``action`` from the step origin ``origin`` (the backend's
+        ``step_origin``): the next step's origin and the measured joints. The command is
+        c = joint_step(origin, action); the arm reaches origin + ``fraction`` (c - origin), a
+        tracking lag of (1 - fraction) of the step behind it, whether it started at rest or
+        moving; a streamed servo's next step starts from c, the soft servo's from the arm."""
+        command = robot.joint_step(origin, action)
+        if self.fraction == 1.0:
+            return command, command
+        measured = origin + self.fraction * (command - origin)
+        return (command if self.streamed else measured), measured
 
     # -- scoring ---------------------------------------------------------------------------
     def _evaluate(
@@ -253,7 +266,7 @@ class _Planner:
 
     def actions(self, rows: np.ndarray, step: int) -> np.ndarray:
         """The chosen actions (R, 3) for the live episodes ``rows``."""
-        q0 = self.batch.q[rows]
+        q0 = self.batch.backend.step_origin[rows]
         r = len(rows)
         # The straight joint-space move towards the nearest target, as an extra candidate.
         if self.name == "velocity":
@@ -267,7 +280,7 @@ class _Planner:
         nearest = np.abs(q0[:, None] - targets).max(axis=-1).argmin(axis=1)
         straight = np.clip((targets[np.arange(r), nearest] - q0) / self.step, -1.0, 1.0)
         cand = np.concatenate([np.broadcast_to(self.grid, (r,) + self.grid.shape), straight[:, None]], axis=1)
-        q1 = self._moved(q0[:, None], cand)
+        c1, q1 = self._moved(q0[:, None], cand)
         via0 = None
         if self.name == "via_point":
             via0 = np.broadcast_to(self.task.via_reached[rows][:, None], q1.shape[:2])
@@ -282,7 +295,7 @@ class _Planner:
                 sub = np.flatnonzero(near)
                 qs = q1[sub]
                 m, c = qs.shape[:2]
-                q2 = self._moved(qs[:, :, None], self.second)  # (m, C, S, 3)
+                q2 = self._moved(c1[sub][:, :, None], self.second)[1]  # (m, C, S, 3)
                 s = q2.shape[2]
                 via1b = None if via1 is None else np.repeat(via1[sub], s, axis=1)
                 p1 = np.repeat(robot.flange_position(qs), s, axis=1)

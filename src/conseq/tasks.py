@@ -143,10 +143,20 @@ class Task(ABC):
     #: The arrays that make an episode's resumable state (what :meth:`get_state` returns).
     state_attributes: tuple[str, ...] = ("goal",)
 
-    def __init__(self, num_envs: int, goal_relative: bool = False, action_space: str = "joint") -> None:
+    def __init__(
+        self,
+        num_envs: int,
+        goal_relative: bool = False,
+        action_space: str = "joint",
+        command_in_obs: bool = False,
+    ) -> None:
         self.num_envs = num_envs
         self.goal = np.zeros((num_envs, 3))
         self.goal_relative = bool(goal_relative)
+        #: Whether the observation ends with the commanded joints [rad] (3 values): what a UR's
+        #: controller knows (RTDE ``getTargetQ``), so that a lagging arm's state stays Markov; on
+        #: the kinematic backend they equal the measured joints.
+        self.command_in_obs = bool(command_in_obs)
         #: What an action means (:data:`conseq.robot.ACTION_SPACES`); ValueError lists the valid ones.
         self.action_space = robot.check_action_space(action_space)
 
@@ -176,7 +186,7 @@ class Task(ABC):
     def observation_dim(self) -> int:
         """Length of the observation vector."""
         relative = 3 * len(self.points()) * self.goal_relative
-        return self.own_dim + relative
+        return self.own_dim + relative + 3 * self.command_in_obs
 
     def points(self) -> list[np.ndarray]:
         """The task's target points (N, 3) [m], the goal first; one goal-relative block each."""
@@ -191,7 +201,14 @@ class Task(ABC):
         joints = [f"{joint} [rad]" for joint in robot.JOINT_NAMES]
         flange = [f"flange {c} [m]" for c in "xyz"]
         relative = [f"{name} - flange {c} [m]" for name in self.point_names for c in "xyz"]
-        return [*joints, *flange, *self.part_names(), *(relative if self.goal_relative else [])]
+        command = [f"{joint} command [rad]" for joint in robot.JOINT_NAMES]
+        return [
+            *joints,
+            *flange,
+            *self.part_names(),
+            *(relative if self.goal_relative else []),
+            *(command if self.command_in_obs else []),
+        ]
 
     def relative_parts(self, ee_pos: np.ndarray) -> list[np.ndarray]:
         """The goal-relative observation columns: point - flange [m] per point (none if off)."""
@@ -336,11 +353,12 @@ class ViaPointTask(Task):
         phase_in_obs: bool = False,
         goal_relative: bool = False,
         action_space: str = "joint",
+        command_in_obs: bool = False,
     ) -> None:
         # Via point and goal side by side, so one step scores both at once; ``goal`` and ``via``
         # are views of it (assigning to them copies into it).
         self._points = np.zeros((num_envs, 2, 3))
-        super().__init__(num_envs, goal_relative, action_space)
+        super().__init__(num_envs, goal_relative, action_space, command_in_obs)
         self.phase_in_obs = bool(phase_in_obs)
         self.via_reached = np.zeros(num_envs, dtype=bool)
 

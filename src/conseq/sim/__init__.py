@@ -3,7 +3,10 @@
 A backend holds ``num_envs`` arms. ``reset(rows, q)`` places arms ``rows`` at joint angles q
 [rad]; ``move_to(target)`` commands all arms to joint targets (N, 3) [rad], already clipped to the
 limits. Afterwards ``q`` (N, 3) [rad] and ``ee_pos`` (N, 3) [m, base_link] hold what the arms
-reached. The kinematic backend reaches the target exactly; a physics backend runs its controllers.
+reached, ``command`` (N, 3) [rad] the joints last commanded (what a robot's controller knows) and
+``step_origin`` the joints that the next step's change is added to: a UR5e streams each step from
+its previous command, not from the measured joints. The kinematic backend reaches the target
+exactly (all three agree); a physics backend runs its controllers.
 """
 
 from __future__ import annotations
@@ -20,6 +23,8 @@ class Backend(Protocol):
     name: str
     q: np.ndarray
     ee_pos: np.ndarray
+    command: np.ndarray
+    step_origin: np.ndarray
 
     def reset(self, rows: np.ndarray, q: np.ndarray) -> None: ...
 

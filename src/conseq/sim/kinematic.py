@@ -18,6 +18,16 @@ class KinematicBackend:
         self.q = np.zeros((num_envs, 3))
         self.ee_pos = robot.flange_position(self.q)
 
+    @property
+    def command(self) -> np.ndarray:
+        """The last commanded joints [rad] (N, 3): where the arms are, exactly."""
+        return self.q
+
+    @property
+    def step_origin(self) -> np.ndarray:
+        """The joints [rad] (N, 3) a step's change is added to: the joints themselves."""
+        return self.q
+
     def reset(self, rows: np.ndarray, q: np.ndarray) -> None:
         self.q[rows] = q
         self.ee_pos[rows] = robot.flange_position(q)

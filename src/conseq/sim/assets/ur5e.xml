@@ -11,12 +11,18 @@
   and inertias are those of the DH link frames, and the "flange" site (origin of F_6, tool0) agrees
   with conseq.robot.flange_position to rounding.
 
-  Drives. Position servos tau = kp (ctrl - q) - kd qdot, clipped to the UR torque limits:
-  kp 2000, kd 400, +-150 N m on shoulder_pan, shoulder_lift, elbow; kp 500, kd 100, +-28 N m on the
-  wrists, whose targets stay at conseq.robot.WRIST_POSE = (0, 0, 0): the wrists are held there by
-  their servos, not welded. Armature 0.1 kg m^2 on every joint. Gravity is compensated
-  (gravcomp="1" on every moving body), as the UR controller does; without it the shoulder servo
-  would sag by about 25 mrad (some 2 cm at the flange) and no settled pose would match the FK.
+  Drives. Each joint's servo tracks a setpoint held in the actuator's activation (dyntype
+  "integrator": d(setpoint)/dt = ctrl, a joint speed clipped to the UR5e's pi rad/s), with
+  tau = kp (setpoint - q) - kd qdot clipped to the UR torque limits (+-150 N m on shoulder_pan,
+  shoulder_lift, elbow; +-28 N m on the wrists). The backend streams a step's command as a ramp of
+  the setpoint over the control period, one interpolated target per 0.002 s physics step (as
+  servoj at 500 Hz), or sets it at once (the "soft" stress servo, settle mode). Gains: kp 8000,
+  kd 400 on the big joints (the "ur5e" servo; the backend sets the soft servo's kp 2000 itself),
+  kp 500, kd 100 on the wrists, whose setpoints stay at conseq.robot.WRIST_POSE = (0, 0, 0): the
+  wrists are held there by their servos, not welded. Armature 0.1 kg m^2 on every joint. Gravity
+  is compensated (gravcomp="1" on every moving body, the payload included), as the UR controller
+  does for its configured payload; without it the shoulder servo would sag and no settled pose
+  would match the FK. A payload body at the flange has no mass unless the backend gives it one.
 
   Contacts: the arm can collide with the floor only (no self-collision); conseq's backend turns
   contacts off unless asked for them (MujocoBackend(floor_contact=True)). The goal and via-point
@@ -51,12 +57,14 @@
       <geom contype="1" conaffinity="0" material="link" density="0"/>
       <site group="3"/>
       <default class="big">
-        <general gaintype="fixed" biastype="affine" gainprm="2000" biasprm="0 -2000 -400"
-                 forcerange="-150 150" ctrlrange="-6.2832 6.2832"/>
+        <general dyntype="integrator" actearly="true" gaintype="fixed" biastype="affine" gainprm="8000"
+                 biasprm="0 -8000 -400" forcerange="-150 150" ctrlrange="-3.1416 3.1416"
+                 actlimited="true" actrange="-6.2832 6.2832"/>
       </default>
       <default class="wrist">
-        <general gaintype="fixed" biastype="affine" gainprm="500" biasprm="0 -500 -100"
-                 forcerange="-28 28" ctrlrange="-6.2832 6.2832"/>
+        <general dyntype="integrator" actearly="true" gaintype="fixed" biastype="affine" gainprm="500"
+                 biasprm="0 -500 -100" forcerange="-28 28" ctrlrange="-3.1416 3.1416"
+                 actlimited="true" actrange="-6.2832 6.2832"/>
       </default>
       <default class="housing">
         <geom type="cylinder" material="joint"/>
@@ -116,6 +124,11 @@
                     <inertial pos="0 0 -0.001159" mass="0.365" diaginertia="0.000187 0.000189 0.000258"/>
                     <geom name="flange" class="housing" fromto="0 0 -0.025 0 0 0" size="0.032" material="dark"/>
                     <site name="flange" pos="0 0 0" size="0.01" rgba="1 0.2 0.2 1"/>
+                    <!-- A payload: a 0.05 m sphere centred 0.05 m out from the flange; massless
+                         unless MujocoBackend(payload=...) sets its mass. -->
+                    <body name="payload" pos="0 0 0.05" gravcomp="1">
+                      <inertial pos="0 0 0" mass="1e-9" diaginertia="1e-12 1e-12 1e-12"/>
+                    </body>
                   </body>
                 </body>
               </body>
