@@ -11,8 +11,8 @@ import pytest
 from typer.testing import CliRunner
 
 import conseq
-from conseq.cli import app
 from conseq.batch import TaskBatch
+from conseq.cli import app
 from conseq.planner import _Planner, fastest_entries, plan_episode, solve, step_fraction
 from conseq.tasks import FAST_STEP_DISTANCE
 
