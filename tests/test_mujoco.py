@@ -260,3 +260,26 @@ def test_render_does_not_change_simulation(gl):
     for action in np.random.default_rng(2).uniform(-1, 1, (4, 3)).astype(np.float32):
         a.render()
         np.testing.assert_array_equal(a.step(action)[0], b.step(action)[0])
+
+
+@pytest.mark.parametrize("task", ["reach", "via_point", "velocity"])
+def test_command_in_obs_is_the_same_on_both_backends_where_they_agree(task):
+    """The task option appends the commanded joints: on the kinematic backend they are the joints;
+    after a reset both backends give the same observation, and in MuJoCo's dynamic mode the
+    command leads the measured joints by the servo's lag."""
+    options = {"command_in_obs": True, **({"phase_in_obs": True} if task == "via_point" else {})}
+    kin = UR5eTaskEnv(task, **options)
+    muj = UR5eTaskEnv(task, backend="mujoco", **options)
+    check_env(kin, skip_render_check=True)
+    names = kin.batch.task.observation_names()
+    assert kin.observation_space.shape == (len(names),) and names[-1] == "elbow command [rad]"
+    obs_k, _ = kin.reset(seed=5)
+    obs_m, _ = muj.reset(seed=5)
+    np.testing.assert_allclose(obs_m, obs_k, atol=1e-6)
+    action = np.array([1.0, -1.0, 0.5], dtype=np.float32)
+    for _ in range(3):
+        obs_k = kin.step(action)[0]
+        obs_m = muj.step(action)[0]
+    np.testing.assert_array_equal(obs_k[-3:], obs_k[:3])
+    np.testing.assert_allclose(obs_m[-3:], obs_k[-3:], atol=1e-6)  # the same commands
+    assert np.abs(obs_m[-3:] - obs_m[:3]).max() > 0.01  # the arm trails them
