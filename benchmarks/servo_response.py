@@ -36,7 +36,9 @@ def step_response(servo: str) -> dict:
     trace: list[tuple[float, float, float, float, float]] = []
 
     def record(model, data):
-        trace.append((data.time, data.act[JOINT], data.qpos[JOINT], data.actuator_force[JOINT], data.qvel[JOINT]))
+        trace.append(
+            (data.time, data.act[JOINT], data.qpos[JOINT], data.actuator_force[JOINT], data.qvel[JOINT])
+        )
 
     mujoco.set_mjcb_control(record)
     shares, commands, measured = [], [START[0, JOINT]], [START[0, JOINT]]
@@ -53,7 +55,9 @@ def step_response(servo: str) -> dict:
         mujoco.set_mjcb_control(None)
     t, setpoint, q, torque, speed = (np.array(c) for c in zip(*trace))
     speed_now = 0.125 / arm.control_period
-    lag = float(setpoint[len(ACTIONS[:4]) * arm.control_steps - 1] - q[len(ACTIONS[:4]) * arm.control_steps - 1])
+    lag = float(
+        setpoint[len(ACTIONS[:4]) * arm.control_steps - 1] - q[len(ACTIONS[:4]) * arm.control_steps - 1]
+    )
     return {
         "servo": servo,
         "about": SERVOS[servo].about,
@@ -101,7 +105,9 @@ def plot(results: list[dict], path: str) -> None:
         ax.plot(tr["t"], tr["q"], color="tab:blue", lw=1.5, label="measured joint")
         # A streamed command is due at the end of its step, the soft servo's at once.
         due = np.arange(len(r["steps"]["command"])) * 0.2 - (0.0 if SERVOS[r["servo"]].streamed else 0.2)
-        ax.plot(due[1:], r["steps"]["command"][1:], "o", color="tab:red", ms=4, label="policy command, when due")
+        ax.plot(
+            due[1:], r["steps"]["command"][1:], "o", color="tab:red", ms=4, label="policy command, when due"
+        )
         ax.set_title(f"servo={r['servo']}: {r['about']}", fontsize=8)
         ax.set_xlabel("time [s] (policy step every 0.2 s)")
         ax.grid(alpha=0.3)

@@ -52,13 +52,19 @@ class TaskBatch:
         self,
         task: str,
         num_envs: int = 1,
-        backend: str = "kinematic",
+        backend: str | Backend = "kinematic",
         task_options: dict | None = None,
         backend_options: dict | None = None,
     ) -> None:
         self.num_envs = num_envs
         self.task: Task = make_task(task, num_envs, **(task_options or {}))
-        self.backend: Backend = make_backend(backend, num_envs, **(backend_options or {}))
+        #: The simulator by name (:func:`conseq.sim.make_backend`), or a backend object of
+        #: ``num_envs`` arms (a real arm behind :class:`conseq.bridge.RtdeBackend`).
+        self.backend: Backend = (
+            make_backend(backend, num_envs, **(backend_options or {}))
+            if isinstance(backend, str)
+            else backend
+        )
         self.step_distance = np.zeros(num_envs)
         #: The task option ``action_space``: "joint" or "task" (:data:`conseq.robot.ACTION_SPACES`).
         self.action_space = self.task.action_space

@@ -71,6 +71,7 @@ def _fail(message: str, code: int) -> None:
 
 
 from conseq.cli import approx as _approx  # noqa: E402
+from conseq.cli import bridge as _bridge  # noqa: E402
 from conseq.cli import demo as _demo  # noqa: E402
 from conseq.cli import evaluate as _evaluate  # noqa: E402
 from conseq.cli import export as _export  # noqa: E402
@@ -94,6 +95,7 @@ _study.register(app)
 _oracle.register(app)
 _evaluate.register(app)
 _export.register(app)
+_bridge.register(app)
 
 
 def main() -> None:
