@@ -21,9 +21,12 @@ from conseq.analysis import stats as S
 
 
 def _evaluated_on(d: dict) -> str:
+    """The backend, its mode and its servo model. Files without a servo were written before the
+    streamed servo (commit ebda1d9) and ran what is now ``servo="soft"``."""
     if d["backend"] == "kinematic":
         return "kinematic"
-    return f"{d['backend']} {d['backend_options'].get('mode', 'dynamic')}"
+    options = d["backend_options"]
+    return f"{d['backend']} {options.get('mode', 'dynamic')}, servo {options.get('servo', 'soft')}"
 
 
 def table(paths: list[Path]) -> str:

@@ -3,9 +3,10 @@ in ``settle`` and ``dynamic`` mode, beside the simulator it was trained on, on t
 episodes (episode ``i`` seeded ``FRESH_SEED + i``, the fresh-episode table's episodes).
 
 A policy trained on the exact kinematics meets physics here for the first time: in ``settle``
-mode each step runs the servos to rest (about a millimetre from the commanded pose), in
-``dynamic`` mode a step lasts one 0.2 s control period and the flange misses the commanded pose by
-about 2 cm (docs/mujoco.md). ``conseq evaluate RUN --backend mujoco --backend-option mode=dynamic``
+mode each step runs the servos to rest (well under a millimetre from the commanded pose), in
+``dynamic`` mode a step lasts one 0.2 s control period, streamed to the UR5e servo as a UR
+controller streams ``servoj`` targets, and the arm trails its command by about 0.03 rad at full
+speed (docs/mujoco.md). ``conseq evaluate RUN --backend mujoco --backend-option mode=dynamic``
 prints the per-agent numbers behind a cell. Off by default (``conseq report --physics-episodes N``):
 a thousand settled episodes per agent take minutes.
 """
@@ -22,8 +23,8 @@ from conseq.evaluation import FRESH_SEED, evaluate_run
 #: The table's columns: (header, backend, backend options, summary key); ``None``: the run's own.
 BACKENDS = (
     ("trained on (kinematic)", None, None, "trained"),
-    ("MuJoCo settle", "mujoco", {"mode": "settle"}, "mujoco_settle"),
-    ("MuJoCo dynamic", "mujoco", {"mode": "dynamic"}, "mujoco_dynamic"),
+    ("MuJoCo settle (servo ur5e)", "mujoco", {"mode": "settle", "servo": "ur5e"}, "mujoco_settle"),
+    ("MuJoCo dynamic (servo ur5e)", "mujoco", {"mode": "dynamic", "servo": "ur5e"}, "mujoco_dynamic"),
 )
 
 
@@ -64,9 +65,10 @@ def table_physics(parts: ReportParts) -> None:
             "Trained policies in physics",
             f"Success of the deterministic policies on {parts.physics_episodes} fresh episodes per "
             f"agent (episode i seeded {FRESH_SEED} + i) on the simulator they were trained on and on "
-            "the MuJoCo backend: 'settle' runs each step's servo move to rest, 'dynamic' gives it "
-            "one 0.2 s control period (the flange then misses the commanded pose by about 2 cm; "
-            "docs/mujoco.md). The observation is the measured joint angles and flange position. "
+            "the MuJoCo backend with the UR5e servo: 'settle' runs each step's servo move to rest, "
+            "'dynamic' streams it over one 0.2 s control period (the arm trails its command by "
+            "about 0.03 rad at full speed; docs/mujoco.md). The observation is the measured joint "
+            "angles and flange position. "
             "Mean over seeds [95% bootstrap interval].",
             ["task", "policy", *(header for header, *_ in BACKENDS)],
             rows,

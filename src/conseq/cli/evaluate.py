@@ -234,6 +234,8 @@ def register(app: typer.Typer) -> None:
             )
         name, base = run_backend(config, backend)
         options = backend_options(name, backend_option, base)
+        if name == "mujoco":  # every physics result names its mode and servo model
+            options = {"mode": "dynamic", "servo": "ur5e", **options}
         if json_path is not None:
             _check_json_path(json_path)
         torch.set_flush_denormal(True)
