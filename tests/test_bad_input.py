@@ -31,6 +31,7 @@ COMMANDS = {
     "oracle": (["oracle", "--task", "reach", "--episodes", "1", "--out", "{out}.json"], "--seed"),
     "evaluate": (["evaluate", "{d}/run", "--episodes", "2", "--json", "{out}.json"], "--episodes"),
     "export": (["export", "{d}/run", "--out", "{out}.onnx"], "--seed"),
+    "bridge": (["bridge", "{d}/run"], "--episodes"),
 }
 
 #: Bad inputs every command gets: (extra arguments, a fragment of the message). ``INT`` stands
@@ -189,6 +190,10 @@ CASES = [
     # export (its own cases: tests/test_export.py)
     ("export", ["--seed", "7"], "seed 7 is not in"),
     ("export", ["--out", "{d}/seeds.toml"], "must end in .onnx"),
+    # bridge (its own cases: tests/test_bridge.py)
+    ("bridge", ["--seed", "7"], "seed 7 is not in"),
+    ("bridge", ["--episodes", "0"], "'--episodes'"),
+    ("bridge", ["--gain", "fast"], "'--gain'"),
     # render and demo
     ("render", ["--task", "fly"], "unknown task 'fly'"),
     ("render", ["--seed", "-1"], "--seed must be between 0 and"),

@@ -175,9 +175,9 @@ def test_mujoco_backend(runs, tmp_path):
         runs / "run", "--episodes", 2, "--seed", 0, "--backend", "mujoco", "--backend-option", "mode=dynamic",
         "--json", out,
     )  # fmt: skip
-    assert "backend mujoco (mode=dynamic), trained on kinematic" in result.stdout
-    data = json.loads(out.read_text())
-    assert (data["backend"], data["backend_options"]) == ("mujoco", {"mode": "dynamic"})
+    assert "backend mujoco (mode=dynamic, servo=ur5e), trained on kinematic" in result.stdout
+    data = json.loads(out.read_text())  # the result names its servo model, given or not
+    assert (data["backend"], data["backend_options"]) == ("mujoco", {"mode": "dynamic", "servo": "ur5e"})
     hand = _by_hand(runs / "run", 0, 2, backend="mujoco", backend_options={"mode": "dynamic"})
     _check_against_hand(data["modes"]["deterministic"]["agents"]["0"], hand)
 
@@ -200,6 +200,12 @@ BAD = [
     (["{d}/run", "--backend", "bullet"], "unknown backend 'bullet'; valid: kinematic, mujoco"),
     (["{d}/run", "--backend-option", "mode=settle"], "unknown option 'mode' of backend 'kinematic'"),
     (["{d}/run", "--backend", "mujoco", "--backend-option", "mode=fast"], "unknown MuJoCo mode 'fast'"),
+    (["{d}/run", "--backend", "mujoco", "--backend-option", "servo=stiff"], "unknown servo 'stiff'"),
+    (["{d}/run", "--backend", "mujoco", "--backend-option", "latency=-1"], "latency must be an integer"),
+    (
+        ["{d}/run", "--backend", "mujoco", "--backend-option", "payload=7.5"],
+        "payload must be a number in [0, 5]",
+    ),
     (["{d}/run", "--backend", "mujoco", "--backend-option", "speed=2"], "unknown option 'speed' of backend"),
     (
         ["{d}/run", "--backend", "mujoco", "--backend-option", "control_period=abc"],
