@@ -137,7 +137,8 @@ def test_on_the_streamed_servo_the_planner_solves_every_task():
 def test_cli_runs_the_planner_on_another_backend_and_refuses_bad_options():
     pytest.importorskip("mujoco")
     res = CliRunner().invoke(app, ["oracle", "--task", "reach", "--episodes", "3", "--backend", "mujoco"])
-    assert res.exit_code == 0 and "reach on mujoco {}: success 1.000 (3/3)" in res.output
+    assert res.exit_code == 0, res.output
+    assert "reach on mujoco {'mode': 'dynamic', 'servo': 'ur5e'}: success 1.000 (3/3)" in res.output
     res = CliRunner().invoke(
         app, ["oracle", "--task", "reach", "--backend", "mujoco", "--backend-option", "mode=fast"]
     )

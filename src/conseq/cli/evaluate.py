@@ -44,7 +44,8 @@ def _coerce(text: str):
 
 def backend_options(backend: str, assignments: list[str], base: dict | None = None) -> dict:
     """``base`` options of ``backend`` with ``key=value`` strings over them, checked against its
-    constructor (names, types) and by building it once: ConfigError naming the first bad one."""
+    constructor (names, types) and by building it once: ConfigError naming the first bad one.
+    MuJoCo's options always name the mode and the servo model (their defaults where not given)."""
     from conseq.config import check_type
     from conseq.sim import BACKENDS, backend_class, make_backend
 
@@ -78,6 +79,8 @@ def backend_options(backend: str, assignments: list[str], base: dict | None = No
         make_backend(backend, 1, **options)
     except (ValueError, TypeError) as exc:
         raise ConfigError(f"backend {backend!r}: {exc}") from None
+    if backend == "mujoco":  # every physics result names its mode and servo model
+        options = {"mode": "dynamic", "servo": "ur5e", **options}
     return options
 
 
@@ -234,8 +237,6 @@ def register(app: typer.Typer) -> None:
             )
         name, base = run_backend(config, backend)
         options = backend_options(name, backend_option, base)
-        if name == "mujoco":  # every physics result names its mode and servo model
-            options = {"mode": "dynamic", "servo": "ur5e", **options}
         if json_path is not None:
             _check_json_path(json_path)
         torch.set_flush_denormal(True)
