@@ -6,9 +6,11 @@ Agreement
   (2) settle mode: the flange after a step vs FK of the commanded joints q + 0.125 a, random
       actions from valid starts (target: within 5 mm on 99% of steps), with floor contact off
       (the default) and on;
-  (3) dynamic mode: how well FK of the commanded joints (the ``fk`` approximator) predicts where
-      the flange ends up after one control period; for reference also a one-line lag model,
-      FK(q + (1 - exp(-T / tau)) * 0.125 a) with tau = kd/kp = 0.2 s;
+  (3) dynamic mode, for each servo model (``ur5e``, the default, and ``soft``): how well FK of the
+      commanded joints (the ``fk`` approximator) predicts where the flange ends up after one
+      control period; for reference also the planner's one-line lag model, FK(o + f (c - o)) with
+      o the step's origin (the previous command; the measured joints on the soft servo), c the
+      command and f the share of a step from rest carried out (:func:`conseq.planner.step_fraction`);
   (4) dynamic mode: the ``learned`` approximator fitted on dynamic-mode transitions, against
       ``fk``, on held-out dynamic-mode transitions: where a learned model earns its place.
 Speed
@@ -31,9 +33,8 @@ import numpy as np
 
 import conseq
 from conseq import robot
-from conseq.sim.mujoco import CONTROL_PERIOD, MujocoBackend, load_model
-
-SERVO_TAU = 400.0 / 2000.0  # kd / kp [s]
+from conseq.planner import step_fraction
+from conseq.sim.mujoco import CONTROL_PERIOD, SERVOS, MujocoBackend, load_model
 
 
 def site_vs_fk(configs: int, seed: int = 0) -> np.ndarray:
@@ -58,14 +59,15 @@ def step_errors(steps: int, seed: int = 0, **options) -> dict[str, np.ndarray]:
     """
     backend = MujocoBackend(1, **options)
     rng = np.random.default_rng(seed)
-    fraction = 1.0 - np.exp(-backend.control_period / SERVO_TAU)
+    fraction = step_fraction("mujoco", options)
     fk, lag, travel, contact = (np.empty(steps) for _ in range(4))
     for i in range(steps):
         if i % 50 == 0:
             backend.reset(np.array([0]), robot.sample_joints([rng]))
         action = rng.uniform(-1.0, 1.0, size=(1, 3))
-        target = robot.joint_step(backend.q, action)
-        lagged = backend.q + fraction * (target - backend.q)
+        origin = backend.step_origin
+        target = robot.joint_step(origin, action)
+        lagged = origin + fraction * (target - origin)
         previous = backend.ee_pos
         backend.move_to(target)
         fk[i] = np.linalg.norm(backend.ee_pos - robot.flange_position(target))
@@ -145,9 +147,9 @@ def main() -> None:
             f"within 5 mm {100 * within:.2f}% [target 99%: {'met' if within >= 0.99 else 'MISSED'}]; "
             f"steps touching the floor {100 * s['contact'].mean():.1f}%"
         )
-    for period in (CONTROL_PERIOD, 0.05):
-        s = step_errors(args.steps, mode="dynamic", control_period=period)
-        print(f"(3) dynamic, period {period} s, {args.steps} steps:")
+    for servo, period in [(servo, period) for servo in SERVOS for period in (CONTROL_PERIOD, 0.05)]:
+        s = step_errors(args.steps, mode="dynamic", servo=servo, control_period=period)
+        print(f"(3) dynamic, servo {servo}, period {period} s, {args.steps} steps:")
         print(f"      fk  approximator error: {_mm(s['fk'])}")
         print(f"      lag model error:        {_mm(s['lag'])}")
         print(
@@ -159,7 +161,8 @@ def main() -> None:
 
     print(f"\nSpeed, one environment through gymnasium.make (conseq/UR5eReach-v0), best of {args.repeats}")
     rows = [
-        ("dynamic 0.2 s (default)", {"mode": "dynamic"}, 2000),
+        ("dynamic 0.2 s (default, servo ur5e)", {"mode": "dynamic"}, 2000),
+        ("dynamic 0.2 s, servo soft", {"mode": "dynamic", "servo": "soft"}, None),
         ("dynamic 0.2 s, floor contact", {"mode": "dynamic", "floor_contact": True}, None),
         ("dynamic 0.05 s", {"mode": "dynamic", "control_period": 0.05}, None),
         ("settle", {"mode": "settle"}, None),
