@@ -244,3 +244,19 @@ def test_cuda_without_a_gpu_is_a_clear_error(tmp_path):
     result = CliRunner().invoke(app, ["train", "--out", str(tmp_path / "run"), "--device", "cuda"])
     assert result.exit_code == 2 and "no CUDA device" in result.output
     assert not (tmp_path / "run").exists()
+
+
+def test_progress_outside_a_terminal_is_plain_lines_not_a_redrawn_bar(tmp_path):
+    """In a log (CliRunner's output is not a terminal) the progress is a few plain lines."""
+    from typer.testing import CliRunner
+
+    from conseq.cli import app
+
+    args = ["train", "--task", "reach", "--episodes", "3", "--seeds", "0", "--out", str(tmp_path / "run")]
+    for key in ("sac.hidden=[16]", "sac.warmup_steps=50", "eval_episodes=0", "tensorboard=false"):
+        args += ["--set", key]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    assert "\r" not in result.stderr
+    lines = [line for line in result.stderr.splitlines() if line.startswith("progress: ")]
+    assert 1 <= len(lines) <= 3 and lines[-1].startswith("progress: 3/3 episodes, success ")

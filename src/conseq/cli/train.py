@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+import time
 from pathlib import Path
 
 import torch
@@ -13,27 +15,46 @@ from conseq.ownership import Owned
 from conseq.rundir import RunDirError, RunFinished
 from conseq.train import Trainer, TrainingDiverged, resume, rolling_success, train
 
+#: Seconds between plain progress lines where the output is not a terminal.
+PLAIN_PROGRESS_EVERY = 10.0
+
 
 class _Progress:
-    """A tqdm bar over all agents' episodes with rolling success and steps per second."""
+    """Progress over all agents' episodes with rolling success and steps per second: a tqdm bar
+    on a terminal; elsewhere (a log file, CI, a Ray worker), where a redrawn bar would make one
+    line of many kilobytes, a plain line every :data:`PLAIN_PROGRESS_EVERY` seconds and at the end."""
 
-    def __init__(self) -> None:
+    def __init__(self, stream=None, every: float = PLAIN_PROGRESS_EVERY) -> None:
+        self.stream = sys.stderr if stream is None else stream
         self.bar: tqdm | None = None
+        self.plain = not (hasattr(self.stream, "isatty") and self.stream.isatty())
+        self.every, self.last_line, self.line, self.printed = every, -float("inf"), "", ""
 
     def __call__(self, trainer: Trainer, seconds: float) -> None:
-        if self.bar is None:
-            self.bar = tqdm(total=trainer.num_agents * trainer.config.episodes, unit="ep", dynamic_ncols=True)
+        total = trainer.num_agents * trainer.config.episodes
         done = int(sum(min(e, trainer.config.episodes) for e in trainer.episode))
+        success = f"{rolling_success(trainer):.2f}"
+        rate = f"{trainer.step_count * trainer.num_agents / max(seconds, 1e-9):.0f}"
+        if self.plain:
+            self.line = f"progress: {done}/{total} episodes, success {success}, {rate} steps/s"
+            if time.monotonic() - self.last_line >= self.every:
+                self._emit()
+            return
+        if self.bar is None:
+            self.bar = tqdm(total=total, unit="ep", dynamic_ncols=True, file=self.stream)
         if done != self.bar.n:
             self.bar.update(done - self.bar.n)
-            self.bar.set_postfix(
-                success=f"{rolling_success(trainer):.2f}",
-                steps_s=f"{trainer.step_count * trainer.num_agents / max(seconds, 1e-9):.0f}",
-            )
+            self.bar.set_postfix(success=success, steps_s=rate)
+
+    def _emit(self) -> None:
+        print(self.line, file=self.stream, flush=True)
+        self.last_line, self.printed = time.monotonic(), self.line
 
     def close(self) -> None:
         if self.bar is not None:
             self.bar.close()
+        elif self.plain and self.line != self.printed:
+            self._emit()
 
 
 def register(app: typer.Typer) -> None:
