@@ -68,7 +68,7 @@ CASES = [
     ("train", ["--set", "sac.noise_beta=-1"], "sac.noise_beta must not be negative"),
     # retired keys: their off value is read (old runs), any other names the tag that has them
     ("train", ["--set", "sac.quantiles=10"], "'sac.quantiles' = 10 was retired (only its off value 0"),
-    ("train", ["--set", "sac.lr_end=0.1"], "it still exists at git tag v0.1-research"),
+    ("train", ["--set", "sac.lr_end=0.1"], "it still exists at git commit ac20e7a"),
     ("train", ["--set", "task_options.corner_steps=true"], "'task_options.corner_steps' = True was retired"),
     ("train", ["--set", "sac.step_features=1"], "'sac.step_features' = 1 was retired"),
     ("train", ["--set", "sac.policy_average=1.5"], "sac.policy_average must be in [0, 1], got 1.5"),

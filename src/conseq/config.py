@@ -157,8 +157,9 @@ class TrainConfig:
 
 
 # ----- retired keys ------------------------------------------------------------------------
-#: The git tag of the last version that still has the research switches retired since.
-RETIRED_AT = "v0.1-research"
+#: The git commit of the last version that still has the research switches retired since (a
+#: commit, not a tag: tags do not travel with the main branch, so a clone may lack one).
+RETIRED_AT = "ac20e7a"
 #: Keys that lost their screening and left the product, with the value that switches each off:
 #: old runs' config.json and policy.pt hold them at that value, and are read without them.
 RETIRED_KEYS = {
@@ -188,7 +189,7 @@ def without_retired(values: dict[str, Any], prefix: str = "") -> dict[str, Any]:
             if value != off or isinstance(value, bool) != isinstance(off, bool):
                 raise ConfigError(
                     f"config key {name!r} = {_show(value)} was retired (only its off value {off!r} is "
-                    f"read); it still exists at git tag {RETIRED_AT}"
+                    f"read); it still exists at git commit {RETIRED_AT}"
                 )
             continue
         if isinstance(value, dict) and any(r.startswith(name + ".") for r in RETIRED_KEYS):
