@@ -138,7 +138,7 @@ def test_old_runs_with_retired_keys_at_their_off_value_still_load(tmp_path):
     torch.save(blob, run / "policy.pt")
     TrainedPolicy(run).act(np.zeros((1, TrainedPolicy(run).obs_dim), dtype=np.float32))
     old["sac"]["quantiles"] = 25
-    with pytest.raises(ConfigError, match=f"'sac.quantiles' = 25 was retired.*git tag {RETIRED_AT}"):
+    with pytest.raises(ConfigError, match=f"'sac.quantiles' = 25 was retired.*git commit {RETIRED_AT}"):
         config_from_dict(old)
     blob["sac"]["mixture_weight_target"] = True
     torch.save(blob, run / "policy.pt")
