@@ -182,14 +182,7 @@ class MujocoStandIn:
         return True
 
     def servoJ(self, q, speed, acceleration, time, lookahead_time, gain) -> bool:
-        import mujoco
-
-        from conseq.sim.mujoco import _ACTIVE
-
-        d = self.arm.data[0]
-        d.act[_ACTIVE] = np.asarray(q, dtype=np.float64)[:3]
-        d.ctrl[_ACTIVE] = 0.0
-        mujoco.mj_step(self.arm.model, d, nstep=round(time / self.arm.model.opt.timestep))
+        self.arm.servo_to(np.asarray(q, dtype=np.float64)[:3], time)
         self.calls += 1
         return True
 

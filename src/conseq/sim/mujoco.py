@@ -344,6 +344,18 @@ class MujocoBackend:
         self.q, self.ee_pos, self.setpoint_speed = q, ee, speed
         self.command = np.array(target, dtype=np.float64)
 
+    def servo_to(self, setpoint: np.ndarray, seconds: float, row: int = 0) -> None:
+        """Hold the three servo setpoints of arm ``row`` at ``setpoint`` (3,) [rad] for ``seconds``
+        (a multiple of the 0.002 s timestep): one streamed target, as a UR's ``servoj`` takes it.
+        Updates ``q`` and ``ee_pos`` of that arm; the step API (``move_to``) is not involved."""
+        d = self.data[row]
+        d.act[_ACTIVE] = setpoint
+        d.ctrl[_ACTIVE] = 0.0
+        mujoco.mj_step(self.model, d, nstep=round(seconds / self.model.opt.timestep))
+        mujoco.mj_kinematics(self.model, d)
+        self.q[row] = self._measured(d)
+        self.ee_pos[row] = d.site_xpos[self._flange]
+
     def _settle(self, d: mujoco.MjData) -> None:
         steps = 0
         while steps < self.settle_max_steps:
