@@ -15,7 +15,8 @@ resolution; 1e-4 rad is about 0.09 mm at the 0.85 m reach, three times that repe
 1e-3 rad a stress ten times larger.
 
 Run: ``.venv/bin/python benchmarks/robustness.py runs/strong/runs --episodes 1000 --json
-docs/results/physics/robustness.json`` (``--workers`` processes; about 20 minutes on 2 cores).
+docs/results/physics/robustness.json`` (run directories or folders of them; a task given twice is
+pooled; ``--workers`` processes; ``--only`` some perturbations).
 """
 
 from __future__ import annotations
@@ -67,10 +68,12 @@ def _planner_job(task: str, episodes: int, options: dict) -> float:
     return solve(task, episodes, FRESH_SEED, backend="mujoco", backend_options=options).success_rate
 
 
-def runs_by_task(root: Path) -> dict[str, list[Path]]:
-    """Finished runs under ``root`` grouped by task (a run split into populations is one task)."""
+def runs_by_task(roots: list[Path]) -> dict[str, list[Path]]:
+    """Finished runs in ``roots`` (run directories, or folders of them) grouped by task (a run
+    split into populations is one task)."""
     out: dict[str, list[Path]] = defaultdict(list)
-    for config in sorted(root.glob("*/config.json")):
+    configs = [c for root in roots for c in sorted([*root.glob("config.json"), *root.glob("*/config.json")])]
+    for config in configs:
         status = config.parent / "status.json"
         if status.exists() and json.loads(status.read_text()).get("state") == "finished":
             out[json.loads(config.read_text())["task"]].append(config.parent)
@@ -79,7 +82,9 @@ def runs_by_task(root: Path) -> dict[str, list[Path]]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("runs", type=Path, help="a study's runs/ folder")
+    parser.add_argument(
+        "runs", type=Path, nargs="+", help="run directories or folders of them (a study's runs/)"
+    )
     parser.add_argument("--episodes", type=int, default=1000)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--only", nargs="*", default=None, help="perturbation names (default: all)")
@@ -90,7 +95,7 @@ def main() -> None:
 
     tasks = runs_by_task(args.runs)
     if not tasks:
-        sys.exit(f"error: no finished runs under {str(args.runs)!r}")
+        sys.exit(f"error: no finished runs in {', '.join(map(str, args.runs))}")
     names = args.only or list(PERTURBATIONS)
     with ProcessPoolExecutor(args.workers) as pool:
         jobs = {}
