@@ -150,7 +150,8 @@ def test_a_config_extends_another_for_the_same_task(tmp_path):
     strong = load_config("strong", assignments=["task=velocity"])
     physics = load_config("strong_physics", assignments=["task=velocity"])
     assert physics.backend == "mujoco" and physics.backend_options == {"mode": "dynamic", "servo": "ur5e"}
-    assert physics.sac == strong.sac and physics.task_options == {**strong.task_options, "command_in_obs": True}
+    assert physics.sac == strong.sac
+    assert physics.task_options == {**strong.task_options, "command_in_obs": True}
     assert load_config("strong_physics", assignments=["task=reach"]) == load_config(
         "strong", assignments=["task=reach"]
     )
