@@ -25,6 +25,7 @@ from conseq import checks as ranges
 from conseq import precision as precisions
 from conseq.approx.registry import APPROXIMATORS
 from conseq.approx.registry import check_action_space as check_approx_action_space
+from conseq.errors import ConfigError
 from conseq.robot import BROWNIAN_STEP, check_action_space
 from conseq.sac import SACConfig
 from conseq.selection import MODEL_SELECTORS, SELECTORS
@@ -33,10 +34,6 @@ from conseq.tasks import TASKS
 
 #: Seeds must fit every generator that takes them (numpy, torch): 0 .. 2**32 - 1.
 MAX_SEED = 2**32 - 1
-
-
-class ConfigError(ValueError):
-    """A configuration value or file a user supplied is wrong."""
 
 
 def parse_seeds(text: str) -> tuple[int, ...]:

@@ -42,13 +42,11 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from conseq.storage import join
+from conseq.storage import LOCK_NAME, join
 
 if TYPE_CHECKING:
     from conseq.storage import Storage
 
-#: The lock file's name in the directory it guards.
-LOCK_NAME = "owner.json"
 #: Held for an instant while a stale lock is replaced (so that two processes cannot both take it
 #: over); one older than this [s] was left by a process killed in that instant.
 _TAKEOVER_STALE_S = 10.0
@@ -98,11 +96,6 @@ class Owner:
 
 def lock_path(directory: Path) -> Path:
     return Path(directory) / LOCK_NAME
-
-
-def is_lock_file(name: str) -> bool:
-    """Whether ``name`` (in a directory) is the lock or one of its transient files."""
-    return name == LOCK_NAME or name.startswith(f".{LOCK_NAME}.")
 
 
 def owner(directory: Path) -> Owner | None:

@@ -26,7 +26,7 @@ from typing import Any
 
 import pyarrow.fs as pafs
 
-from conseq.config import ConfigError
+from conseq.errors import ConfigError
 
 #: Schemes a location may name (``pyarrow.fs.FileSystem.from_uri``'s).
 SCHEMES = ("file", "s3", "gs", "gcs", "hdfs", "viewfs")
@@ -57,10 +57,17 @@ def join(location: str | Path, *parts: str) -> str:
     return str(Path(text, *parts))
 
 
+#: The name of the lock file that guards a run or study directory (:mod:`conseq.ownership`).
+LOCK_NAME = "owner.json"
+
+
+def is_lock_file(name: str) -> bool:
+    """Whether ``name`` (in a directory) is the lock or one of its transient files."""
+    return name == LOCK_NAME or name.startswith(f".{LOCK_NAME}.")
+
+
 def hidden(name: str) -> bool:
     """Whether a file name is a temporary or lock file that listings and copies skip."""
-    from conseq.ownership import is_lock_file
-
     return name.startswith(".") or is_lock_file(name)
 
 
