@@ -46,7 +46,7 @@ def step_response(servo: str) -> dict:
         for a in ACTIONS:
             before_q, before_c = arm.q.copy(), arm.command.copy()
             arm.move_to(robot.joint_step(arm.step_origin, np.full((1, 3), a)))
-            commanded = (arm.command - before_c)[0, JOINT] if servo != "soft" else 0.125 * a
+            commanded = (arm.command - before_c)[0, JOINT] if arm.servo.streamed else 0.125 * a
             if a:
                 shares.append(float((arm.q - before_q)[0, JOINT] / commanded))
             commands.append(float(arm.command[0, JOINT]))

@@ -72,6 +72,14 @@ def check_policy(policy, trained_on: dict) -> None:
         )
 
 
+def check_servo_settings(lookahead_time: float, gain: float) -> None:
+    """BridgeError unless ``lookahead_time`` [s] and ``gain`` lie in servoJ's ranges (URScript)."""
+    if not 0.03 <= lookahead_time <= 0.2:
+        raise BridgeError(f"lookahead_time must be in [0.03, 0.2] s (servoJ's range), got {lookahead_time}")
+    if not 100 <= gain <= 2000:
+        raise BridgeError(f"gain must be in [100, 2000] (servoJ's range), got {gain}")
+
+
 class RtdeBackend:
     """One arm behind ur_rtde-style ``control`` and ``receive`` interfaces, as a conseq backend.
 
@@ -94,12 +102,7 @@ class RtdeBackend:
         lookahead_time: float = LOOKAHEAD_TIME,
         gain: float = GAIN,
     ) -> None:
-        if not 0.03 <= lookahead_time <= 0.2:
-            raise BridgeError(
-                f"lookahead_time must be in [0.03, 0.2] s (servoJ's range), got {lookahead_time}"
-            )
-        if not 100 <= gain <= 2000:
-            raise BridgeError(f"gain must be in [100, 2000] (servoJ's range), got {gain}")
+        check_servo_settings(lookahead_time, gain)
         self.control, self.receive = control, receive
         self.setpoints = round(control_period / servo_period)
         self.servo_period, self.lookahead_time, self.gain = servo_period, lookahead_time, gain

@@ -44,7 +44,7 @@ def register(app: typer.Typer) -> None:
         policy = TrainedPolicy(run, seed)
         try:
             bridge.check_policy(policy, config)
-            bridge.RtdeBackend(None, None, lookahead_time=lookahead_time, gain=gain)
+            bridge.check_servo_settings(lookahead_time, gain)
             if robot_ip is None:
                 arm = bridge.MujocoStandIn()
                 control, receive = (bridge.PrintingControl(arm) if dry_run else arm), arm
