@@ -83,6 +83,9 @@ class TaskBatch:
         self.task.reset(rows, rngs)
         start = robot.sample_joints(rngs, lambda r, q, p: self.task.accept_start(rows[r], q, p))
         self.backend.reset(rows, start)
+        randomise = getattr(self.backend, "randomise", None)  # a backend with randomised dynamics
+        if randomise is not None:
+            randomise(rows, rngs)
         self.step_distance[rows] = 0.0
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:

@@ -376,12 +376,11 @@ def solve(
 
 
 def step_fraction(backend: str = "kinematic", backend_options: dict | None = None) -> float:
-    """The fraction of a commanded joint change that one step of ``backend`` carries out: 1 on
-    the kinematic simulator; on MuJoCo, measured once from rest (the mean over the three joints of
-    a full step from the middle of their range): about 0.64 in dynamic mode's 0.2 s period, where
-    the servos lag, and 1 in settle mode."""
-    if backend == "kinematic":
-        return 1.0
+    """The fraction of a commanded joint change that one step of ``backend`` carries out,
+    measured once from rest (the mean over the three joints of a full step from the middle of
+    their range): 1 on the exact kinematic simulator and in MuJoCo's settle mode, about 0.76 where
+    a streamed servo lags (MuJoCo's UR5e servo, the kinematic backend's ``lag``), 0.64 on the soft
+    servo."""
     from conseq.sim import make_backend
 
     arm = make_backend(backend, 1, **(backend_options or {}))

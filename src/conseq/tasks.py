@@ -23,6 +23,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from conseq import robot
+from conseq.array_state import ArrayState
 
 #: Error e [m] below which the goal counts as reached (eq 3.6, 3.8, 3.11).
 GOAL_TOLERANCE = 0.1
@@ -130,7 +131,7 @@ def velocity_reward(
     return np.where(at_goal, np.where(velocity > fast_step, 10.0, 1.0), -distance_to_goal)
 
 
-class Task(ABC):
+class Task(ArrayState, ABC):
     """Targets, observation and reward of one task, for a batch of ``num_envs`` environments."""
 
     #: Short name used by the CLI and configs.
@@ -159,18 +160,6 @@ class Task(ABC):
         self.command_in_obs = bool(command_in_obs)
         #: What an action means (:data:`conseq.robot.ACTION_SPACES`); ValueError lists the valid ones.
         self.action_space = robot.check_action_space(action_space)
-
-    def get_state(self) -> dict[str, np.ndarray]:
-        """Copies of the task's episode state: the arrays named by :attr:`state_attributes` (checkpointed)."""
-        return {k: np.array(getattr(self, k)) for k in self.state_attributes}
-
-    def set_state(self, state: dict[str, np.ndarray]) -> None:
-        """Restore what :meth:`get_state` returned (KeyError naming a missing entry)."""
-        for k in self.state_attributes:
-            if k not in state:
-                raise KeyError(f"{type(self).__name__} state lacks {k!r}")
-        for k in self.state_attributes:
-            setattr(self, k, np.array(state[k]))
 
     @property
     @abstractmethod

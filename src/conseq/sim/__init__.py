@@ -6,7 +6,9 @@ limits. Afterwards ``q`` (N, 3) [rad] and ``ee_pos`` (N, 3) [m, base_link] hold 
 reached, ``command`` (N, 3) [rad] the joints last commanded (what a robot's controller knows) and
 ``step_origin`` the joints that the next step's change is added to: a UR5e streams each step from
 its previous command, not from the measured joints. The kinematic backend reaches the target
-exactly (all three agree); a physics backend runs its controllers.
+exactly (all three agree) unless given a servo lag; a physics backend runs its controllers. A
+backend with randomised dynamics also has ``randomise(rows, rngs)``, which the batch calls after
+``reset`` with the episodes' own generators.
 """
 
 from __future__ import annotations

@@ -90,6 +90,8 @@ def _import_mujoco():
 mujoco = _import_mujoco()
 
 from conseq import robot  # noqa: E402
+from conseq.array_state import ArrayState  # noqa: E402
+from conseq.sim.options import check_number  # noqa: E402
 
 #: Path of the packaged MJCF model.
 MODEL_PATH = resources.files("conseq.sim") / "assets" / "ur5e.xml"
@@ -153,16 +155,7 @@ def load_model() -> mujoco.MjModel:
         return mujoco.MjModel.from_xml_path(str(path))
 
 
-def _number(name: str, value: object, low: float, high: float, integer: bool = False) -> float:
-    """``value`` as a float (int if ``integer``) in [low, high], else ValueError naming it."""
-    kinds = (int,) if integer else (int, float)
-    if isinstance(value, bool) or not isinstance(value, kinds) or not low <= value <= high:
-        kind = "an integer" if integer else "a number"
-        raise ValueError(f"{name} must be {kind} in [{low:g}, {high:g}], got {value!r}")
-    return int(value) if integer else float(value)
-
-
-class MujocoBackend:
+class MujocoBackend(ArrayState):
     """``num_envs`` simulated UR5e arms, one ``MjData`` each, sharing one model.
 
     Args:
@@ -232,11 +225,11 @@ class MujocoBackend:
         self.control_steps = round(steps)
         self.settle_velocity = float(settle_velocity)
         self.settle_max_steps = int(np.ceil(settle_max_time / self.model.opt.timestep))
-        self.gain_scale = _number("gain_scale", gain_scale, 0.1, 10.0)
-        self.payload = _number("payload", payload, 0.0, RATED_PAYLOAD)
-        self.latency = _number("latency", latency, 0, self.control_steps - 1, integer=True)
-        self.joint_noise = _number("joint_noise", joint_noise, 0.0, 0.1)
-        self._noise = np.random.default_rng(_number("noise_seed", noise_seed, 0, 2**63, integer=True))
+        self.gain_scale = check_number("gain_scale", gain_scale, 0.1, 10.0)
+        self.payload = check_number("payload", payload, 0.0, RATED_PAYLOAD)
+        self.latency = check_number("latency", latency, 0, self.control_steps - 1, integer=True)
+        self.joint_noise = check_number("joint_noise", joint_noise, 0.0, 0.1)
+        self._noise = np.random.default_rng(check_number("noise_seed", noise_seed, 0, 2**63, integer=True))
         self._set_drives()
         self.data = [mujoco.MjData(self.model) for _ in range(num_envs)]
         if self.payload > 0:
@@ -276,18 +269,6 @@ class MujocoBackend:
         """The joints [rad] (N, 3) a step's change is added to: the command, or on the soft servo
         the measured joints."""
         return self.command if self.servo.streamed else self.q
-
-    def get_state(self) -> dict[str, np.ndarray]:
-        """Copies of the arms' state: the arrays named by :attr:`state_attributes` (checkpointed)."""
-        return {k: np.array(getattr(self, k)) for k in self.state_attributes}
-
-    def set_state(self, state: dict[str, np.ndarray]) -> None:
-        """Restore what :meth:`get_state` returned (KeyError naming a missing entry)."""
-        for k in self.state_attributes:
-            if k not in state:
-                raise KeyError(f"{type(self).__name__} state lacks {k!r}")
-        for k in self.state_attributes:
-            setattr(self, k, np.array(state[k]))
 
     def reset(self, rows: np.ndarray, q: np.ndarray) -> None:
         """Restore arms ``rows`` to rest at joints ``q`` (len(rows), 3) [rad], wrists at WRIST_POSE."""
