@@ -10,7 +10,9 @@ Agreement
       commanded joints (the ``fk`` approximator) predicts where the flange ends up after one
       control period; for reference also the planner's one-line lag model, FK(o + f (c - o)) with
       o the step's origin (the previous command; the measured joints on the soft servo), c the
-      command and f the share of a step from rest carried out (:func:`conseq.planner.step_fraction`);
+      command and f the share of a step from rest carried out (:func:`conseq.planner.step_fraction`),
+      and on the UR5e servo the kinematic backend's closed-form lag (``lag=UR5E_LAG``) given the
+      same actions;
   (4) dynamic mode: the ``learned`` approximator fitted on dynamic-mode transitions, against
       ``fk``, on held-out dynamic-mode transitions: where a learned model earns its place.
 Speed
@@ -34,6 +36,7 @@ import numpy as np
 import conseq
 from conseq import robot
 from conseq.planner import step_fraction
+from conseq.sim.kinematic import UR5E_LAG, KinematicBackend
 from conseq.sim.mujoco import CONTROL_PERIOD, SERVOS, MujocoBackend, load_model
 
 
@@ -55,16 +58,25 @@ def step_errors(steps: int, seed: int = 0, **options) -> dict[str, np.ndarray]:
     """Random-action rollouts (50-step episodes from valid starts) on one arm.
 
     Returns per-step distances [m] from the reached flange to FK of the commanded joints (``fk``)
-    and to the lag model (``lag``), the step distance, and whether the arm touched the floor.
+    and to the lag model (``lag``), to the kinematic backend's lag model (``kinematic``, NaN where
+    it does not model the servo), the step distance, and whether the arm touched the floor.
     """
     backend = MujocoBackend(1, **options)
+    mirror = KinematicBackend(1, lag=UR5E_LAG)  # compared where it models the servo: streamed, 0.2 s
+    modelled = (
+        backend.servo.streamed and backend.mode == "dynamic" and backend.control_period == CONTROL_PERIOD
+    )
     rng = np.random.default_rng(seed)
     fraction = step_fraction("mujoco", options)
-    fk, lag, travel, contact = (np.empty(steps) for _ in range(4))
+    fk, lag, kinematic, travel, contact = (np.full(steps, np.nan) for _ in range(5))
     for i in range(steps):
         if i % 50 == 0:
-            backend.reset(np.array([0]), robot.sample_joints([rng]))
+            start = robot.sample_joints([rng])
+            backend.reset(np.array([0]), start)
+            mirror.reset(np.array([0]), start)
         action = rng.uniform(-1.0, 1.0, size=(1, 3))
+        if modelled:
+            mirror.move_to(robot.joint_step(mirror.step_origin, action))
         origin = backend.step_origin
         target = robot.joint_step(origin, action)
         lagged = origin + fraction * (target - origin)
@@ -74,7 +86,9 @@ def step_errors(steps: int, seed: int = 0, **options) -> dict[str, np.ndarray]:
         lag[i] = np.linalg.norm(backend.ee_pos - robot.flange_position(lagged))
         travel[i] = np.linalg.norm(backend.ee_pos - previous)
         contact[i] = backend.data[0].ncon > 0
-    return {"fk": fk, "lag": lag, "travel": travel, "contact": contact}
+        if modelled:
+            kinematic[i] = np.linalg.norm(backend.ee_pos - mirror.ee_pos)
+    return {"fk": fk, "lag": lag, "kinematic": kinematic, "travel": travel, "contact": contact}
 
 
 def env_rate(steps: int, repeats: int, backend: str = "mujoco", **options) -> tuple[float, float]:
@@ -152,6 +166,8 @@ def main() -> None:
         print(f"(3) dynamic, servo {servo}, period {period} s, {args.steps} steps:")
         print(f"      fk  approximator error: {_mm(s['fk'])}")
         print(f"      lag model error:        {_mm(s['lag'])}")
+        if not np.isnan(s["kinematic"]).all():
+            print(f"      kinematic lag {UR5E_LAG} s:   {_mm(s['kinematic'])}")
         print(
             f"      step distance: mean {s['travel'].mean():.3f} m, max {s['travel'].max():.3f} m, "
             f"> 0.07 m on {100 * np.mean(s['travel'] > 0.07):.1f}% of steps"
