@@ -83,8 +83,16 @@ def rollout(
 
 
 #: Seed of the first fresh episode (episode i: ``FRESH_SEED + i``): far from the training
-#: evaluations' seeds (``eval_seed``, 1,000,000 by default) and from the training seeds.
+#: evaluations' seeds (``eval_seed``, 1,000,000 by default) and from the training seeds. These are
+#: the *screening* episodes: every research round and table before issue 31 chose on them.
 FRESH_SEED = 2_000_000
+#: Seed of the first held-out episode (episode i: ``HELD_OUT_SEED + i``, i < :data:`RANGE`): no
+#: screen, research round or tuning has used them; final numbers only (docs/spec.md, section 8).
+HELD_OUT_SEED = 7_000_000
+#: Episodes in each named range (screening, held-out).
+RANGE = 1_000_000
+#: Training seeds no screen or research round has trained on: confirmations of a finished choice.
+HELD_OUT_TRAINING_SEEDS = range(20, 30)
 
 #: The ways a trained policy is run on fresh episodes: name -> TrainedPolicy keyword arguments.
 POLICY_MODES = {
