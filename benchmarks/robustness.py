@@ -30,6 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
+from conseq.evaluation import FRESH_SEED
+from conseq.rundir import atomic_write, provenance
+
 #: Name -> MuJoCo backend options over the nominal dynamic mode.
 PERTURBATIONS: dict[str, dict] = {
     "nominal": {},
@@ -50,22 +53,21 @@ PERTURBATIONS: dict[str, dict] = {
     },
 }
 BASE = {"mode": "dynamic", "servo": "ur5e"}
-FRESH_SEED = 2_000_000
 
 
-def _policy_job(run: str, episodes: int, options: dict) -> dict[int, float]:
+def _policy_job(run: str, episodes: int, seed: int, options: dict) -> dict[int, float]:
     from conseq.evaluation import evaluate_run
 
     rollouts = evaluate_run(
-        run, episodes, FRESH_SEED, modes=("deterministic",), backend="mujoco", backend_options=options
+        run, episodes, seed, modes=("deterministic",), backend="mujoco", backend_options=options
     )["deterministic"]
     return {seed: r.success_rate for seed, r in rollouts.items()}
 
 
-def _planner_job(task: str, episodes: int, options: dict) -> float:
+def _planner_job(task: str, episodes: int, seed: int, options: dict) -> float:
     from conseq.planner import solve
 
-    return solve(task, episodes, FRESH_SEED, backend="mujoco", backend_options=options).success_rate
+    return solve(task, episodes, seed, backend="mujoco", backend_options=options).success_rate
 
 
 def runs_by_task(roots: list[Path]) -> dict[str, list[Path]]:
@@ -86,6 +88,12 @@ def main() -> None:
         "runs", type=Path, nargs="+", help="run directories or folders of them (a study's runs/)"
     )
     parser.add_argument("--episodes", type=int, default=1000)
+    parser.add_argument(
+        "--eval-seed",
+        type=int,
+        default=FRESH_SEED,
+        help="episode i is seeded EVAL_SEED + i (default: screening)",
+    )
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--only", nargs="*", default=None, help="perturbation names (default: all)")
     parser.add_argument("--no-planner", action="store_true")
@@ -104,14 +112,14 @@ def main() -> None:
             for task, runs in tasks.items():
                 for run in runs:
                     jobs[("policy", name, task, str(run))] = pool.submit(
-                        _policy_job, str(run), args.episodes, options
+                        _policy_job, str(run), args.episodes, args.eval_seed, options
                     )
                 if not args.no_planner:
                     jobs[("planner", name, task, "")] = pool.submit(
-                        _planner_job, task, args.episodes, options
+                        _planner_job, task, args.episodes, args.eval_seed, options
                     )
         results = {key: job.result() for key, job in jobs.items()}
-    table: dict = {"episodes": args.episodes, "eval_seed": FRESH_SEED, "base": BASE, "rows": []}
+    table: dict = {"episodes": args.episodes, "eval_seed": args.eval_seed, "base": BASE, "rows": []}
     lines = ["| perturbation | " + " | ".join(f"{t} policies % | {t} planner %" for t in tasks) + " |"]
     lines.append("|---|" + "---|---|" * len(tasks))
     for name in names:
@@ -139,7 +147,9 @@ def main() -> None:
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     print("\n".join(lines))
     if args.json:
-        args.json.write_text(json.dumps(table, indent=1) + "\n")
+        atomic_write(
+            args.json, lambda tmp: tmp.write_text(json.dumps({**provenance(), **table}, indent=1) + "\n")
+        )
         print(f"-> {args.json}")
 
 

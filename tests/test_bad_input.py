@@ -85,6 +85,8 @@ CASES = [
     ("train", ["--set", "task=3"], "config key 'task': expected a string, got 3"),
     ("train", ["--set", "task_options=[1]"], "config key 'task_options': expected a table, got [1]"),
     ("train", ["--set", "task_options.speed=1"], "unknown config key 'task_options.speed' for task 'reach'"),
+    ("train", ["--set", "backend_options.speed=1"], "unknown config key 'backend_options.speed' for backend"),
+    ("train", ["--set", "backend_options.lag=-1"], "backend 'kinematic': lag must be a number in [0, 0.2]"),
     (
         "train",
         ["--set", "task_options.action_space=cartesian"],

@@ -29,7 +29,7 @@ from conseq.errors import ConfigError
 from conseq.robot import BROWNIAN_STEP, check_action_space
 from conseq.sac import SACConfig
 from conseq.selection import MODEL_SELECTORS, SELECTORS
-from conseq.sim import BACKENDS
+from conseq.sim import BACKENDS, backend_class, make_backend
 from conseq.tasks import TASKS
 
 #: Seeds must fit every generator that takes them (numpy, torch): 0 .. 2**32 - 1.
@@ -134,6 +134,7 @@ class TrainConfig:
         for message in ranges.problems(self):
             raise ConfigError(message)
         check_options(TASKS[self.task], self.task_options, "task_options", f"task {self.task!r}")
+        check_backend_options(self.backend, self.backend_options)
         try:
             space = check_action_space(self.task_options.get("action_space", "joint"))
             if sel.name in MODEL_SELECTORS:
@@ -355,7 +356,22 @@ def check_options(factory, options: dict, key: str, what: str) -> None:
             check_type(value, hints[name], f"{key}.{name}")
 
 
-def _coerce(text: str) -> Any:
+def check_backend_options(backend: str, options: dict, key: str = "backend_options") -> None:
+    """``options`` of ``backend`` checked against its constructor's keyword parameters (names and
+    annotated types, as :func:`check_options`) and by building one arm, which checks the values'
+    ranges: ConfigError naming the first bad one."""
+    try:
+        cls = backend_class(backend)
+    except ImportError as exc:
+        raise ConfigError(f"backend {backend!r} cannot be loaded here ({exc})") from None
+    check_options(cls, options, key, f"backend {backend!r}")
+    try:
+        make_backend(backend, 1, **options)
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(f"{key} of backend {backend!r}: {exc}") from None
+
+
+def coerce_value(text: str) -> Any:
     """A command-line override value: JSON if it parses (numbers, booleans, lists), else a string."""
     try:
         return json.loads(text)
@@ -374,7 +390,7 @@ def load_config(
         if "=" not in item:
             raise ConfigError(f"override {item!r} must look like key=value")
         key, raw = item.split("=", 1)
-        flat[key.strip()] = _coerce(raw.strip())
+        flat[key.strip()] = coerce_value(raw.strip())
     task = flat.get("task")
     values = read_config_file(path, task if isinstance(task, str) else None) if path is not None else {}
     for dotted, value in flat.items():

@@ -31,6 +31,27 @@ from conseq.sac import PopulationSAC, SACConfig, StackedMLP
 DEPLOYMENT_SELECTIONS = ("none", "def1", "critic")
 
 
+def read_policy_file(path: str | Path) -> dict:
+    """The contents of a ``policy.pt`` (tensors and plain values; no code is unpickled).
+
+    Raises ValueError, one line naming the file, where it is missing or is not a readable policy
+    file (truncated, or some other torch file): a damaged file fails in several ways inside torch.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise ValueError(f"no trained policy at {str(path)!r} (a finished run writes policy.pt)")
+    try:
+        blob = torch.load(path, weights_only=True)
+        blob["seeds"] = [int(s) for s in blob["seeds"]]  # a policy file lists its agents' seeds
+    except Exception as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        raise ValueError(
+            f"{str(path)!r} is not a readable policy.pt (truncated or foreign: "
+            f"{type(exc).__name__}: {first[:80]})"
+        ) from None
+    return blob
+
+
 class TrainedPolicy:
     """The deterministic policy of one agent of a finished run.
 
@@ -70,10 +91,8 @@ class TrainedPolicy:
         path = Path(path)
         if path.is_dir():
             path = path / "policy.pt"
-        if not path.exists():
-            raise ValueError(f"no trained policy at {str(path)!r} (a finished run writes policy.pt)")
-        blob = torch.load(path, weights_only=True)
-        seeds = list(blob["seeds"])
+        blob = read_policy_file(path)
+        seeds = [int(s) for s in blob["seeds"]]
         if seed is not None and seed not in seeds:
             raise ValueError(f"seed {seed} is not in {str(path)!r}; its seeds: {seeds}")
         self.agent = seeds.index(seed) if seed is not None else 0

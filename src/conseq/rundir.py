@@ -14,7 +14,10 @@ from __future__ import annotations
 
 import json
 import os
+import platform
+import shlex
 import subprocess
+import sys
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -82,6 +85,15 @@ def git_commit() -> str | None:
     except (OSError, subprocess.SubprocessError):
         return None
     return out.stdout.strip() or None if out.returncode == 0 else None
+
+
+def provenance() -> dict[str, str | None]:
+    """Where a result comes from: the source commit, the command line and the machine (CPU, cores)."""
+    return {
+        "commit": git_commit(),
+        "command": shlex.join([Path(sys.argv[0]).name, *sys.argv[1:]]),
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+    }
 
 
 class RunDir:

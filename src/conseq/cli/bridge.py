@@ -35,7 +35,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Drive an arm with a trained policy: the dynamic mode's command semantics over ur_rtde."""
         from conseq import bridge
-        from conseq.cli.evaluate import check_run
+        from conseq.cli.common import check_run
         from conseq.policy import TrainedPolicy
 
         if robot_ip is not None and dry_run:

@@ -51,14 +51,8 @@ def _load_policy(path: Path, agent_seed: int | None, task: str, selection: str =
         raise ConfigError(f"no policy.pt in {str(path)!r}: {why} (--policy takes a finished run directory)")
     try:
         policy = TrainedPolicy(path, agent_seed, selection=selection)
-    except ValueError as exc:
+    except ValueError as exc:  # a missing, damaged or foreign policy file, a seed it lacks
         raise ConfigError(str(exc)) from None
-    except Exception as exc:  # a damaged or foreign torch file fails in several ways
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-        raise ConfigError(
-            f"{str(file)!r} is not a readable policy.pt (truncated or foreign: "
-            f"{type(exc).__name__}: {first[:80]})"
-        ) from None
     if policy.task is not None and policy.task != task:
         raise ConfigError(
             f"{str(file)!r} was trained on task {policy.task!r}, not {task!r}: pass the --task it was "

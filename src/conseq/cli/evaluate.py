@@ -19,115 +19,18 @@ steps).
 
 from __future__ import annotations
 
-import inspect
 import json
-import typing
 from pathlib import Path
 
 import numpy as np
 import typer
 
+from conseq.cli.common import backend_options, check_json_path, check_run
 from conseq.config import MAX_SEED, ConfigError
 from conseq.evaluation import FRESH_SEED, MODE_NAMES, POLICY_MODES
 
 #: Default of ``--mode``.
 DEFAULT_MODES = ("deterministic",)
-
-
-def _coerce(text: str):
-    """A ``--backend-option`` value: JSON if it parses (numbers, booleans), else a string."""
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
-
-
-def backend_options(backend: str, assignments: list[str], base: dict | None = None) -> dict:
-    """``base`` options of ``backend`` with ``key=value`` strings over them, checked against its
-    constructor (names, types) and by building it once: ConfigError naming the first bad one.
-    MuJoCo's options always name the mode and the servo model (their defaults where not given)."""
-    from conseq.config import check_type
-    from conseq.sim import BACKENDS, backend_class, make_backend
-
-    if backend not in BACKENDS:
-        raise ConfigError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
-    options = dict(base or {})
-    for item in assignments:
-        key, eq, raw = item.partition("=")
-        if not eq or not key.strip():
-            raise ConfigError(f"--backend-option {item!r} must look like key=value (for example mode=settle)")
-        options[key.strip()] = _coerce(raw.strip())
-    try:
-        cls = backend_class(backend)
-    except ImportError as exc:
-        raise ConfigError(f"backend {backend!r} cannot be loaded here ({exc})") from None
-    params = list(inspect.signature(cls.__init__).parameters.values())[2:]  # after self, num_envs
-    hints = typing.get_type_hints(cls.__init__)
-    valid = {p.name: p for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
-    for name, value in options.items():
-        if name not in valid:
-            names = ", ".join(valid) or "none"
-            raise ConfigError(f"unknown option {name!r} of backend {backend!r}; valid options: {names}")
-        if name in hints:
-            try:
-                options[name] = check_type(value, hints[name], name)
-            except ConfigError as exc:  # name the option, not a config key
-                raise ConfigError(
-                    str(exc).replace(f"config key {name!r}", f"option {name!r} of backend {backend!r}", 1)
-                ) from None
-    try:
-        make_backend(backend, 1, **options)
-    except (ValueError, TypeError) as exc:
-        raise ConfigError(f"backend {backend!r}: {exc}") from None
-    if backend == "mujoco":  # every physics result names its mode and servo model
-        options = {"mode": "dynamic", "servo": "ur5e", **options}
-    return options
-
-
-def check_run(run: Path, seed: int | None, command: str = "evaluate") -> dict:
-    """The config of the finished run in ``run`` with a readable policy.pt (that holds ``seed``
-    where it is given); ConfigError / RunDirError otherwise, naming ``command``."""
-    import torch
-
-    from conseq.rundir import RunDir
-    from conseq.tasks import TASKS
-
-    if not run.is_dir():
-        raise ConfigError(f"{str(run)!r} is not a directory ({command} takes a finished run directory)")
-    rundir = RunDir(run)
-    config = rundir.read_config()
-    if config.get("task") not in TASKS or not isinstance(config.get("seeds"), list):
-        raise ConfigError(f"{str(rundir.config)!r} is not a training run's config (no task and seeds)")
-    state = rundir.status()
-    if state != "finished":
-        raise ConfigError(
-            f"the run in {str(run)!r} is not finished (status: {state or 'none'}); {command} takes a "
-            f"finished run (continue this one with conseq train --resume {run})"
-        )
-    if not rundir.policy.exists():
-        raise ConfigError(f"no policy.pt in {str(run)!r}: its run finished without saving its policies")
-    try:
-        blob = torch.load(rundir.policy, weights_only=True)
-        seeds = [int(s) for s in blob["seeds"]]
-    except Exception as exc:  # a damaged or foreign torch file fails in several ways
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-        raise ConfigError(
-            f"{str(rundir.policy)!r} is not a readable policy.pt (truncated or foreign: "
-            f"{type(exc).__name__}: {first[:80]})"
-        ) from None
-    if seed is not None and seed not in seeds:
-        raise ConfigError(f"seed {seed} is not in {str(run)!r}; its seeds: {', '.join(map(str, seeds))}")
-    return {**config, "policy_seeds": seeds, "has_critics": "critic" in blob}
-
-
-def _check_json_path(path: Path) -> None:
-    if path.is_dir():
-        raise ConfigError(f"--json {str(path)!r} is a folder; give a file name")
-    parent = path.parent
-    while not parent.exists():
-        parent = parent.parent
-    if not parent.is_dir():
-        raise ConfigError(f"--json {str(path)!r}: {str(parent)!r} is a file, not a folder")
 
 
 def summarize(per_agent: dict, reps: int | None = None, rng: int | None = None) -> dict:
@@ -211,7 +114,7 @@ def register(app: typer.Typer) -> None:
         import torch
 
         from conseq.evaluation import evaluate_run, parse_modes, run_backend
-        from conseq.rundir import atomic_write
+        from conseq.rundir import atomic_write, provenance
 
         if episodes < 1:
             raise ConfigError(f"--episodes must be a positive integer, got {episodes}")
@@ -238,7 +141,7 @@ def register(app: typer.Typer) -> None:
         name, base = run_backend(config, backend)
         options = backend_options(name, backend_option, base)
         if json_path is not None:
-            _check_json_path(json_path)
+            check_json_path(json_path)
         torch.set_flush_denormal(True)
         agents = None if seed is None else [seed]
         try:
@@ -258,6 +161,7 @@ def register(app: typer.Typer) -> None:
             f"(seeded {eval_seed}..{eval_seed + episodes - 1}), {on}"
         )
         out = {
+            **provenance(),
             "run": str(run),
             "task": config["task"],
             "task_options": config.get("task_options", {}),

@@ -23,7 +23,7 @@ def register(app: typer.Typer) -> None:
         force: bool = typer.Option(False, "--force", help="Replace --out if it exists."),
     ) -> None:
         """One agent's deterministic policy as ONNX (observation in, action in [-1, 1] out)."""
-        from conseq.cli.evaluate import check_run
+        from conseq.cli.common import check_run
         from conseq.export import export_policy, require_extra
 
         require_extra()

@@ -25,7 +25,7 @@ def register(app: typer.Typer) -> None:
         """Solve episodes with a planner that knows the exact kinematics; print the success rate.
         On MuJoCo its model of a step carries out the fraction of a commanded joint change that
         the servos do (about 0.63 in dynamic mode): the bound for policies evaluated there."""
-        from conseq.cli.evaluate import backend_options
+        from conseq.cli.common import backend_options
         from conseq.planner import solve
         from conseq.tasks import TASKS
 
@@ -48,6 +48,9 @@ def register(app: typer.Typer) -> None:
                 "failed episodes: " + ", ".join(f"{i} ({result.notes.get(i, '?')})" for i in result.failures)
             )
         if out is not None:
+            from conseq.rundir import atomic_write, provenance
+
             out.parent.mkdir(parents=True, exist_ok=True)
-            out.write_text(json.dumps(result.to_dict(), indent=2) + "\n")
+            data = {**provenance(), **result.to_dict()}
+            atomic_write(out, lambda tmp: tmp.write_text(json.dumps(data, indent=2) + "\n"))
             typer.echo(f"-> {out}")
