@@ -198,7 +198,10 @@ BAD = [
     (["{d}/run", "--mode", "def1,def2"], "unknown mode 'def2'"),
     (["{d}/no_critics", "--mode", "critic"], "mode critic needs the agents' critics"),
     (["{d}/run", "--backend", "bullet"], "unknown backend 'bullet'; valid: kinematic, mujoco"),
-    (["{d}/run", "--backend-option", "mode=settle"], "unknown config key 'backend_options.mode' for backend 'kinematic'; valid keys: lag, lag_max"),
+    (
+        ["{d}/run", "--backend-option", "mode=settle"],
+        "unknown config key 'backend_options.mode' for backend 'kinematic'; valid keys: lag, lag_max",
+    ),
     (["{d}/run", "--backend-option", "lag=-0.01"], "lag must be a number in [0, 0.2]"),
     (["{d}/run", "--backend-option", "lag=0.05", "--backend-option", "lag_max=0.01"], "lag_max must be"),
     (["{d}/run", "--backend-option", "lag=fast"], "config key 'backend_options.lag': expected"),
@@ -209,7 +212,10 @@ BAD = [
         ["{d}/run", "--backend", "mujoco", "--backend-option", "payload=7.5"],
         "payload must be a number in [0, 5]",
     ),
-    (["{d}/run", "--backend", "mujoco", "--backend-option", "speed=2"], "unknown config key 'backend_options.speed' for backend 'mujoco'"),
+    (
+        ["{d}/run", "--backend", "mujoco", "--backend-option", "speed=2"],
+        "unknown config key 'backend_options.speed' for backend 'mujoco'",
+    ),
     (
         ["{d}/run", "--backend", "mujoco", "--backend-option", "control_period=abc"],
         "config key 'backend_options.control_period': expected a finite number, got 'abc'",
