@@ -171,7 +171,7 @@ CASES = [
     ),
     ("study", ["--preset", "{d}/approx_preset.toml"], "config key 'approx.samples': expected an integer"),
     ("study", ["--preset", "{d}/broken.toml"], "does not parse"),
-    ("study", ["--preset", "slow"], "unknown preset 'slow'"),
+    ("study", ["--preset", "slow"], "preset 'slow' is neither a file nor a shipped preset; shipped presets:"),
     ("study", ["--preset", "{d}/missing.toml"], "does not exist"),
     ("study", ["--preset", "{d}/ok_preset.toml", "--executor", "mpi"], "unknown executor 'mpi'"),
     ("study", ["--preset", "{d}/ok_preset.toml", "--out", "{d}/run"], "not empty and holds no study"),

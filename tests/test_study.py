@@ -105,7 +105,7 @@ def test_bad_presets_name_the_bad_value(change, message):
 
 def test_unknown_preset_name_lists_the_builtins():
     names = "ablation, action_space, paper, quick, selection, strong"
-    with pytest.raises(ConfigError, match=f"built-in presets: {names}"):
+    with pytest.raises(ConfigError, match=f"shipped presets: {names}"):
         load_preset("slow")
 
 

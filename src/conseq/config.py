@@ -17,7 +17,6 @@ import tomllib
 import types
 import typing
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +28,7 @@ from conseq.errors import ConfigError
 from conseq.robot import BROWNIAN_STEP, check_action_space
 from conseq.sac import SACConfig
 from conseq.selection import MODEL_SELECTORS, SELECTORS
+from conseq.shipped import find_shipped
 from conseq.sim import BACKENDS, backend_class, make_backend
 from conseq.tasks import TASKS
 
@@ -417,7 +417,7 @@ def read_config_file(name_or_path: str | Path, task: str | None = None, _depth: 
     A file may name another config in ``extends`` (a shipped name or a path): its values, for
     the same task, are the base that this file's values (and then its per-task table) go over.
     """
-    path = _config_path(name_or_path)
+    path = find_shipped(name_or_path, "config")
     try:
         text = path.read_text()
         values = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
@@ -462,34 +462,6 @@ def merge_values(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
             else copy.deepcopy(value)
         )
     return out
-
-
-#: Where the shipped configs (``conseq train --config NAME``) live in the package.
-SHIPPED_CONFIG_DIR = "configs"
-
-
-def shipped_configs() -> list[str]:
-    """Names of the configs that ship with the package."""
-    folder = resources.files("conseq") / SHIPPED_CONFIG_DIR
-    return sorted(p.name.removesuffix(".toml") for p in folder.iterdir() if p.name.endswith(".toml"))
-
-
-def _config_path(name_or_path: str | Path) -> Path:
-    """A config file's path: the path itself if it is a file, else the shipped config so named."""
-    path = Path(name_or_path)
-    if path.exists():
-        return path
-    shipped = resources.files("conseq") / SHIPPED_CONFIG_DIR / f"{name_or_path}.toml"
-    if path.suffix == "" and shipped.is_file():
-        return Path(str(shipped))
-    if path.suffix or len(path.parts) > 1:
-        raise ConfigError(
-            f"config file {str(path)!r} does not exist (shipped configs: {', '.join(shipped_configs())})"
-        )
-    raise ConfigError(
-        f"config {str(name_or_path)!r} is neither a file nor a shipped config; "
-        f"shipped configs: {', '.join(shipped_configs())}"
-    )
 
 
 def config_from_dict(values: dict[str, Any]) -> TrainConfig:

@@ -18,7 +18,6 @@ import typing
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +34,7 @@ from conseq.config import (
     read_config_file,
 )
 from conseq.rundir import RunDir, json_bytes, parse_status
+from conseq.shipped import find_shipped
 from conseq.storage import Storage, join, open_storage
 from conseq.tasks import TASKS
 
@@ -106,28 +106,13 @@ class Preset:
         return tuple(dict.fromkeys([*APPROX_MODELS, *fits])) if fits else ()
 
 
-def builtin_presets() -> list[str]:
-    """The names of the presets shipped in ``conseq/presets``."""
-    presets = resources.files("conseq") / "presets"
-    return sorted(p.name.removesuffix(".toml") for p in presets.iterdir() if p.name.endswith(".toml"))
-
-
 def load_preset(name_or_path: str | Path) -> Preset:
-    """A built-in preset by name (:func:`builtin_presets`) or a user's TOML file."""
-    path = Path(name_or_path)
-    if path.suffix == ".toml":
-        try:
-            text = path.read_text()
-        except FileNotFoundError:
-            raise ConfigError(f"preset file {str(path)!r} does not exist") from None
-    else:
-        builtin = resources.files("conseq") / "presets" / f"{name_or_path}.toml"
-        if not builtin.is_file():
-            raise ConfigError(
-                f"unknown preset {str(name_or_path)!r}; built-in presets: {', '.join(builtin_presets())}, "
-                "or a path to a .toml file"
-            )
-        text = builtin.read_text()
+    """A shipped preset by name (:func:`conseq.shipped.shipped_names`) or a user's TOML file."""
+    path = find_shipped(name_or_path, "preset")
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"preset file {str(path)!r} cannot be read ({type(exc).__name__})") from None
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

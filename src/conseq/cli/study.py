@@ -8,14 +8,14 @@ import typer
 
 from conseq.config import ConfigError
 from conseq.ownership import Owned
-from conseq.study import builtin_presets
+from conseq.shipped import shipped_names
 
 
 def register(app: typer.Typer) -> None:
     @app.command()
     def study(
         preset: str = typer.Option(
-            "quick", help=f"Built-in preset ({', '.join(builtin_presets())}) or a path to a .toml file."
+            "quick", help=f"Built-in preset ({', '.join(shipped_names('preset'))}) or a path to a .toml file."
         ),
         out: str = typer.Option(
             None,
