@@ -13,21 +13,26 @@ try:
 except PackageNotFoundError:  # running from a source tree without installing
     __version__ = "0.0.0"
 
-#: Gymnasium id of each task name.
-ENV_IDS = {
-    "reach": "conseq/UR5eReach-v0",
-    "via_point": "conseq/UR5eViaPoint-v0",
-    "velocity": "conseq/UR5eVelocity-v0",
-}
+from conseq.tasks import MAX_EPISODE_STEPS, TASKS
 
-from conseq.tasks import MAX_EPISODE_STEPS  # noqa: E402
 
-for _task, _env_id in ENV_IDS.items():
-    if _env_id not in gym.registry:
+def register_env(task: str) -> str:
+    """Register the Gymnasium id (``env_id``) of the task class named ``task`` (an added task:
+    :func:`conseq.tasks.register_task`) and return it; the shipped tasks' ids are registered on
+    import. ValueError where the class has no ``env_id``."""
+    env_id = TASKS[task].env_id
+    if env_id is None:
+        raise ValueError(f"task {task!r} has no env_id to register")
+    if env_id not in gym.registry:
         gym.register(
-            id=_env_id,
+            id=env_id,
             entry_point="conseq.envs:UR5eTaskEnv",
             vector_entry_point="conseq.envs:UR5eTaskVectorEnv",
             max_episode_steps=MAX_EPISODE_STEPS,
-            kwargs={"task": _task},
+            kwargs={"task": task},
         )
+    return env_id
+
+
+#: Gymnasium id of each shipped task name.
+ENV_IDS = {task: register_env(task) for task in TASKS}

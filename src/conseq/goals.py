@@ -19,8 +19,9 @@ velocity   goal xyz [m], step distance an arrival must    flange xyz [m], the st
            exceed, 0.07 m (4)                             (0 after a reset) (4)
 =========  =============================================  ============================================
 
-With the task's own desired goals the rewards are eqs 3.6, 3.7-3.8 and 3.11 exactly. Relabeled
-goals extend each task to a family that the same rules score:
+Each task's layout is a :class:`GoalLayout` subclass in the task's own module (its class's
+``goal_layout``). With the task's own desired goals the rewards are eqs 3.6, 3.7-3.8 and 3.11
+exactly. Relabeled goals extend each task to a family that the same rules score:
 
 * via point: g2 is constant over an episode, so a relabeled goal keeps it and only g1 moves; the
   phase depends on g2 alone, so the stored phases stay true. The last entry is the relabeled
@@ -40,22 +41,15 @@ not follow relabeled goals. Goals are float64 (as Fetch's), so rewards equal the
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
 
 from conseq import robot
-from conseq.tasks import (
-    FAST_STEP_DISTANCE,
-    GOAL_TOLERANCE,
-    MAX_STEP_DISTANCE,
-    Task,
-    distance_error,
-    reach_reward,
-    velocity_reward,
-    via_point_reward,
-)
+
+if TYPE_CHECKING:
+    from conseq.tasks.base import Task
 
 #: The keys of a goal dictionary, as Gymnasium-Robotics' GoalEnv requires them.
 GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
@@ -169,74 +163,7 @@ class GoalLayout(ABC):
         """Reward and termination of checked goal arrays."""
 
 
-class ReachGoals(GoalLayout):
-    """Task 1: desired = goal xyz, achieved = flange xyz."""
-
-    goal_dim = 3
-
-    def desired(self, task):
-        return task.goal.copy()
-
-    def achieved(self, ee_pos, step_distance, phase, desired):
-        return np.array(ee_pos, dtype=np.float64)
-
-    def _score(self, achieved, desired):
-        d, e = distance_error(achieved, desired)
-        return reach_reward(e, d), e < GOAL_TOLERANCE
-
-
-class ViaPointGoals(GoalLayout):
-    """Task 2: desired = (g1, g2, via required), achieved = (flange, g2, phase of the step)."""
-
-    goal_dim = 7
-
-    def _point_columns(self, task):
-        return [task.goal_columns, task.via_columns]
-
-    def _extra_bounds(self):
-        return [0.0], [1.0]
-
-    def desired(self, task):
-        return np.concatenate([task.goal, task.via, np.ones((task.num_envs, 1))], axis=1)
-
-    def achieved(self, ee_pos, step_distance, phase, desired):
-        return np.concatenate([ee_pos, desired[:, 3:6], np.asarray(phase, dtype=np.float64)[:, None]], axis=1)
-
-    def _score(self, achieved, desired):
-        # The goal phase: g2 reached before the step, or a goal that does not require it.
-        goal_phase = (achieved[..., 6] > 0.5) | (desired[..., 6] < 0.5)
-        reward, _, success, _ = via_point_reward(
-            achieved[..., :3], desired[..., :3], desired[..., 3:6], goal_phase
-        )
-        return reward, success
-
-
-class VelocityGoals(GoalLayout):
-    """Task 3: desired = (goal, fast step distance 0.07 m), achieved = (flange, step distance v)."""
-
-    goal_dim = 4
-
-    def _extra_bounds(self):
-        return [0.0], [MAX_STEP_DISTANCE]
-
-    def desired(self, task):
-        return np.concatenate([task.goal, np.full((task.num_envs, 1), FAST_STEP_DISTANCE)], axis=1)
-
-    def achieved(self, ee_pos, step_distance, phase, desired):
-        return np.concatenate([ee_pos, np.asarray(step_distance, dtype=np.float64)[:, None]], axis=1)
-
-    def _score(self, achieved, desired):
-        d, e = distance_error(achieved[..., :3], desired[..., :3])
-        return velocity_reward(e, d, achieved[..., 3], desired[..., 3]), e < GOAL_TOLERANCE
-
-
-GOAL_LAYOUTS: dict[str, type[GoalLayout]] = {
-    "reach": ReachGoals,
-    "via_point": ViaPointGoals,
-    "velocity": VelocityGoals,
-}
-
-
 def make_goal_layout(task: Task) -> GoalLayout:
-    """The goal layout of ``task`` (ValueError for goal_relative observations)."""
-    return GOAL_LAYOUTS[task.name](task)
+    """The goal layout of ``task`` (its class's ``goal_layout``; ValueError for goal_relative
+    observations)."""
+    return task.goal_layout(task)

@@ -26,7 +26,6 @@ episode.
 
 from __future__ import annotations
 
-import itertools
 import time
 from dataclasses import dataclass, field
 
@@ -36,45 +35,13 @@ from gymnasium.utils import seeding
 from conseq import robot
 from conseq.batch import TaskBatch
 from conseq.envs import MAX_EPISODE_STEPS
-from conseq.tasks import (
-    FAST_STEP_DISTANCE,
-    GOAL_TOLERANCE,
-    TASKS,
-    distance,
-    error,
-    reach_reward,
-    velocity_reward,
-    via_point_reward,
-)
+from conseq.tasks import GOAL_TOLERANCE, TASKS, distance, error
+from conseq.tasks.planning import PlanSettings, action_grid, grid_faces
 
 #: Value of an action that succeeds now (earlier successes score higher).
 _WIN = 1e6
 #: Value of an action that ends the episode without success.
 _LOSE = -1e9
-
-
-def action_grid(n: int) -> np.ndarray:
-    """The n^3 actions with n evenly spaced values in [-1, 1] per joint, shape (n^3, 3)."""
-    values = np.linspace(-1.0, 1.0, n)
-    return np.array(list(itertools.product(values, repeat=3)))
-
-
-def grid_faces(grid: np.ndarray) -> np.ndarray:
-    """The actions of ``grid`` (:func:`action_grid`) with some joint at full speed, shape (F, 3)."""
-    return grid[np.abs(grid).max(axis=1) == 1.0]
-
-
-def _step_costs(q: np.ndarray, targets: np.ndarray, step: float = robot.ACTION_SCALE) -> np.ndarray:
-    """Joint-space distance in steps from q (..., 3) to each of targets (..., K, 3): the Chebyshev
-    norm over the joint change of one full step (``step`` [rad]), plus a small Euclidean
-    tie-break. Shape (..., K)."""
-    diff = np.abs(q[..., None, :] - targets)
-    return diff.max(axis=-1) / step + 1e-3 * np.sqrt((diff * diff).sum(axis=-1))
-
-
-def _steps(q: np.ndarray, targets: np.ndarray, step: float = robot.ACTION_SCALE) -> np.ndarray:
-    """:func:`_step_costs` to the nearest of the K targets. Shape (...)."""
-    return _step_costs(q, targets, step).min(axis=-1)
 
 
 @dataclass
@@ -135,85 +102,20 @@ class _Planner:
         #: Whether the next step starts from this step's command (a streamed servo, the kinematic
         #: simulator) or from the measured joints (the soft servo).
         self.streamed = bool(getattr(getattr(batch.backend, "servo", None), "streamed", True))
-        #: The joint change [rad per unit action] of a last step taken at speed: a streamed arm
-        #: that keeps its action carries out all of it (its lag stays constant), the soft one
-        #: ``fraction`` of it.
-        self.arrival_step = robot.ACTION_SCALE if self.streamed else self.step
         self.task = batch.task
-        self.name = batch.task.name
         self.grid = action_grid(grid)
         self.second = action_grid(3)
         self.lookahead = lookahead
-        n = batch.num_envs
-        big = np.full((n, 4, 3), 1e3)  # stands in for missing IK branches: far away
-        qg, okg = robot.inverse_kinematics(self.task.goal)
-        self.goal_q = np.where(okg[..., None], qg, big)
-        self.no_ik = ~okg.any(axis=1)
-        if self.name == "via_point":
-            qv, okv = robot.inverse_kinematics(self.task.via)
-            self.via_q = np.where(okv[..., None], qv, big)
-            # Steps from each via branch to the nearest goal branch.
-            self.via_to_goal = _steps(self.via_q, self.goal_q[:, None], self.step)
-            self.no_ik |= ~okv.any(axis=1)
-        if self.name == "velocity":
-            self.pre_q = self._pre_points(batch.q.copy(), pre_points)
-
-    def _pre_points(self, start: np.ndarray, keep: int) -> np.ndarray:
-        """(N, keep, 3): joint vectors q_pre outside the goal region from which one grid action a
-        (a joint at full speed) lands inside it, q_land = q_pre + 0.125 a, faster than 0.07 m.
-
-        First q_land runs through the goal's IK branches shifted back along a by 0 to 3/4 of a
-        step; for episodes where that finds none (goals near the joint limits, where such lines
-        leave the limits) q_land runs over a 7^3 grid of offsets within +-0.3 rad of the branches.
-        The ``keep`` nearest to the start (in steps) are kept; missing ones are padded far away.
-        """
-        n = self.batch.num_envs
-        finals = grid_faces(self.grid)  # (F, 3)
-        move = self.arrival_step * finals
-        line = -np.array([0.0, 0.25, 0.5, 0.75])[:, None, None] * move  # (4, F, 3)
-        pre, ok = self._pre_candidates(np.arange(n), line, move)
-        chosen, found = self._nearest(start, pre, ok, keep)
-        missing = np.flatnonzero(~found)
-        if missing.size:
-            box = np.linspace(-0.3, 0.3, 7)
-            offsets = np.broadcast_to(
-                np.array(list(itertools.product(box, repeat=3)))[:, None, :], (len(box) ** 3, len(finals), 3)
-            )
-            for i in missing:  # one episode at a time: 343 x F candidates per branch
-                pre_i, ok_i = self._pre_candidates(np.array([i]), offsets, move)
-                chosen[i], found[i] = (x[0] for x in self._nearest(start[[i]], pre_i, ok_i, keep))
-        self.no_pre = ~found
-        return chosen
-
-    def _pre_candidates(self, rows: np.ndarray, offsets: np.ndarray, move: np.ndarray):
-        """Landing points goal branch + offsets (O, F, 3) with final moves ``move`` (F, 3):
-        pre-points (R, 4*O*F, 3) and whether each gives a fast entry from outside (R, 4*O*F)."""
-        goal = self.task.goal[rows]
-        r = len(rows)
-        land = self.goal_q[rows][:, :, None, None, :] + offsets  # (R, 4, O, F, 3)
-        pre = land - move
-        land, pre = land.reshape(r, -1, 3), pre.reshape(r, -1, 3)
-        valid = np.repeat(self.goal_q[rows][:, :, 0] < 100, offsets.shape[0] * offsets.shape[1], axis=1)
-        for qq in (land, pre):
-            valid &= np.all((qq >= robot.JOINT_LOW) & (qq <= robot.JOINT_HIGH), axis=-1)
-        p_land, p_pre = robot.flange_position(land), robot.flange_position(pre)
-        g = goal[:, None]
-        ok = (
-            valid
-            & (error(p_land, g) < GOAL_TOLERANCE - 0.005)
-            & (error(p_pre, g) >= GOAL_TOLERANCE + 0.005)
-            & (distance(p_land, p_pre) > FAST_STEP_DISTANCE + 0.005)
+        settings = PlanSettings(
+            step=self.step,
+            # A streamed arm that keeps its action carries out all of its last step (its lag
+            # stays constant), the soft one ``fraction`` of it.
+            arrival_step=robot.ACTION_SCALE if self.streamed else self.step,
+            grid=self.grid,
+            pre_points=pre_points,
         )
-        return pre, ok
-
-    def _nearest(self, start: np.ndarray, pre: np.ndarray, ok: np.ndarray, keep: int):
-        """The ``keep`` valid pre-points nearest to ``start`` per row (padded far away) and
-        whether a row has any."""
-        cost = np.where(ok, _steps(start[:, None, :], pre[:, :, None, :], self.step), np.inf)
-        order = np.argsort(cost, axis=1)[:, :keep]
-        chosen = np.take_along_axis(pre, order[..., None], axis=1)
-        chosen_ok = np.take_along_axis(ok, order, axis=1)
-        return np.where(chosen_ok[..., None], chosen, 1e3), ok.any(axis=1)
+        #: The task's targets and cost-to-go (:class:`conseq.tasks.planning.PlanGuide`).
+        self.guide = self.task.plan_guide(self.task, batch.q.copy(), settings)
 
     def _moved(self, origin: np.ndarray, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The model of one step of ``action`` from the step origin ``origin`` (the backend's
@@ -229,61 +131,26 @@ class _Planner:
 
     # -- scoring ---------------------------------------------------------------------------
     def _evaluate(
-        self,
-        rows: np.ndarray,
-        p_prev: np.ndarray,
-        q: np.ndarray,
-        via_reached: np.ndarray | None,
-        cost: bool = True,
+        self, rows: np.ndarray, p_prev: np.ndarray, q: np.ndarray, phase: np.ndarray, cost: bool = True
     ):
         """Simulate one step from flange positions p_prev to joints q (R, C, 3) for episodes
-        ``rows``; returns (success, lost, via_reached_after, cost_to_go or None), each (R, C)."""
-        p = robot.flange_position(q)
-        goal = self.task.goal[rows][:, None, :]
-        if self.name == "reach":
-            reward = reach_reward(error(p, goal), distance(p, goal))
-            success = reward == 1.0
-            return (
-                success,
-                np.zeros_like(success),
-                None,
-                _steps(q, self.goal_q[rows][:, None], self.step) if cost else None,
-            )
-        if self.name == "velocity":
-            v = distance(p, p_prev)
-            reward = velocity_reward(error(p, goal), distance(p, goal), v)
-            success, lost = reward == 10.0, reward == 1.0
-            return success, lost, None, _steps(q, self.pre_q[rows][:, None], self.step) if cost else None
-        via = self.task.via[rows][:, None, :]
-        _, reached, success, _ = via_point_reward(p, goal, via, via_reached)
-        if not cost:
-            return success, np.zeros_like(success), reached, None
-        to_goal = _steps(q, self.goal_q[rows][:, None], self.step)
-        # Via phase: to a via branch, then on to the goal.
-        to_via = _step_costs(q, self.via_q[rows][:, None], self.step)
-        via_cost = (to_via + self.via_to_goal[rows][:, None]).min(axis=-1)
-        return success, np.zeros_like(success), reached, np.where(reached, to_goal, via_cost + 1.0)
+        ``rows`` in via phase ``phase`` (R, C); returns (success, lost, phase_after, cost_to_go or
+        None), each (R, C). Lost: the step ends the episode without success."""
+        success, terminated, after = self.task.outcome(rows, p_prev, robot.flange_position(q), phase)
+        lost = terminated & ~success
+        return success, lost, after, self.guide.cost_to_go(rows, q, after) if cost else None
 
     def actions(self, rows: np.ndarray, step: int) -> np.ndarray:
         """The chosen actions (R, 3) for the live episodes ``rows``."""
         q0 = self.batch.backend.step_origin[rows]
         r = len(rows)
         # The straight joint-space move towards the nearest target, as an extra candidate.
-        if self.name == "velocity":
-            targets = self.pre_q[rows]
-        elif self.name == "via_point":
-            targets = np.where(
-                self.task.via_reached[rows][:, None, None], self.goal_q[rows], self.via_q[rows]
-            )
-        else:
-            targets = self.goal_q[rows]
+        targets = self.guide.targets(rows)
         nearest = np.abs(q0[:, None] - targets).max(axis=-1).argmin(axis=1)
         straight = np.clip((targets[np.arange(r), nearest] - q0) / self.step, -1.0, 1.0)
         cand = np.concatenate([np.broadcast_to(self.grid, (r,) + self.grid.shape), straight[:, None]], axis=1)
         c1, q1 = self._moved(q0[:, None], cand)
-        via0 = None
-        if self.name == "via_point":
-            via0 = np.broadcast_to(self.task.via_reached[rows][:, None], q1.shape[:2])
+        via0 = np.broadcast_to(self.task.phase()[rows][:, None] > 0.5, q1.shape[:2])
         p0 = self.batch.ee_pos[rows][:, None]
         success, lost, via1, cost = self._evaluate(rows, p0, q1, via0)
         value = -cost
@@ -297,18 +164,13 @@ class _Planner:
                 m, c = qs.shape[:2]
                 q2 = self._moved(c1[sub][:, :, None], self.second)[1]  # (m, C, S, 3)
                 s = q2.shape[2]
-                via1b = None if via1 is None else np.repeat(via1[sub], s, axis=1)
+                via1b = np.repeat(via1[sub], s, axis=1)
                 p1 = np.repeat(robot.flange_position(qs), s, axis=1)
                 succ2 = self._evaluate(rows[sub], p1, q2.reshape(m, c * s, 3), via1b, cost=False)[0]
                 win2 = succ2.reshape(m, c, s).any(axis=2)
                 value[sub] = np.where(win2, _WIN / 2 - cost[sub], value[sub])
         value = np.where(success, _WIN, np.where(lost, _LOSE, value))
         return cand[np.arange(r), value.argmax(axis=1)]
-
-
-#: Search depth per task: one step suffices to follow the cost-to-go on reach and via point; on
-#: velocity the second step finds fast entries that the pre-points miss.
-LOOKAHEAD = {"reach": 1, "via_point": 1, "velocity": 2}
 
 
 def solve(
@@ -325,7 +187,7 @@ def solve(
     """Run the planner on ``episodes`` episodes of ``task`` (episode i seeded ``seed + i``).
 
     ``grid``: actions per joint in the search (grid^3 candidates per step); ``lookahead``: search
-    depth (default :data:`LOOKAHEAD`); ``pre_points``: velocity pre-points kept per episode;
+    depth (default: the task's guide's); ``pre_points``: velocity pre-points kept per episode;
     ``chunk``: episodes simulated side by side (memory). On another ``backend`` (MuJoCo, with its
     ``backend_options``) the episodes run there, and the planner's model of a step carries out the
     fraction of a commanded joint change that the backend does (:func:`step_fraction`).
@@ -335,7 +197,7 @@ def solve(
     if episodes < 1:
         raise ValueError(f"episodes must be positive, got {episodes}")
     if lookahead is None:
-        lookahead = LOOKAHEAD[task]
+        lookahead = TASKS[task].plan_guide.lookahead
     start = time.perf_counter()
     fraction = step_fraction(backend, backend_options)
     success = np.zeros(episodes, dtype=bool)
@@ -361,15 +223,7 @@ def solve(
             success[lo:hi] |= live & succ
             live &= ~terminated
         for i in np.flatnonzero(~success[lo:hi]):
-            if planner.no_ik[i]:
-                why = "no inverse-kinematics solution found for a target"
-            elif task == "velocity" and planner.no_pre[i]:
-                why = "no joint vector one step before the goal gives a fast (> 0.07 m) entry"
-            elif live[i]:
-                why = "time limit: no fast entry found within 50 steps"
-            else:
-                why = "ended without success (slow arrival)"
-            notes[lo + int(i)] = why
+            notes[lo + int(i)] = planner.guide.failure_note(i, timed_out=bool(live[i]))
     seconds = time.perf_counter() - start
     options = dict(backend_options or {})
     return PlanResult(task, seed, success, steps, actions, seconds, notes, backend, options, fraction)
