@@ -177,7 +177,7 @@ RETIRED_KEYS = {
 
 def without_retired(values: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     """``values`` (the keys under ``prefix``, e.g. 'sac.') without the retired keys that hold
-    their off value; a retired key with another value raises ConfigError naming it and the tag
+    their off value; a retired key with another value raises ConfigError naming it and the commit
     where it still exists."""
     out = {}
     for key, value in values.items():
