@@ -1,0 +1,38 @@
+"""Runs written by earlier versions keep working: ``tests/data/run_v0`` is a velocity run (strong
+recipe, tiny networks, two agents) stopped at its first checkpoint, and ``tests/data/policy_v0.pt``
+its policy after resuming, both written at commit ebb6497 (before the package's subpackages);
+``run_v0_expected.json`` holds what resuming it and the policy gave there."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from conseq.policy import TrainedPolicy
+from conseq.train import resume
+
+DATA = Path(__file__).parent / "data"
+EXPECTED = json.loads((DATA / "run_v0_expected.json").read_text())
+
+
+def test_an_old_checkpoint_resumes_to_the_same_episodes(tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(DATA / "run_v0", run)
+    before = pd.read_parquet(run / "episodes.parquet")
+    resume(run)
+    episodes = pd.read_parquet(run / "episodes.parquet").sort_values(["seed", "episode"])
+    assert len(episodes) == 12 and len(before) < 12
+    np.testing.assert_allclose(episodes["return"], EXPECTED["returns"], rtol=1e-4)
+    assert json.loads((run / "status.json").read_text())["state"] == "finished"
+
+
+def test_an_old_policy_file_acts_as_it_did():
+    policy = TrainedPolicy(DATA / "policy_v0.pt", seed=1)
+    assert policy.task == "velocity"
+    obs, _ = policy.make_env().reset(seed=7_000_000)
+    actions = policy.act(np.stack([obs, obs * 0.9]))
+    np.testing.assert_allclose(actions, EXPECTED["policy_seed1_reset7000000_actions"], atol=1e-5)
