@@ -11,8 +11,8 @@ import torch
 
 import conseq
 from conseq.batch import TaskBatch
-from conseq.evaluation import rollout
 from conseq.policy import TrainedPolicy
+from conseq.rollout import rollout
 
 
 def _write_policy(path, task="via_point", task_options=None, hidden=(8,), scale=0.0, bias=None):

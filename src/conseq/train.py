@@ -26,10 +26,10 @@ from conseq.batch import TaskBatch
 from conseq.config import ConfigError, TrainConfig, config_from_dict
 from conseq.episode_log import STATE_KEYS as EPISODE_LOG_KEYS
 from conseq.episode_log import EpisodeLog
-from conseq.evaluation import rollout
 from conseq.noise import EpisodeNoise
 from conseq.replay import PopulationReplay
 from conseq.robot import ACTION_DIM
+from conseq.rollout import rollout
 from conseq.rundir import RunDir, RunDirError, RunFinished, atomic_write, git_commit, write_json
 from conseq.sac import PopulationSAC
 from conseq.sampler import BatchSampler
