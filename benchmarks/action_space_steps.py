@@ -16,8 +16,8 @@ import argparse
 
 import numpy as np
 
-from conseq import robot
-from conseq.envs import UR5eTaskVectorEnv
+from conseq.env import robot
+from conseq.env.envs import UR5eTaskVectorEnv
 
 
 def measure(task: str, space: str, envs: int, steps: int, seed: int) -> tuple[np.ndarray, np.ndarray]:

@@ -20,7 +20,8 @@ import time
 import numpy as np
 import torch
 
-from conseq import approx, robot
+from conseq import approx
+from conseq.env import robot
 
 THESIS_MLP_MEAN = 0.0564
 TARGET_MEAN, TARGET_AGREEMENT = 0.005, 0.98

@@ -82,9 +82,9 @@ def run_sb3(seed: int, episodes: int, out: str) -> str:
 def run_conseq(seeds: int, episodes: int, out: str, precision: str = "float32") -> str:
     import torch
 
-    from conseq.config import load_config
-    from conseq.rundir import RunDir
-    from conseq.train import resume, train
+    from conseq.run.config import load_config
+    from conseq.run.rundir import RunDir
+    from conseq.run.train import resume, train
 
     torch.set_num_threads(1)
     torch.set_flush_denormal(True)

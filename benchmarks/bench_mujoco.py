@@ -1,7 +1,7 @@
 """MuJoCo backend: agreement with the analytic kinematics, and speed.
 
 Agreement
-  (1) model: the ``flange`` site vs :func:`conseq.robot.flange_position` at random joint
+  (1) model: the ``flange`` site vs :func:`conseq.env.robot.flange_position` at random joint
       configurations (uniform within the joint limits; target: within 1 mm);
   (2) settle mode: the flange after a step vs FK of the commanded joints q + 0.125 a, random
       actions from valid starts (target: within 5 mm on 99% of steps), with floor contact off
@@ -10,7 +10,7 @@ Agreement
       commanded joints (the ``fk`` approximator) predicts where the flange ends up after one
       control period; for reference also the planner's one-line lag model, FK(o + f (c - o)) with
       o the step's origin (the previous command; the measured joints on the soft servo), c the
-      command and f the share of a step from rest carried out (:func:`conseq.planner.step_fraction`),
+      command and f the share of a step from rest carried out (:func:`conseq.env.planner.step_fraction`),
       and on the UR5e servo the kinematic backend's closed-form lag (``lag=UR5E_LAG``) given the
       same actions;
   (4) dynamic mode: the ``learned`` approximator fitted on dynamic-mode transitions, against
@@ -34,10 +34,10 @@ import mujoco
 import numpy as np
 
 import conseq
-from conseq import robot
-from conseq.planner import step_fraction
-from conseq.sim.kinematic import UR5E_LAG, KinematicBackend
-from conseq.sim.mujoco import CONTROL_PERIOD, SERVOS, MujocoBackend, load_model
+from conseq.env import robot
+from conseq.env.planner import step_fraction
+from conseq.env.sim.kinematic import UR5E_LAG, KinematicBackend
+from conseq.env.sim.mujoco import CONTROL_PERIOD, SERVOS, MujocoBackend, load_model
 
 
 def site_vs_fk(configs: int, seed: int = 0) -> np.ndarray:

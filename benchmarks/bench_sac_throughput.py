@@ -18,8 +18,8 @@ import gymnasium as gym
 import torch
 
 import conseq  # noqa: F401
-from conseq.config import load_config
-from conseq.train import Trainer
+from conseq.run.config import load_config
+from conseq.run.train import Trainer
 
 HIDDEN = (512, 256, 64)
 

@@ -1,4 +1,4 @@
-"""Speed of ``conseq.sb3.make_vec_env`` (an SB3 VecEnv over the native vector environment)
+"""Speed of ``conseq.deploy.sb3.make_vec_env`` (an SB3 VecEnv over the native vector environment)
 against SB3's ``DummyVecEnv`` over the same number of Gymnasium environments (``gymnasium.make``),
 in environment steps per second (N x VecEnv steps / time), side by side for each N.
 
@@ -22,8 +22,8 @@ import numpy as np
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 import conseq
-from conseq.sb3 import make_vec_env
-from conseq.wrappers import GoalDictWrapper
+from conseq.deploy.sb3 import make_vec_env
+from conseq.env.wrappers import GoalDictWrapper
 
 
 def dummy_vec_env(env_id: str, n: int, goal_dict: bool) -> VecEnv:

@@ -32,10 +32,10 @@ import torch
 from bench_sac_throughput import seconds_per_step
 
 import conseq
-from conseq.config import load_config
-from conseq.precision import resolve
-from conseq.robot import ACTION_DIM
-from conseq.tasks import TASKS
+from conseq.env.robot import ACTION_DIM
+from conseq.env.tasks import TASKS
+from conseq.learn.precision import resolve
+from conseq.run.config import load_config
 
 #: Agents per population in the strong study (velocity: the larger of its split populations).
 POPULATION = {"reach": 5, "via_point": 5, "velocity": 3}

@@ -15,7 +15,7 @@ import argparse
 import torch
 from bench_sac_throughput import seconds_per_step
 
-from conseq.config import load_config
+from conseq.run.config import load_config
 
 #: Takes velocity's actor out of configs/strong.toml: the single Gaussian without the average.
 SINGLE_GAUSSIAN = [

@@ -1,7 +1,7 @@
 """The head-to-head: the recipes a user of the field would pick instead, against the strong recipe.
 
 Peers (Stable-Baselines3 and sb3-contrib, with hindsight experience replay on the goal-dictionary
-environments of :mod:`conseq.wrappers`), each with the RL Zoo's published hyperparameters for
+environments of :mod:`conseq.env.wrappers`), each with the RL Zoo's published hyperparameters for
 ``FetchReach-v1`` (the zoo's reaching goal task; its panda-gym entries use the same values):
 
 - ``sac_her``: SB3 SAC + HerReplayBuffer (zoo ``her.yml``, FetchReach-v1, SAC): 256-256 networks,
@@ -89,7 +89,7 @@ def task_options(task: str, obs: str) -> dict:
     only: the via phase flag."""
     if obs == "zoo":
         return {}
-    from conseq.config import load_config
+    from conseq.run.config import load_config
 
     options = dict(load_config("strong", assignments=[f"task={task}"]).task_options)
     options.pop("goal_relative", None)
@@ -101,7 +101,7 @@ def make_env(task: str, obs: str, seed: int):
     import gymnasium as gym
 
     from conseq import ENV_IDS
-    from conseq.wrappers import GoalDictWrapper
+    from conseq.env.wrappers import GoalDictWrapper
 
     env = GoalDictWrapper(gym.make(ENV_IDS[task], **task_options(task, obs)))
     env.reset(seed=seed)
@@ -164,8 +164,8 @@ def fresh_success(model, venv, job: Job, episodes: int = FRESH_EPISODES) -> floa
     seeded 2,000,000 + i, as ``conseq evaluate``; each env's first episode), observations
     normalised with the training statistics."""
     from conseq import ENV_IDS
-    from conseq.evaluation import FRESH_SEED
-    from conseq.sb3 import make_vec_env
+    from conseq.deploy.evaluation import FRESH_SEED
+    from conseq.deploy.sb3 import make_vec_env
 
     envs = make_vec_env(
         ENV_IDS[job.task], episodes, seed=FRESH_SEED, goal_dict=True, monitor=False,

@@ -2,12 +2,12 @@
 
 Velocity succeeds when the step that enters the goal region (Chebyshev error < 0.1 m) moves the
 flange more than 0.07 m. In MuJoCo's dynamic mode one 0.2 s control period carries out about 63%
-of the commanded joint change (:func:`conseq.planner.step_fraction`), so the fast entries of the
+of the commanded joint change (:func:`conseq.env.planner.step_fraction`), so the fast entries of the
 kinematic simulator become slow ones. This counts, per episode, whether any one-step entry faster
 than 0.07 m exists at all when a step moves ``fraction`` x 0.125 rad per joint: over landing
 points drawn in the goal box (all their inverse-kinematics branches) and final actions on the faces
 of a 9^3 grid, from a joint vector inside the limits and outside the region
-(:func:`conseq.planner.fastest_entries`). An episode without
+(:func:`conseq.env.planner.fastest_entries`). An episode without
 one cannot succeed under that step model, whatever the policy, so the share of episodes with one
 bounds every policy's success from above (the arm's momentum across steps, about 1% of a step
 here, is what ``--fraction`` above the measured one allows for). ``conseq oracle --backend mujoco``
@@ -25,9 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from conseq.evaluation import FRESH_SEED
-from conseq.planner import fastest_entries
-from conseq.tasks import FAST_STEP_DISTANCE
+from conseq.deploy.evaluation import FRESH_SEED
+from conseq.env.planner import fastest_entries
+from conseq.env.tasks import FAST_STEP_DISTANCE
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -21,8 +21,8 @@ from collections import defaultdict
 import torch
 from bench_step import strong_config
 
-from conseq.tasks import TASKS
-from conseq.train import Trainer
+from conseq.env.tasks import TASKS
+from conseq.run.train import Trainer
 
 
 class Clock:

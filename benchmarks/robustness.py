@@ -6,7 +6,7 @@ the deterministic policy of every agent runs the same fresh episodes (episode i 
 nominal and once under each perturbation of :data:`PERTURBATIONS`: servo stiffness (kp) -30% and
 +30%, a payload at the flange of 2.5 and 5 kg (the rated payload), 1, 2 and 4 physics steps
 (2-8 ms) of command latency, Gaussian noise on the measured joints, and all of the worst at once.
-The planner (:func:`conseq.planner.solve`, its step model measured on the perturbed backend)
+The planner (:func:`conseq.env.planner.solve`, its step model measured on the perturbed backend)
 runs the same episodes, for reference. Rows: mean success over agents [95% percentile bootstrap
 over agents]; the planner's rate over its episodes.
 
@@ -30,8 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from conseq.evaluation import FRESH_SEED
-from conseq.rundir import atomic_write, provenance
+from conseq.deploy.evaluation import FRESH_SEED
+from conseq.run.rundir import atomic_write, provenance
 
 #: Name -> MuJoCo backend options over the nominal dynamic mode.
 PERTURBATIONS: dict[str, dict] = {
@@ -56,7 +56,7 @@ BASE = {"mode": "dynamic", "servo": "ur5e"}
 
 
 def _policy_job(run: str, episodes: int, seed: int, options: dict) -> dict[int, float]:
-    from conseq.evaluation import evaluate_run
+    from conseq.deploy.evaluation import evaluate_run
 
     rollouts = evaluate_run(
         run, episodes, seed, modes=("deterministic",), backend="mujoco", backend_options=options
@@ -65,7 +65,7 @@ def _policy_job(run: str, episodes: int, seed: int, options: dict) -> dict[int, 
 
 
 def _planner_job(task: str, episodes: int, seed: int, options: dict) -> float:
-    from conseq.planner import solve
+    from conseq.env.planner import solve
 
     return solve(task, episodes, seed, backend="mujoco", backend_options=options).success_rate
 

@@ -1,6 +1,6 @@
 """The MuJoCo servos' step response: commanded and measured joints over a few policy steps.
 
-For each servo model (:data:`conseq.sim.mujoco.SERVOS`) an arm at rest (joints 0.2, -1.2, 1.2 rad)
+For each servo model (:data:`conseq.env.sim.mujoco.SERVOS`) an arm at rest (joints 0.2, -1.2, 1.2 rad)
 gets four full steps (action +1 on base, shoulder and elbow: 0.125 rad each per 0.2 s), then two
 zero actions. Recorded every 0.002 s physics step (through MuJoCo's control callback): the servo
 setpoint and the measured joint of shoulder_lift, its torque and speed. Printed per servo: the
@@ -21,8 +21,8 @@ import json
 import mujoco
 import numpy as np
 
-from conseq import robot
-from conseq.sim.mujoco import SERVOS, MujocoBackend
+from conseq.env import robot
+from conseq.env.sim.mujoco import SERVOS, MujocoBackend
 
 START = np.array([[0.2, -1.2, 1.2]])
 ACTIONS = [1.0] * 4 + [0.0] * 2

@@ -13,15 +13,15 @@ import pandas as pd
 import pytest
 import torch
 
-from conseq import robot
 from conseq.approx import make_approximator
-from conseq.batch import TaskBatch
-from conseq.config import ConfigError, load_config
-from conseq.envs import UR5eTaskEnv, UR5eTaskVectorEnv
-from conseq.evaluation import evaluate_run
-from conseq.planner import solve
-from conseq.policy import TrainedPolicy
-from conseq.train import train
+from conseq.deploy.evaluation import evaluate_run
+from conseq.deploy.policy import TrainedPolicy
+from conseq.env import robot
+from conseq.env.batch import TaskBatch
+from conseq.env.envs import UR5eTaskEnv, UR5eTaskVectorEnv
+from conseq.env.planner import solve
+from conseq.run.config import ConfigError, load_config
+from conseq.run.train import train
 
 SCALE = robot.TASK_ACTION_SCALE
 

@@ -1,4 +1,4 @@
-"""The actor heads (conseq.actor) against torch's own distributions: their samples,
+"""The actor heads (conseq.learn.actor) against torch's own distributions: their samples,
 log-probabilities and deterministic actions, and one head serving training and deployment."""
 
 import numpy as np
@@ -6,8 +6,8 @@ import pytest
 import torch
 from torch import distributions as D
 
-from conseq.actor import LOG_STD_BOUNDS, TANH_EPS, GaussianHead, MixtureHead, make_head
-from conseq.sac import PopulationSAC, SACConfig
+from conseq.learn.actor import LOG_STD_BOUNDS, TANH_EPS, GaussianHead, MixtureHead, make_head
+from conseq.learn.sac import PopulationSAC, SACConfig
 
 #: atol for log-densities: ours add TANH_EPS inside log(1 - tanh^2), torch's TanhTransform does not.
 LOG_PROB_ATOL = 1e-3
@@ -99,9 +99,9 @@ def test_mixture_draw_takes_one_reparameterised_draw_per_component():
 def test_training_and_deployment_use_the_same_head(tmp_path, components):
     """The learner and TrainedPolicy build the same head kind, and policy.pt's deterministic
     action is the learner's."""
-    from conseq.config import load_config
-    from conseq.policy import TrainedPolicy
-    from conseq.train import Trainer
+    from conseq.deploy.policy import TrainedPolicy
+    from conseq.run.config import load_config
+    from conseq.run.train import Trainer
 
     cfg = load_config(
         assignments=[

@@ -11,8 +11,8 @@ from torch import nn
 from typer.testing import CliRunner
 
 from conseq import approx
-from conseq.batch import TaskBatch
-from conseq.envs import UR5eTaskVectorEnv
+from conseq.env.batch import TaskBatch
+from conseq.env.envs import UR5eTaskVectorEnv
 
 torch.set_num_threads(1)
 

@@ -16,8 +16,8 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from conseq import ownership
 from conseq.cli import app
+from conseq.run import ownership
 
 #: command -> (its arguments, writing into the fresh path {out}; one of its integer options).
 COMMANDS = {
@@ -352,7 +352,7 @@ def test_resume_of_a_finished_run_says_so_and_changes_nothing(inputs):
 def test_mujoco_rendering_without_gl_is_one_line(inputs, tmp_path, monkeypatch, command):
     """Without a usable GL library (this machine without libosmesa6), ``--backend mujoco`` says
     what to install, exit 2, nothing written (not a RenderingUnavailable traceback)."""
-    from conseq.sim.mujoco import rendering_unavailable
+    from conseq.env.sim.mujoco import rendering_unavailable
 
     if rendering_unavailable() is None:
         pytest.skip("this machine can render with MuJoCo")

@@ -1,4 +1,4 @@
-"""The bridge to a real arm (conseq.bridge, ``conseq bridge``), against the MuJoCo stand-in."""
+"""The bridge to a real arm (conseq.deploy.bridge, ``conseq bridge``), against the MuJoCo stand-in."""
 
 from __future__ import annotations
 
@@ -11,12 +11,12 @@ import pytest
 from gymnasium.utils import seeding
 from typer.testing import CliRunner
 
-from conseq import bridge
-from conseq.batch import TaskBatch
 from conseq.cli import app
-from conseq.config import load_config
-from conseq.policy import TrainedPolicy
-from conseq.train import train
+from conseq.deploy import bridge
+from conseq.deploy.policy import TrainedPolicy
+from conseq.env.batch import TaskBatch
+from conseq.run.config import load_config
+from conseq.run.train import train
 
 pytest.importorskip("mujoco")
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from conseq.study import parse_preset, run_study
+from conseq.run.study import parse_preset, run_study
 
 #: One xdist worker runs every test that starts Ray: the cluster's ``ray stop --force`` ends them all.
 pytestmark = [pytest.mark.long, pytest.mark.xdist_group("ray")]
@@ -43,9 +43,9 @@ RUNS = ("reach__sac", "reach__def1_fk")
 RAY = str(Path(sys.executable).parent / "ray")
 DRIVER = """
 import json, sys
-from conseq.study import parse_preset, run_study
+from conseq.run.study import parse_preset, run_study
 run_study(parse_preset(json.loads(sys.argv[3])), sys.argv[1], executor="ray", address=sys.argv[2],
-          log=lambda s: print(s, flush=True), report=False, progress_every_s=0)
+          log=lambda s: print(s, flush=True), progress_every_s=0)
 """
 
 
@@ -90,7 +90,7 @@ def cluster():
 def uninterrupted(tmp_path_factory):
     """The study trained in place by the local executor, without faults."""
     out = tmp_path_factory.mktemp("uninterrupted")
-    run_study(parse_preset(TINY), out, workers=1, log=lambda _: None, report=False, progress_every_s=0)
+    run_study(parse_preset(TINY), out, workers=1, log=lambda _: None, progress_every_s=0)
     return out
 
 

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conseq.config import ConfigError, TrainConfig, config_from_dict, load_config
+from conseq.run.config import ConfigError, TrainConfig, config_from_dict, load_config
 
 
 def _leaves(cls, prefix=""):
@@ -119,9 +119,9 @@ def test_old_runs_with_retired_keys_at_their_off_value_still_load(tmp_path):
     import numpy as np
     import torch
 
-    from conseq.config import RETIRED_AT, RETIRED_KEYS, config_from_dict
-    from conseq.policy import TrainedPolicy
-    from conseq.train import train
+    from conseq.deploy.policy import TrainedPolicy
+    from conseq.run.config import RETIRED_AT, RETIRED_KEYS, config_from_dict
+    from conseq.run.train import train
 
     config = load_config(
         assignments=["episodes=1", "sac.hidden=[8]", "sac.warmup_steps=5", "eval_episodes=0"]

@@ -9,8 +9,8 @@ import pytest
 from gymnasium.vector import AutoresetMode
 
 import conseq
-from conseq import robot
-from conseq.envs import UR5eTaskEnv, UR5eTaskVectorEnv
+from conseq.env import robot
+from conseq.env.envs import UR5eTaskEnv, UR5eTaskVectorEnv
 
 TASK_IDS = list(conseq.ENV_IDS.items())
 IDS = list(conseq.ENV_IDS.values())

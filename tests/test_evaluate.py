@@ -16,10 +16,10 @@ from typer.testing import CliRunner
 import conseq
 from conseq.analysis import stats as S
 from conseq.cli import app
-from conseq.config import load_config
-from conseq.evaluation import FRESH_SEED, evaluate_run, parse_modes
-from conseq.policy import TrainedPolicy
-from conseq.train import train
+from conseq.deploy.evaluation import FRESH_SEED, evaluate_run, parse_modes
+from conseq.deploy.policy import TrainedPolicy
+from conseq.run.config import load_config
+from conseq.run.train import train
 
 #: A run of 2 agents x 3 episodes with a few gradient steps: seconds.
 TINY = [

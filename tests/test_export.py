@@ -19,11 +19,11 @@ from typer.testing import CliRunner
 
 import conseq
 from conseq.cli import app
-from conseq.config import load_config
-from conseq.export import export_policy
-from conseq.policy import TrainedPolicy
-from conseq.tasks import make_task
-from conseq.train import train
+from conseq.deploy.export import export_policy
+from conseq.deploy.policy import TrainedPolicy
+from conseq.env.tasks import make_task
+from conseq.run.config import load_config
+from conseq.run.train import train
 
 pytest.importorskip("onnxruntime")
 pytest.importorskip("onnxscript")
@@ -261,7 +261,7 @@ def test_a_write_that_fails_is_one_line_and_leaves_nothing(runs, tmp_path, monke
     def refuse(*args, **kwargs):
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr("conseq.rundir.os.replace", refuse)
+    monkeypatch.setattr("conseq.run.rundir.os.replace", refuse)
     result = CliRunner().invoke(
         app, ["export", str(runs / "gaussian"), "--seed", "3", "--out", str(tmp_path / "p.onnx")]
     )

@@ -8,12 +8,12 @@ from stable_baselines3 import SAC, HerReplayBuffer
 from stable_baselines3.common.env_checker import check_env
 
 import conseq
-from conseq import robot
-from conseq.envs import UR5eTaskEnv
-from conseq.goals import GOAL_KEYS
-from conseq.sb3 import make_vec_env
-from conseq.tasks import FAST_STEP_DISTANCE
-from conseq.wrappers import GoalDictWrapper
+from conseq.deploy.sb3 import make_vec_env
+from conseq.env import robot
+from conseq.env.envs import UR5eTaskEnv
+from conseq.env.goals import GOAL_KEYS
+from conseq.env.tasks import FAST_STEP_DISTANCE
+from conseq.env.wrappers import GoalDictWrapper
 
 OPTIONS = [("reach", {}), ("via_point", {}), ("via_point", {"phase_in_obs": True}), ("velocity", {})]
 

@@ -102,5 +102,34 @@ def test_the_scanner_finds_a_cycle():
 def test_no_import_cycle_in_conseq():
     graph = import_graph()
     assert "conseq.errors" in graph and graph["conseq.errors"] == set()  # the leaf of the errors
-    assert "conseq.storage" in graph["conseq.ownership"]  # the scanner sees real imports
+    assert "conseq.run.storage" in graph["conseq.run.ownership"]  # the scanner sees real imports
     assert cycles(graph) == []
+
+
+#: Each subpackage -> the conseq subpackages it may import (docs/design.md, "Parts"); the top-level
+#: leaves (errors) and the compatibility modules (policy, sb3) are open to all.
+LAYERS = {
+    "env": {"env"},
+    "approx": {"approx", "env", "run"},
+    "learn": {"learn", "env", "approx"},
+    "run": {"run", "env", "learn", "approx"},
+    "deploy": {"deploy", "run", "env", "learn", "approx"},
+}
+
+
+def _package(module: str) -> str:
+    parts = module.split(".")
+    return parts[1] if len(parts) > 2 else ""
+
+
+def test_the_subpackages_import_downwards_only():
+    graph = import_graph()
+    assert {_package(m) for m in graph} >= set(LAYERS)
+    wrong = sorted(
+        f"{module} -> {target}"
+        for module, targets in graph.items()
+        if _package(module) in LAYERS
+        for target in targets
+        if _package(target) and _package(target) not in LAYERS[_package(module)]
+    )
+    assert wrong == []

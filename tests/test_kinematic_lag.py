@@ -8,9 +8,9 @@ import pytest
 from gymnasium.utils import seeding
 from gymnasium.utils.env_checker import check_env
 
-from conseq import robot
-from conseq.batch import TaskBatch
-from conseq.sim.kinematic import CONTROL_PERIOD, UR5E_LAG, KinematicBackend
+from conseq.env import robot
+from conseq.env.batch import TaskBatch
+from conseq.env.sim.kinematic import CONTROL_PERIOD, UR5E_LAG, KinematicBackend
 
 Q0 = np.array([[0.2, -1.2, 1.2]])
 
@@ -49,7 +49,7 @@ def test_lag_carries_out_a_ramp_in_full_once_moving_and_trails_it():
 def test_ur5e_lag_follows_the_mujoco_ur5e_servo():
     """Random actions, the same commands on both: the flanges agree to 1 mm (mean well under)."""
     pytest.importorskip("mujoco")
-    from conseq.sim.mujoco import MujocoBackend
+    from conseq.env.sim.mujoco import MujocoBackend
 
     physics, model = MujocoBackend(1), KinematicBackend(1, lag=UR5E_LAG)
     rng = np.random.default_rng(1)

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from conseq import mixture
-from conseq.sac import PopulationSAC, SACConfig
+from conseq.learn import mixture
+from conseq.learn.sac import PopulationSAC, SACConfig
 
 BOUNDS = (-20.0, 2.0)
 
@@ -115,9 +115,9 @@ def test_mixture_actor_holds_the_far_peak_that_a_single_gaussian_misses(seed):
 
 
 def test_trained_mixture_policy_deploys(tmp_path):
-    from conseq.config import load_config
-    from conseq.policy import TrainedPolicy
-    from conseq.train import Trainer
+    from conseq.deploy.policy import TrainedPolicy
+    from conseq.run.config import load_config
+    from conseq.run.train import Trainer
 
     cfg = load_config(
         assignments=[

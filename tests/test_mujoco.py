@@ -8,11 +8,11 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import conseq
-from conseq import robot
-from conseq.envs import UR5eTaskEnv, UR5eTaskVectorEnv
-from conseq.sim import make_backend
-from conseq.sim.mujoco import SERVOS, MujocoBackend, load_model, rendering_unavailable
-from conseq.tasks import distance, error, reach_reward
+from conseq.env import robot
+from conseq.env.envs import UR5eTaskEnv, UR5eTaskVectorEnv
+from conseq.env.sim import make_backend
+from conseq.env.sim.mujoco import SERVOS, MujocoBackend, load_model, rendering_unavailable
+from conseq.env.tasks import distance, error, reach_reward
 
 mujoco = pytest.importorskip("mujoco")
 

@@ -1,6 +1,6 @@
 """MuJoCo physics without any GL library: import, build and step never need OpenGL (issue 13).
 
-A fresh machine without libosmesa6 used to fail at ``import conseq.sim.mujoco``: the module set
+A fresh machine without libosmesa6 used to fail at ``import conseq.env.sim.mujoco``: the module set
 ``MUJOCO_GL=osmesa`` and ``import mujoco`` then died inside PyOpenGL. Each case runs in a fresh
 interpreter whose ``ctypes`` cannot open OSMesa (as on a machine without the library, whether or
 not this one has it) and no display.
@@ -33,9 +33,9 @@ ctypes.CDLL.__init__ = _no_osmesa
 
 import numpy as np
 
-from conseq import robot
-from conseq.envs import UR5eTaskEnv
-from conseq.sim.mujoco import MujocoBackend, RenderingUnavailable, rendering_unavailable
+from conseq.env import robot
+from conseq.env.envs import UR5eTaskEnv
+from conseq.env.sim.mujoco import MujocoBackend, RenderingUnavailable, rendering_unavailable
 
 backend = MujocoBackend(2)
 start = backend.ee_pos.copy()

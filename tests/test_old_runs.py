@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from conseq.policy import TrainedPolicy
-from conseq.train import resume
+from conseq.deploy.policy import TrainedPolicy
+from conseq.run.train import resume
 
 DATA = Path(__file__).parent / "data"
 EXPECTED = json.loads((DATA / "run_v0_expected.json").read_text())

@@ -15,12 +15,12 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from conseq import ownership
 from conseq.cli import app
-from conseq.config import load_config
-from conseq.storage import Storage, open_storage
-from conseq.study import run_job
-from conseq.train import resume, train
+from conseq.run import ownership
+from conseq.run.config import load_config
+from conseq.run.storage import Storage, open_storage
+from conseq.run.study import run_job
+from conseq.run.train import resume, train
 
 #: A run of a few seconds: 12 episodes of at most 50 steps, gradient steps from step 50 on, a
 #: checkpoint every 100 steps.

@@ -11,10 +11,10 @@ import pytest
 from typer.testing import CliRunner
 
 import conseq
-from conseq.batch import TaskBatch
 from conseq.cli import app
-from conseq.planner import _Planner, fastest_entries, plan_episode, solve, step_fraction
-from conseq.tasks import FAST_STEP_DISTANCE
+from conseq.env.batch import TaskBatch
+from conseq.env.planner import _Planner, fastest_entries, plan_episode, solve, step_fraction
+from conseq.env.tasks import FAST_STEP_DISTANCE
 
 SEED = 100
 

@@ -10,9 +10,9 @@ import pytest
 import torch
 
 import conseq
-from conseq.batch import TaskBatch
-from conseq.policy import TrainedPolicy
-from conseq.rollout import rollout
+from conseq.deploy.policy import TrainedPolicy
+from conseq.env.batch import TaskBatch
+from conseq.env.rollout import rollout
 
 
 def _write_policy(path, task="via_point", task_options=None, hidden=(8,), scale=0.0, bias=None):
@@ -116,8 +116,8 @@ def test_render_runs_a_policy_in_the_environment_it_was_trained_for_with_def1(tm
 
 
 def _trained_run(tmp_path, *extra):
-    from conseq.config import load_config
-    from conseq.train import train
+    from conseq.run.config import load_config
+    from conseq.run.train import train
 
     config = load_config(
         assignments=[

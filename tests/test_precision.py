@@ -5,9 +5,9 @@ import json
 import pytest
 import torch
 
-from conseq import precision
-from conseq.config import ConfigError, load_config
-from conseq.train import Trainer
+from conseq.learn import precision
+from conseq.run.config import ConfigError, load_config
+from conseq.run.train import Trainer
 
 
 @pytest.mark.parametrize(

@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 import torch
 
-from conseq import tasks
-from conseq.batch import TaskBatch
-from conseq.config import load_config
-from conseq.noise import EpisodeNoise, colored_noise
-from conseq.replay import PopulationReplay
-from conseq.sac import PopulationSAC, SACConfig
-from conseq.sampler import BatchSampler
-from conseq.train import Trainer
+from conseq.env import tasks
+from conseq.env.batch import TaskBatch
+from conseq.learn.noise import EpisodeNoise, colored_noise
+from conseq.learn.replay import PopulationReplay
+from conseq.learn.sac import PopulationSAC, SACConfig
+from conseq.learn.sampler import BatchSampler
+from conseq.run.config import load_config
+from conseq.run.train import Trainer
 
 TASK_OPTIONS = {"reach": {}, "via_point": {"phase_in_obs": True}, "velocity": {}}
 

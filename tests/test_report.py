@@ -17,8 +17,8 @@ from conseq.analysis.report import StudyError, build_report, report_contents
 from conseq.analysis.reportparts import ReportParts
 from conseq.analysis.studydata import StudyData
 from conseq.cli import app
-from conseq.config import load_config
-from conseq.train import train
+from conseq.run.config import load_config
+from conseq.run.train import train
 
 # ----- statistics on hand-made data ---------------------------------------------------------
 
@@ -342,7 +342,7 @@ def _table_rows(report_md, title):
 
 
 def test_fresh_episode_table_shows_def1_beside_the_deterministic_policy_and_the_planner(report):
-    from conseq.evaluation import FRESH_SEED, evaluate_run
+    from conseq.deploy.evaluation import FRESH_SEED, evaluate_run
 
     rows = _table_rows(report, "Fresh episodes")
     planner_rows = [r for r in rows if r[1] == "planner with exact kinematics"]
@@ -396,7 +396,7 @@ def test_runs_table_says_which_precision_each_run_trained_in(report):
 
 
 def test_physics_table_runs_the_policies_on_mujoco_settle_and_dynamic(tmp_path):
-    from conseq.evaluation import FRESH_SEED, evaluate_run
+    from conseq.deploy.evaluation import FRESH_SEED, evaluate_run
 
     cfg = load_config(
         "strong",
@@ -465,7 +465,7 @@ def _peer_result(root, peer, seed, final, fresh, convergence):
 
 
 def test_peers_table_sets_the_field_s_recipes_beside_the_study_s_sac(study, tmp_path):
-    from conseq.evaluation import FRESH_SEED, evaluate_run
+    from conseq.deploy.evaluation import FRESH_SEED, evaluate_run
 
     peers = tmp_path / "peers"
     _peer_result(peers, "tqc_her", 0, 0.5, 0.4, 6)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from conseq import robot
+from conseq.env import robot
 
 # Check values of UR5E_FACTS.md: q (base, shoulder, elbow) with the wrists at 0 -> flange in base_link.
 CHECK_VALUES = [

@@ -5,8 +5,8 @@ import math
 import pytest
 import torch
 
-from conseq.actor import Draw, GaussianHead
-from conseq.sac import PopulationSAC, SACConfig, td_target, twin_critic_loss
+from conseq.learn.actor import Draw, GaussianHead
+from conseq.learn.sac import PopulationSAC, SACConfig, td_target, twin_critic_loss
 
 SMALL = SACConfig(hidden=(16, 8), batch_size=4)
 

@@ -6,7 +6,7 @@ import pytest
 
 import conseq  # noqa: F401  (registers the environments)
 from conseq.approx import FKApproximator
-from conseq.sb3 import ConsequentialSAC
+from conseq.deploy.sb3 import ConsequentialSAC
 
 SMALL = {"policy_kwargs": {"net_arch": [32, 32]}, "learning_starts": 200, "batch_size": 64, "seed": 0}
 

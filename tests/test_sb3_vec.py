@@ -8,9 +8,9 @@ from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.vec_env import DummyVecEnv, VecCheckNan
 
 import conseq
-from conseq import robot
-from conseq.sb3 import ConsequentialSAC, make_vec_env
-from conseq.wrappers import GoalDictWrapper
+from conseq.deploy.sb3 import ConsequentialSAC, make_vec_env
+from conseq.env import robot
+from conseq.env.wrappers import GoalDictWrapper
 
 SMALL = {"policy_kwargs": {"net_arch": [32, 32]}, "learning_starts": 100, "batch_size": 64, "seed": 0}
 

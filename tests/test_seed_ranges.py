@@ -6,8 +6,8 @@ import re
 import tomllib
 from pathlib import Path
 
-from conseq.config import TrainConfig as Config
-from conseq.evaluation import FRESH_SEED, HELD_OUT_SEED, HELD_OUT_TRAINING_SEEDS, RANGE
+from conseq.deploy.evaluation import FRESH_SEED, HELD_OUT_SEED, HELD_OUT_TRAINING_SEEDS, RANGE
+from conseq.run.config import TrainConfig as Config
 
 ROOT = Path(__file__).resolve().parents[1]
 HELD_OUT = range(HELD_OUT_SEED, HELD_OUT_SEED + RANGE)

@@ -7,10 +7,9 @@ import torch
 from typer.testing import CliRunner
 
 from conseq.approx import FKApproximator
-from conseq.batch import TaskBatch
 from conseq.cli import app
-from conseq.config import load_config
-from conseq.selection import (
+from conseq.env.batch import TaskBatch
+from conseq.learn.selection import (
     CriticSelector,
     GoalAwareSelector,
     NonBrownianSelector,
@@ -19,7 +18,8 @@ from conseq.selection import (
     make_selector,
     omega,
 )
-from conseq.train import Trainer
+from conseq.run.config import load_config
+from conseq.run.train import Trainer
 
 
 class Linear:

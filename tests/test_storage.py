@@ -11,22 +11,22 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
+from conseq.analysis.report import build_study_report
 from conseq.approx import load_approximator
 from conseq.cli import app
-from conseq.rundir import json_bytes
-from conseq.runstore import RunPusher
-from conseq.storage import Storage, StorageError, join, open_storage
-from conseq.study import (
+from conseq.run.rundir import json_bytes
+from conseq.run.runstore import RunPusher
+from conseq.run.storage import Storage, StorageError, join, open_storage
+from conseq.run.study import (
     Placement,
     _fitted_files,
-    build_study_report,
     expand_grid,
     fit_approximators,
     parse_preset,
     run_job,
     run_study,
 )
-from conseq.train import train
+from conseq.run.train import train
 
 TINY = {
     "name": "tiny",
@@ -101,7 +101,7 @@ def test_a_study_in_storage_trains_in_scratch_and_equals_one_trained_in_place(tm
     """The jobs train in a scratch directory apart from the storage; a reader polling the storage
     meanwhile parses every file it finds; the runs equal those of a study trained in place."""
     preset = parse_preset({**TINY, "variants": ["def1_learned"]})
-    run_study(preset, tmp_path / "here", workers=1, log=lambda _: None, report=False, progress_every_s=0)
+    run_study(preset, tmp_path / "here", workers=1, log=lambda _: None, progress_every_s=0)
     storage, scratch = tmp_path / "storage", tmp_path / "scratch"
     scratch.mkdir()
     seen, bad, stop = set(), [], threading.Event()
@@ -134,7 +134,6 @@ def test_a_study_in_storage_trains_in_scratch_and_equals_one_trained_in_place(tm
             f"file://{storage}",
             workers=1,
             log=logs.append,
-            report=False,
             progress_every_s=0,
             scratch=scratch,
         )
@@ -160,7 +159,7 @@ def test_a_study_in_storage_trains_in_scratch_and_equals_one_trained_in_place(tm
 
 def test_the_report_of_a_study_in_remote_storage_is_built_from_a_copy_and_written_back(tmp_path, monkeypatch):
     preset = parse_preset({**TINY, "variants": ["sac"]})
-    run_study(preset, tmp_path / "s", workers=1, log=lambda _: None, report=False, progress_every_s=0)
+    run_study(preset, tmp_path / "s", workers=1, log=lambda _: None, progress_every_s=0)
     monkeypatch.setattr(Storage, "local", property(lambda self: None))  # as if on an object store
     location = f"file://{tmp_path}/s"
     assert build_study_report(location, reps=10, fresh_episodes=0) == f"{location}/report/report.md"
@@ -171,7 +170,7 @@ def test_the_report_of_a_study_in_remote_storage_is_built_from_a_copy_and_writte
 
 def test_a_job_cut_off_resumes_from_its_checkpoint_in_storage(tmp_path):
     preset = parse_preset({**TINY, "variants": ["sac"]})
-    run_study(preset, tmp_path / "here", workers=1, log=lambda _: None, report=False, progress_every_s=0)
+    run_study(preset, tmp_path / "here", workers=1, log=lambda _: None, progress_every_s=0)
     storage = f"file://{tmp_path}/storage"
     job = expand_grid(preset, storage)[0]
     listing = {"preset": preset.raw, "runs": [job.listing()]}
@@ -197,7 +196,6 @@ def test_a_job_cut_off_resumes_from_its_checkpoint_in_storage(tmp_path):
         storage,
         workers=1,
         log=logs.append,
-        report=False,
         progress_every_s=0,
         scratch=tmp_path / "scratch-2",
     )
@@ -222,7 +220,7 @@ def test_a_worker_that_shares_nothing_gets_the_fitted_approximator_from_the_driv
     Ray's object store on a cluster); the worker, which cannot see that disk, trains the same run
     as one trained in place beside the approximator, and the run's config names its location."""
     preset = parse_preset({**TINY, "variants": ["def1_learned"]})
-    run_study(preset, tmp_path / "here", workers=1, log=lambda _: None, report=False, progress_every_s=0)
+    run_study(preset, tmp_path / "here", workers=1, log=lambda _: None, progress_every_s=0)
     driver = open_storage(tmp_path / "driver")
     fit_approximators(preset, driver, log=lambda _: None)
     approximators = _fitted_files(preset, driver)

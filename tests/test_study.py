@@ -13,12 +13,12 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from conseq import variants as V
 from conseq.analysis.report import build_report
 from conseq.analysis.studydata import load_study
 from conseq.cli import app
-from conseq.config import ConfigError
-from conseq.study import (
+from conseq.run import variants as V
+from conseq.run.config import ConfigError
+from conseq.run.study import (
     every,
     expand_grid,
     load_preset,
@@ -27,7 +27,7 @@ from conseq.study import (
     run_study,
     split_seeds,
 )
-from conseq.train import train
+from conseq.run.train import train
 
 TINY = {
     "name": "tiny",
@@ -64,7 +64,7 @@ def test_builtin_presets_expand_to_the_thesis_grid(tmp_path):
 
 
 def test_the_selection_preset_asks_the_thesis_question_with_ten_seeds_on_the_strong_learner(tmp_path):
-    from conseq.config import load_config
+    from conseq.run.config import load_config
 
     jobs = {j.name: j.config for j in expand_grid(load_preset("selection"), tmp_path)}
     variants = ("sac", "def1_fk", "def2_fk", "def1_decay")
@@ -113,7 +113,7 @@ def test_study_runs_resumes_and_skips_finished(tmp_path):
     # checkpoints every 80 steps, so that a run can be interrupted mid-way after one
     preset = parse_preset({**TINY, "train": {**TINY["train"], "checkpoint_every": 80}})
     logs = []
-    run_study(preset, tmp_path / "s", workers=2, log=logs.append, report=False, progress_every_s=0)
+    run_study(preset, tmp_path / "s", workers=2, log=logs.append, progress_every_s=0)
     assert sorted(line.split()[0] for line in logs) == ["trained"] * 5
     study = json.loads((tmp_path / "s" / "study.json").read_text())
     assert {r["name"] for r in study["runs"]} == {j.name for j in expand_grid(preset, tmp_path / "s")}
@@ -121,7 +121,7 @@ def test_study_runs_resumes_and_skips_finished(tmp_path):
     assert len(episodes) == 2 * 2 and "mean_draws" in episodes
     # a second call finds everything finished
     logs.clear()
-    run_study(preset, tmp_path / "s", workers=2, log=logs.append, report=False, progress_every_s=0)
+    run_study(preset, tmp_path / "s", workers=2, log=logs.append, progress_every_s=0)
     assert [line.split()[0] for line in logs] == ["skipped"] * 5
     # a run interrupted mid-way, after its checkpoint at step 80, is resumed and ends the same
     jobs = expand_grid(preset, tmp_path / "s")
@@ -155,7 +155,7 @@ def test_study_runs_resumes_and_skips_finished(tmp_path):
     for directory in (tmp_path / "s", run):
         (directory / "owner.json").write_text(stale)
     logs.clear()
-    run_study(preset, tmp_path / "s", workers=1, log=logs.append, report=False, progress_every_s=0)
+    run_study(preset, tmp_path / "s", workers=1, log=logs.append, progress_every_s=0)
     assert not (tmp_path / "s" / "owner.json").exists() and not (run / "owner.json").exists()
     assert sorted(line.split()[0] for line in logs) == ["resumed"] + ["skipped"] * 4
     status = json.loads((run / "status.json").read_text())
@@ -183,7 +183,7 @@ def test_a_task_split_over_populations_trains_the_same_agents_and_reports_as_one
         "reach__sac__seeds2-2",
     ]
     for name, raw in (("one", one), ("split", split)):
-        run_study(parse_preset(raw), tmp_path / name, workers=2, log=lambda _: None, report=False)
+        run_study(parse_preset(raw), tmp_path / name, workers=2, log=lambda _: None)
     listing = json.loads((tmp_path / "split" / "study.json").read_text())["runs"]
     assert [r["seeds"] for r in listing] == [[0, 1], [2]]
     # an agent's numbers do not depend on which agents share its population
@@ -236,7 +236,6 @@ def test_output_directory_holding_another_study_is_refused(tmp_path):
         tmp_path / "s",
         workers=1,
         log=lambda _: None,
-        report=False,
     )
     before = (tmp_path / "s" / "study.json").read_text()
     result = CliRunner().invoke(app, ["study", "--preset", "quick", "--out", str(tmp_path / "s")])
@@ -252,7 +251,7 @@ def test_ray_executor_on_a_local_instance(tmp_path):
     preset = parse_preset({**TINY, "tasks": ["reach"], "variants": ["def1_learned"], "approx": small_fit})
     logs = []
     try:
-        run_study(preset, tmp_path / "s", executor="ray", log=logs.append, report=False, progress_every_s=0)
+        run_study(preset, tmp_path / "s", executor="ray", log=logs.append, progress_every_s=0)
     finally:
         ray.shutdown()
     assert [line.split()[0] for line in logs] == ["approx", "approx", "trained"]
@@ -381,7 +380,7 @@ def test_recipe_variants_take_out_one_ingredient_of_the_strong_config(tmp_path):
 
 
 def test_a_variant_registered_in_one_place_runs_in_a_preset_and_has_its_report_style(tmp_path):
-    """Adding a variant is one record in conseq.variants: a preset can list it, the grid runs it on
+    """Adding a variant is one record in conseq.run.variants: a preset can list it, the grid runs it on
     its tasks with its overrides (and its fitted approximator), and the report names and draws it."""
     import numpy as np
 
@@ -433,7 +432,7 @@ def test_a_variant_registered_in_one_place_runs_in_a_preset_and_has_its_report_s
 
 
 def test_older_presets_with_reach_variants_mean_the_same_grid(tmp_path):
-    from conseq.study import _same_preset
+    from conseq.run.study import _same_preset
 
     new = load_preset("quick")
     old_raw = {**new.raw, "variants": new.variants[:4], "reach_variants": ["sac_terminal", "sac_auto_alpha"]}
@@ -445,7 +444,7 @@ def test_older_presets_with_reach_variants_mean_the_same_grid(tmp_path):
 
 
 def test_the_action_space_preset_puts_joint_and_task_space_side_by_side(tmp_path):
-    from conseq.config import TrainConfig, load_config
+    from conseq.run.config import TrainConfig, load_config
 
     jobs = {j.name: j.config for j in expand_grid(load_preset("action_space"), tmp_path)}
     strong_variants = ("sac", "def1_fk", "sac_task", "def1_fk_task")

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from conseq import robot, tasks
-from conseq.tasks import (
+from conseq.env import robot, tasks
+from conseq.env.tasks import (
     FAST_STEP_DISTANCE,
     GOAL_TOLERANCE,
     VIA_TOLERANCE,
@@ -207,7 +207,7 @@ def test_reset_of_some_rows_keeps_others():
 
 @pytest.mark.parametrize("name", ["reach", "via_point", "velocity"])
 def test_start_never_at_goal(name):
-    from conseq.batch import TaskBatch
+    from conseq.env.batch import TaskBatch
 
     n = 400
     batch = TaskBatch(name, n)
@@ -239,7 +239,7 @@ def test_observation_dims():
 
 @pytest.mark.parametrize("name", list(tasks.TASKS))
 def test_named_observation_columns_hold_their_parts(name):
-    from conseq.batch import TaskBatch
+    from conseq.env.batch import TaskBatch
 
     batch = TaskBatch(name, 3, task_options={"goal_relative": True})
     batch.reset(np.arange(3), [np.random.default_rng(s) for s in range(3)])

@@ -9,8 +9,8 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 from typer.testing import CliRunner
 
 from conseq.cli import app
-from conseq.config import load_config
-from conseq.train import resume, train
+from conseq.run.config import load_config
+from conseq.run.train import resume, train
 
 TINY = [
     "episodes=30",
@@ -128,7 +128,7 @@ def test_no_tensorboard_writes_none(tmp_path):
 
 
 def test_study_runs_write_event_files_unless_the_preset_says_not(tmp_path):
-    from conseq.study import expand_grid, parse_preset, run_job
+    from conseq.run.study import expand_grid, parse_preset, run_job
 
     raw = {
         "seeds": "0-1",

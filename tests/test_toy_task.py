@@ -9,12 +9,12 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 from toy_task import BALL_BONUS, BallTask
 
-from conseq.config import load_config
-from conseq.envs import UR5eTaskEnv, UR5eTaskVectorEnv
-from conseq.planner import solve
-from conseq.tasks import TASKS, make_task, register_task
-from conseq.train import train
-from conseq.wrappers import GoalDictWrapper
+from conseq.env.envs import UR5eTaskEnv, UR5eTaskVectorEnv
+from conseq.env.planner import solve
+from conseq.env.tasks import TASKS, make_task, register_task
+from conseq.env.wrappers import GoalDictWrapper
+from conseq.run.config import load_config
+from conseq.run.train import train
 
 
 @pytest.fixture

@@ -13,8 +13,8 @@ import torch
 from typer.testing import CliRunner
 
 from conseq.cli import app
-from conseq.config import ConfigError, load_config
-from conseq.train import TrainingDiverged, resume, train
+from conseq.run.config import ConfigError, load_config
+from conseq.run.train import TrainingDiverged, resume, train
 
 TINY = [
     "episodes=30",
@@ -123,7 +123,7 @@ def test_reach_shows_learning(tmp_path):
 
 
 def test_nan_loss_stops_and_keeps_last_checkpoint(tmp_path, monkeypatch):
-    from conseq.sac import PopulationSAC
+    from conseq.learn.sac import PopulationSAC
 
     real_update = PopulationSAC.update
     calls = {"n": 0}
@@ -214,7 +214,7 @@ def test_config_file_that_does_not_parse(tmp_path):
 
 
 def test_trained_policy_loads_and_renders(tmp_path):
-    from conseq.policy import TrainedPolicy
+    from conseq.deploy.policy import TrainedPolicy
 
     trainer = train(
         load_config(

@@ -10,7 +10,7 @@ import torch
 from torch import distributions as D
 from torch.nn import functional as F
 
-from conseq.sac import PopulationSAC, SACConfig
+from conseq.learn.sac import PopulationSAC, SACConfig
 
 P, B, OBS = 3, 32, 7
 GAUSSIAN = SACConfig(hidden=(16, 16), auto_alpha=True, target_entropy=-6.0, critic_layer_norm=True, tau=0.05)

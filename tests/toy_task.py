@@ -4,18 +4,18 @@ Bring the flange within 0.15 m (Euclidean, not the thesis's max-norm box) of a g
 2 inside the ball, else the negative distance. Everything the package needs of a task is here: the
 reward, the termination, the observation, the goal layout for hindsight relabeling and what the
 planner needs (the base guide: the goal's inverse-kinematics branches). Nothing else is edited;
-:func:`conseq.tasks.register_task` makes it known by name.
+:func:`conseq.env.tasks.register_task` makes it known by name.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from conseq import robot
-from conseq.goals import GoalLayout
-from conseq.tasks import Task, distance
-from conseq.tasks.base import goal_bounds
-from conseq.tasks.planning import PlanGuide
+from conseq.env import robot
+from conseq.env.goals import GoalLayout
+from conseq.env.tasks import Task, distance
+from conseq.env.tasks.base import goal_bounds
+from conseq.env.tasks.planning import PlanGuide
 
 #: Radius [m] of the goal ball.
 BALL_RADIUS = 0.15

@@ -3,7 +3,7 @@ training or evaluation has seen, deterministic and with definition 1 at deployme
 planner with exact kinematics on the same episodes (the ceiling every success rate is set against).
 
 Episode ``i`` is reset with seed ``FRESH_SEED + i`` for every policy and for the planner, so the
-rows of one task are paired. The policies run through :func:`conseq.evaluation.evaluate_run`, the
+rows of one task are paired. The policies run through :func:`conseq.deploy.evaluation.evaluate_run`, the
 loop of ``conseq evaluate``: ``conseq evaluate RUN --episodes N --mode deterministic,def1,critic``
 prints the per-agent numbers behind a row. Policies run in the environment they were trained for (the run's
 task options); the planner plans on the task itself, whose episodes do not depend on them.
@@ -13,14 +13,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from conseq import planner
 from conseq.analysis import stats as S
 from conseq.analysis.reportparts import ReportParts, Table, variant_label
 from conseq.analysis.studydata import RunData
 from conseq.analysis.tables import Recorder, percent, task_label
-from conseq.evaluation import FRESH_SEED, available_modes, evaluate_run
+from conseq.deploy.evaluation import FRESH_SEED, available_modes, evaluate_run
+from conseq.env import planner
 
-#: Modes of the trained policies the table shows (names of conseq.evaluation.POLICY_MODES).
+#: Modes of the trained policies the table shows (names of conseq.deploy.evaluation.POLICY_MODES).
 MODES = ("deterministic", "deterministic + def1", "deterministic + critic")
 
 

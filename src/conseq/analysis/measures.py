@@ -70,7 +70,7 @@ def step_weighted(run: RunData, column: str, part: str, n: int) -> np.ndarray:
 
 def truncated_fraction(run: RunData, n: int) -> np.ndarray:
     """Per seed: fraction of the last ``n`` episodes that ended at the time limit without success."""
-    from conseq.tasks import MAX_EPISODE_STEPS
+    from conseq.env.tasks import MAX_EPISODE_STEPS
 
     return np.array(
         [

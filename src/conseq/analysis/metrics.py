@@ -7,7 +7,7 @@ import numpy as np
 #: Rolling window [episodes] of the training success rate.
 SUCCESS_WINDOW = 100
 #: Step distance [m] below which a step is Brownian (defined with the robot).
-from conseq.robot import BROWNIAN_STEP  # noqa: E402
+from conseq.env.robot import BROWNIAN_STEP  # noqa: E402
 
 
 def rolling_success_rate(is_success: np.ndarray, window: int = SUCCESS_WINDOW) -> np.ndarray:

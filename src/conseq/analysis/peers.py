@@ -20,7 +20,7 @@ from conseq.analysis.fresh import finished_with_policy
 from conseq.analysis.measures import converged_count, convergence, final_success
 from conseq.analysis.reportparts import ReportParts, Table
 from conseq.analysis.tables import Recorder, percent, task_label
-from conseq.evaluation import FRESH_SEED, evaluate_run
+from conseq.deploy.evaluation import FRESH_SEED, evaluate_run
 
 PEER_LABELS = {"sac_her": "SB3 SAC + HER (zoo)", "tqc_her": "sb3-contrib TQC + HER (zoo)"}
 OBS_LABELS = {"zoo": "thesis observation", "strong": "strong recipe's observation"}

@@ -18,7 +18,7 @@ import numpy as np
 from conseq.analysis.fresh import finished_with_policy
 from conseq.analysis.reportparts import ReportParts, Table, variant_label
 from conseq.analysis.tables import Recorder, percent, task_label
-from conseq.evaluation import FRESH_SEED, evaluate_run
+from conseq.deploy.evaluation import FRESH_SEED, evaluate_run
 
 #: The table's columns: (header, backend, backend options, summary key); ``None``: the run's own.
 BACKENDS = (

@@ -18,9 +18,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.ticker import MaxNLocator
 
-from conseq import variants as V
 from conseq.analysis.stats import Band
-from conseq.rundir import atomic_write
+from conseq.run import variants as V
+from conseq.run.rundir import atomic_write
 
 #: Colours of the tasks (the thesis's Figure 4.5: task 1 green, task 2 blue, task 3 red).
 TASK_COLORS = {"reach": "#2ca02c", "via_point": "#1f77b4", "velocity": "#d62728"}

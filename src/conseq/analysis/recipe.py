@@ -8,11 +8,11 @@ policy's evaluation success, and the differences to the full recipe with their i
 
 from __future__ import annotations
 
-from conseq import variants as V
 from conseq.analysis.figures import run_success, task_panels
 from conseq.analysis.measures import convergence, final_eval_success, final_success
 from conseq.analysis.reportparts import ReportParts, Table, variant_label
 from conseq.analysis.tables import Recorder, episodes, final_results, percent, points, task_label
+from conseq.run import variants as V
 
 
 def _row(parts: ReportParts, task: str, variant: str) -> list[str] | None:

@@ -1,7 +1,7 @@
 """The study report: the thesis's figures and tables (section 4, Appendix D) from several seeds.
 
 :func:`build_report` reads a study directory (``study.json``, ``runs/<name>/`` run directories
-written by :mod:`conseq.train`, optional ``approx/<model>/`` approximator outputs) and writes
+written by :mod:`conseq.run.train`, optional ``approx/<model>/`` approximator outputs) and writes
 
 * ``report/report.md`` and ``report/index.html`` (the same content; the page references the PNGs),
 * ``report/figures/*.png`` (see :data:`conseq.analysis.figures.FIGURES`),
@@ -24,6 +24,7 @@ import html
 import io
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
 import pandas as pd
 
@@ -38,7 +39,8 @@ from conseq.analysis.recipe import fig_recipe, table_recipe
 from conseq.analysis.reportparts import ReportParts
 from conseq.analysis.studydata import StudyData, StudyError, load_study
 from conseq.analysis.tables import TABLES
-from conseq.rundir import atomic_write
+from conseq.run.rundir import atomic_write
+from conseq.run.storage import join, open_storage
 
 _CSS = """
 body { font-family: -apple-system, 'Segoe UI', Helvetica, Arial, sans-serif; max-width: 1200px;
@@ -195,3 +197,27 @@ def report_contents(report_md: Path) -> dict[str, list[str]]:
 
 
 __all__ = ["StudyError", "build_report", "load_study", "report_contents"]
+
+
+def build_study_report(study_dir: str | Path, out_dir: str | Path | None = None, **options: Any) -> str:
+    """Write the report of the study at ``study_dir`` (a path or a storage URI) to ``out_dir``
+    (default: its ``report/``); returns the location of ``report.md``. Storage that is not a
+    local directory is read from a temporary copy (without the runs' checkpoints, which the report
+    does not read) and written back from one. ``options``: those of
+    :func:`build_report`; it raises StudyError where there is no study."""
+    import tempfile
+
+    store = open_storage(study_dir)
+    target = open_storage(out_dir) if out_dir is not None else store.child("report")
+    with tempfile.TemporaryDirectory(prefix="conseq-report-") as tmp:
+        source = store.local
+        if source is None:
+            source = Path(tmp) / "study"
+            store.download("", source, skip=("checkpoint.pt",))
+        out = target.local or Path(tmp) / "report"
+        path = build_report(source, out_dir=out, location=store.location, **options)
+        if target.local is not None:
+            return str(path)
+        for name in sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()):
+            target.upload(out / name, name)
+        return join(target.location, path.name)

@@ -11,10 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
-from conseq import variants as V
 from conseq.analysis import stats as S
 from conseq.analysis.plots import Panel, curve_figure
 from conseq.analysis.studydata import StudyData
+from conseq.run import variants as V
 
 TASK_LABELS = {"reach": "task 1: reach", "via_point": "task 2: via point", "velocity": "task 3: velocity"}
 

@@ -1,7 +1,7 @@
 """A study directory read into data classes: :func:`load_study` and what it returns.
 
 A study directory holds ``study.json`` (listing the runs), ``runs/<name>/`` run directories written by
-:mod:`conseq.train` (episode, evaluation and step logs of every seed) and optional ``approx/<model>/``
+:mod:`conseq.run.train` (episode, evaluation and step logs of every seed) and optional ``approx/<model>/``
 approximator outputs (training loss and test errors). The run directories of one task and variant
 (a preset's ``[populations]`` splits a task's seeds over several) are read as one :class:`RunData`.
 """
@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from conseq.rundir import RunDir, RunDirError
-from conseq.tasks import TASKS
+from conseq.env.tasks import TASKS
+from conseq.run.rundir import RunDir, RunDirError
 
 
 class StudyError(ValueError):

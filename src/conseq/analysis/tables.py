@@ -145,7 +145,7 @@ def table_runs(parts: ReportParts) -> None:
             "runs",
             "Runs",
             "The population runs of this study (one agent per seed), with the precision each "
-            "trained in (conseq.precision: auto is decided per machine and recorded).",
+            "trained in (conseq.learn.precision: auto is decided per machine and recorded).",
             [
                 "run",
                 "task",

@@ -4,13 +4,13 @@ Every approximator has one contract, :meth:`Approximator.predict`: given environ
 ``obs`` (..., obs_dim) and actions ``action`` (..., 3) it returns the predicted next flange position
 (..., 3) [m] in ``base_link``, batched over any leading dimensions (for example P agents x K
 candidate draws). Only the first six observation entries are read (theta 1-3 [rad] at
-:data:`conseq.robot.JOINTS`, flange xyz [m] at :data:`conseq.robot.FLANGE`; every task's observation
+:data:`conseq.env.robot.JOINTS`, flange xyz [m] at :data:`conseq.env.robot.FLANGE`; every task's observation
 starts that way), so one model serves all three tasks.
 
 Models (see :data:`APPROXIMATORS` and :func:`make_approximator`):
 
 ``fk``
-    Exact: ``step_flange(theta, clip(a, -1, 1))`` (:func:`conseq.robot.step_flange`), the
+    Exact: ``step_flange(theta, clip(a, -1, 1))`` (:func:`conseq.env.robot.step_flange`), the
     environment's own step on the kinematic backend. Nothing to fit.
 ``mlp``
     The thesis's network (Appendix C, Tables C.1 and C.2), reproduced with its flaws: input the 9

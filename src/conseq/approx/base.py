@@ -12,11 +12,11 @@ from typing import Any
 
 import numpy as np
 
-from conseq import robot
 from conseq.approx.data import Transitions
+from conseq.env import robot
 
 #: Number of leading observation entries the approximators read: theta 1-3 and flange xyz
-#: (:data:`conseq.robot.JOINTS`, :data:`conseq.robot.FLANGE`).
+#: (:data:`conseq.env.robot.JOINTS`, :data:`conseq.env.robot.FLANGE`).
 STATE_DIM = robot.FLANGE.stop
 
 
@@ -61,7 +61,7 @@ class Approximator(ABC):
 
 def fk_next_position(theta: np.ndarray, action: np.ndarray, action_space: str = "joint") -> np.ndarray:
     """The environment's step from joints ``theta`` [rad] (..., 3) with actions (..., 3), clipped
-    to [-1, 1], in ``action_space`` ("joint" or "task"): :func:`conseq.robot.step_flange`, the next
+    to [-1, 1], in ``action_space`` ("joint" or "task"): :func:`conseq.env.robot.step_flange`, the next
     flange position (..., 3) [m]."""
     theta = np.asarray(theta, dtype=np.float64)
     action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
@@ -72,7 +72,7 @@ class FKApproximator(Approximator):
     """Exact forward kinematics of the clipped joint update (100% accurate on the kinematic backend).
 
     ``action_space="task"``: of the task-space step instead (the same inverse kinematics the
-    environment solves, :func:`conseq.robot.task_step`), so that definition 1 still judges the
+    environment solves, :func:`conseq.env.robot.task_step`), so that definition 1 still judges the
     flange step. The joint angles come from the float32 observation, so predictions match the
     environment to float32 rounding of theta (about 1e-7 m), not to the bit.
     """

@@ -1,7 +1,7 @@
 """Random-policy transitions of the vector environment: the state approximators' data.
 
 :func:`collect_transitions` records :class:`~conseq.approx.data.Transitions` from
-:class:`conseq.envs.UR5eTaskVectorEnv` under a uniform random policy, with independent 'train'
+:class:`conseq.env.envs.UR5eTaskVectorEnv` under a uniform random policy, with independent 'train'
 and 'test' streams of one seed. This module (with :mod:`~conseq.approx.pipeline`) sits on top of
 the environments; the models, the data arrays and the evaluation depend on the robot and arrays only.
 """
@@ -28,14 +28,14 @@ def collect_transitions(
 ) -> Transitions:
     """``n`` transitions (obs, action, next flange position) of a uniform random policy.
 
-    Runs :class:`conseq.envs.UR5eTaskVectorEnv` with ``num_envs`` arms in ``SAME_STEP`` autoreset
+    Runs :class:`conseq.env.envs.UR5eTaskVectorEnv` with ``num_envs`` arms in ``SAME_STEP`` autoreset
     mode; the next position is the step's ``info['ee_pos']``, taken from ``info['final_info']``
     for rows whose episode ended on that step (their top-level info and observation already
     belong to the next episode), so no observation is paired with the next episode's first state.
     ``split`` picks an independent random stream of ``seed`` ('train' or 'test'); environment
     seeds and actions both come from it.
     """
-    from conseq.envs import UR5eTaskVectorEnv  # on first use: importing conseq.approx needs no env
+    from conseq.env.envs import UR5eTaskVectorEnv  # on first use: importing conseq.approx needs no env
 
     if split not in SPLITS:
         raise ValueError(f"unknown split {split!r}; valid: {', '.join(SPLITS)}")

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from conseq import robot
+from conseq.env import robot
 
 
 @dataclass

@@ -12,9 +12,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from conseq import robot
 from conseq.approx.base import Approximator, FKApproximator
 from conseq.approx.data import Transitions
+from conseq.env import robot
 
 #: Definition 1 threshold [m] (eq 3.13): an action is non-Brownian if it moves the flange further.
 DEF1_THRESHOLD = robot.BROWNIAN_STEP

@@ -16,10 +16,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from conseq import robot
 from conseq.approx.base import STATE_DIM
 from conseq.approx.data import Transitions
 from conseq.approx.torch_model import TorchApproximator, torch_init
+from conseq.env import robot
 
 
 class EnsembleMLP(nn.Module):

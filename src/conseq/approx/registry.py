@@ -15,11 +15,11 @@ from typing import Any
 
 import torch
 
-from conseq import robot
 from conseq.approx.base import Approximator, FKApproximator
 from conseq.approx.learned import LearnedApproximator
 from conseq.approx.mlp import MLPApproximator
 from conseq.approx.torch_model import FILE_KIND, TorchApproximator
+from conseq.env import robot
 
 #: Registry: name -> class.
 APPROXIMATORS: dict[str, type[Approximator]] = {
@@ -83,14 +83,14 @@ def provided_files(files: Mapping[str, bytes]) -> Iterator[None]:
 
 def load_approximator(path: str | Path) -> TorchApproximator:
     """Load a model written by :meth:`TorchApproximator.save` (``torch.load(weights_only=True)``)
-    from a local path or a storage URI (:mod:`conseq.storage`: how a study's workers on other
+    from a local path or a storage URI (:mod:`conseq.run.storage`: how a study's workers on other
     machines read the approximators fitted on its driver), or from the bytes
     :func:`provided_files` gives for that location.
 
     Raises ValueError naming the file if it is missing, not a conseq approximator file, or its
     weights do not fit the model it says it holds.
     """
-    from conseq.storage import is_uri, open_storage
+    from conseq.run.storage import is_uri, open_storage
 
     source: str | Path | io.BytesIO
     if str(path) in _PROVIDED:

@@ -1,7 +1,7 @@
 """The ``conseq`` command. Each sub-command lives in its own module of this package.
 
 Every bad input ends in one line on stderr, ``error: <message>``, and exit status 2: the
-commands raise :class:`conseq.config.ConfigError` (or ``typer.BadParameter``), and click's own
+commands raise :class:`conseq.run.config.ConfigError` (or ``typer.BadParameter``), and click's own
 usage errors (an option that takes an integer given ``abc``, an unknown option) are reformatted
 to the same one line by :class:`OneLineErrors` instead of click's usage box.
 """
@@ -13,9 +13,9 @@ import sys
 import typer
 from typer.core import TyperGroup
 
-from conseq.config import ConfigError
-from conseq.ownership import Owned
-from conseq.rundir import RunDirError
+from conseq.run.config import ConfigError
+from conseq.run.ownership import Owned
+from conseq.run.rundir import RunDirError
 
 
 class OneLineErrors(TyperGroup):

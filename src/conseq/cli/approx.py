@@ -39,7 +39,7 @@ def _threads(n: int) -> None:
 
 
 def _check_seed(seed: int | None) -> None:
-    from conseq.config import MAX_SEED
+    from conseq.run.config import MAX_SEED
 
     if seed is not None and not 0 <= seed <= MAX_SEED:
         raise typer.BadParameter(f"must be between 0 and {MAX_SEED}, got {seed}", param_hint="--seed")

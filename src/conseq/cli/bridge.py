@@ -1,6 +1,6 @@
 """``conseq bridge RUN``: one agent's deterministic policy drives a UR5e through ur_rtde.
 
-Without ``--robot-ip`` the arm is :class:`conseq.bridge.MujocoStandIn`, the package's MuJoCo UR5e
+Without ``--robot-ip`` the arm is :class:`conseq.deploy.bridge.MujocoStandIn`, the package's MuJoCo UR5e
 behind ur_rtde's calls; ``--dry-run`` drives that stand-in and prints every command the bridge
 would send a real arm (``moveJ`` to each episode's start, then ``servoJ`` every 2 ms), one line
 each. With ``--robot-ip`` it connects with ur_rtde (``pip install -e '.[ur]'``) and moves the
@@ -13,8 +13,8 @@ from pathlib import Path
 
 import typer
 
-from conseq.config import MAX_SEED, ConfigError
-from conseq.evaluation import FRESH_SEED
+from conseq.deploy.evaluation import FRESH_SEED
+from conseq.run.config import MAX_SEED, ConfigError
 
 
 def register(app: typer.Typer) -> None:
@@ -34,9 +34,9 @@ def register(app: typer.Typer) -> None:
         gain: float = typer.Option(500.0, help="servoJ gain, 100-2000."),
     ) -> None:
         """Drive an arm with a trained policy: the dynamic mode's command semantics over ur_rtde."""
-        from conseq import bridge
         from conseq.cli.common import check_run
-        from conseq.policy import TrainedPolicy
+        from conseq.deploy import bridge
+        from conseq.deploy.policy import TrainedPolicy
 
         if robot_ip is not None and dry_run:
             raise ConfigError("--dry-run never connects to an arm: give --robot-ip or --dry-run, not both")

@@ -13,11 +13,11 @@ from conseq.errors import ConfigError
 
 def backend_options(backend: str, assignments: list[str], base: dict | None = None) -> dict:
     """``base`` options of ``backend`` with ``key=value`` strings over them (values as for
-    ``--set``), checked by :func:`conseq.config.check_backend_options`. MuJoCo's options always
+    ``--set``), checked by :func:`conseq.run.config.check_backend_options`. MuJoCo's options always
     name the mode and the servo model (their defaults where not given), so every physics result
     names them."""
-    from conseq.config import check_backend_options, coerce_value
-    from conseq.sim import BACKENDS
+    from conseq.env.sim import BACKENDS
+    from conseq.run.config import check_backend_options, coerce_value
 
     if backend not in BACKENDS:
         raise ConfigError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
@@ -37,9 +37,9 @@ def check_run(run: Path, seed: int | None, command: str = "evaluate") -> dict:
     """The config of the finished run in ``run`` with a readable policy.pt (that holds ``seed``
     where it is given), with ``policy_seeds`` and ``has_critics`` added; ConfigError / RunDirError
     otherwise, naming ``command``."""
-    from conseq.policy import read_policy_file
-    from conseq.rundir import RunDir
-    from conseq.tasks import TASKS
+    from conseq.deploy.policy import read_policy_file
+    from conseq.env.tasks import TASKS
+    from conseq.run.rundir import RunDir
 
     if not run.is_dir():
         raise ConfigError(f"{str(run)!r} is not a directory ({command} takes a finished run directory)")

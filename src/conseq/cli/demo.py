@@ -10,9 +10,9 @@ import numpy as np
 import typer
 
 import conseq
-from conseq.config import MAX_SEED, ConfigError
-from conseq.render import save_frames
-from conseq.sim import BACKENDS
+from conseq.env.render import save_frames
+from conseq.env.sim import BACKENDS
+from conseq.run.config import MAX_SEED, ConfigError
 
 #: Picture formats ``render --out`` writes.
 FORMATS = (".gif", ".png")
@@ -30,7 +30,7 @@ def _check_rendering(backend: str) -> None:
     (what to install) before anything is written."""
     if backend != "mujoco":
         return
-    from conseq.sim.mujoco import rendering_unavailable
+    from conseq.env.sim.mujoco import rendering_unavailable
 
     why = rendering_unavailable()
     if why is not None:
@@ -39,9 +39,9 @@ def _check_rendering(backend: str) -> None:
 
 def _load_policy(path: Path, agent_seed: int | None, task: str, selection: str = "none"):
     """The trained policy at ``path`` (a run directory or its policy.pt), checked against ``task``;
-    ``selection`` as for :class:`conseq.policy.TrainedPolicy`."""
-    from conseq.policy import TrainedPolicy
-    from conseq.rundir import RunDir
+    ``selection`` as for :class:`conseq.deploy.policy.TrainedPolicy`."""
+    from conseq.deploy.policy import TrainedPolicy
+    from conseq.run.rundir import RunDir
 
     file = path / "policy.pt" if path.is_dir() else path
     if path.is_dir() and not file.exists():
@@ -132,7 +132,7 @@ def register(app: typer.Typer) -> None:
         ),
     ) -> None:
         """Save a rollout of one task (random, or a trained policy) as a GIF or a PNG strip."""
-        from conseq.policy import DEPLOYMENT_SELECTIONS
+        from conseq.deploy.policy import DEPLOYMENT_SELECTIONS
 
         if task not in conseq.ENV_IDS:
             raise ConfigError(f"unknown task {task!r}; valid: {', '.join(conseq.ENV_IDS)}")

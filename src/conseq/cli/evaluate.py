@@ -1,11 +1,11 @@
 """``conseq evaluate RUN``: a finished run's agents on fresh episodes, per agent and over agents.
 
 Every agent (or ``--seed``'s one) runs the same ``--episodes`` fresh episodes (episode i seeded
-``--eval-seed`` + i, default :data:`conseq.evaluation.FRESH_SEED`: no training evaluation's), in
+``--eval-seed`` + i, default :data:`conseq.deploy.evaluation.FRESH_SEED`: no training evaluation's), in
 each ``--mode``: the deterministic policy, the stochastic one, or the deterministic one with a
 deployment selection (``def1``, ``critic``). It runs on the run's own backend, or on another
 (``--backend mujoco --backend-option mode=settle``: does a policy trained on the kinematic
-simulator hold in physics?). The loop is :func:`conseq.evaluation.evaluate_run`, the one the
+simulator hold in physics?). The loop is :func:`conseq.deploy.evaluation.evaluate_run`, the one the
 report's fresh-episode table runs.
 
 Intervals (95%): per agent, the Wilson score interval of its success over its episodes
@@ -26,8 +26,8 @@ import numpy as np
 import typer
 
 from conseq.cli.common import backend_options, check_json_path, check_run
-from conseq.config import MAX_SEED, ConfigError
-from conseq.evaluation import FRESH_SEED, MODE_NAMES, POLICY_MODES
+from conseq.deploy.evaluation import FRESH_SEED, MODE_NAMES, POLICY_MODES
+from conseq.run.config import MAX_SEED, ConfigError
 
 #: Default of ``--mode``.
 DEFAULT_MODES = ("deterministic",)
@@ -113,8 +113,8 @@ def register(app: typer.Typer) -> None:
         """A finished run's agents on fresh episodes: success [95% interval], time-outs, stalls."""
         import torch
 
-        from conseq.evaluation import evaluate_run, parse_modes, run_backend
-        from conseq.rundir import atomic_write, provenance
+        from conseq.deploy.evaluation import evaluate_run, parse_modes, run_backend
+        from conseq.run.rundir import atomic_write, provenance
 
         if episodes < 1:
             raise ConfigError(f"--episodes must be a positive integer, got {episodes}")

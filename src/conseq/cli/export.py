@@ -2,7 +2,7 @@
 
 The file runs in onnxruntime without conseq or torch: ``observation`` float32 (batch, obs_dim)
 in, ``action`` (batch, 3) in [-1, 1] out; its metadata names the environment, task options and
-observation layout it expects (:mod:`conseq.export`; docs/deploy.md shows the whole loop). It
+observation layout it expects (:mod:`conseq.deploy.export`; docs/deploy.md shows the whole loop). It
 needs the ``export`` extra (``pip install -e ".[export]"``).
 """
 
@@ -24,7 +24,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """One agent's deterministic policy as ONNX (observation in, action in [-1, 1] out)."""
         from conseq.cli.common import check_run
-        from conseq.export import export_policy, require_extra
+        from conseq.deploy.export import export_policy, require_extra
 
         require_extra()
         check_run(run, seed, "export")

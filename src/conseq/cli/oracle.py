@@ -26,8 +26,8 @@ def register(app: typer.Typer) -> None:
         On MuJoCo its model of a step carries out the fraction of a commanded joint change that
         the servos do (about 0.63 in dynamic mode): the bound for policies evaluated there."""
         from conseq.cli.common import backend_options
-        from conseq.planner import solve
-        from conseq.tasks import TASKS
+        from conseq.env.planner import solve
+        from conseq.env.tasks import TASKS
 
         if task not in TASKS:
             typer.echo(f"error: unknown task {task!r}; valid tasks: {', '.join(TASKS)}", err=True)
@@ -48,7 +48,7 @@ def register(app: typer.Typer) -> None:
                 "failed episodes: " + ", ".join(f"{i} ({result.notes.get(i, '?')})" for i in result.failures)
             )
         if out is not None:
-            from conseq.rundir import atomic_write, provenance
+            from conseq.run.rundir import atomic_write, provenance
 
             out.parent.mkdir(parents=True, exist_ok=True)
             data = {**provenance(), **result.to_dict()}

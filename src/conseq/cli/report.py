@@ -28,8 +28,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Build the study report: Tables 4.1/4.2, IQM and P(improvement), Figures 4.1-4.7, D.1/D.2."""
         from conseq.analysis.peers import PeersError, peer_results
-        from conseq.analysis.report import StudyError
-        from conseq.study import build_study_report
+        from conseq.analysis.report import StudyError, build_study_report
 
         if reps < 1:
             typer.echo("error: --reps must be at least 1", err=True)

@@ -6,9 +6,9 @@ from pathlib import Path
 
 import typer
 
-from conseq.config import ConfigError
-from conseq.ownership import Owned
-from conseq.shipped import shipped_names
+from conseq.run.config import ConfigError
+from conseq.run.ownership import Owned
+from conseq.run.shipped import shipped_names
 
 
 def register(app: typer.Typer) -> None:
@@ -33,12 +33,13 @@ def register(app: typer.Typer) -> None:
         progress_every: float = typer.Option(120.0, help="Seconds between progress lines (0: none)."),
     ) -> None:
         """Run tasks x variants x seeds (resuming what an earlier call left), then the report."""
-        from conseq.study import load_preset, run_study
+        from conseq.analysis.report import build_study_report
+        from conseq.run.study import load_preset, run_study
 
         try:
             spec = load_preset(preset)
             target = out or str(Path("out") / f"study-{spec.name}")
-            report = run_study(
+            location = run_study(
                 spec,
                 target,
                 executor=executor,
@@ -48,6 +49,7 @@ def register(app: typer.Typer) -> None:
                 progress_every_s=progress_every,
                 scratch=scratch,
             )
+            report = build_study_report(location)
         except (ConfigError, Owned) as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from None

@@ -10,10 +10,10 @@ import torch
 import typer
 from tqdm import tqdm
 
-from conseq.config import ConfigError, load_config, parse_seeds
-from conseq.ownership import Owned
-from conseq.rundir import RunDirError, RunFinished
-from conseq.train import Trainer, TrainingDiverged, resume, rolling_success, train
+from conseq.run.config import ConfigError, load_config, parse_seeds
+from conseq.run.ownership import Owned
+from conseq.run.rundir import RunDirError, RunFinished
+from conseq.run.train import Trainer, TrainingDiverged, resume, rolling_success, train
 
 #: Seconds between plain progress lines where the output is not a terminal.
 PLAIN_PROGRESS_EVERY = 10.0
