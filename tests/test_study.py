@@ -86,7 +86,9 @@ def test_the_selection_preset_asks_the_thesis_question_with_ten_seeds_on_the_str
 @pytest.mark.parametrize(
     "change, message",
     [
-        ({"colour": "red"}, "unknown preset key 'colour'"),
+        ({"colour": "red"}, "unknown config key 'colour'; valid keys: name, seeds, tasks"),
+        ({"approx": {"samples": 0}}, r"approx.samples must be in \[1, "),
+        ({"approx": {"size": 1}}, "unknown config key 'approx.size'; valid keys: samples, test_samples"),
         ({"tasks": ["reach", "swim"]}, "unknown task 'swim'"),
         ({"variants": ["sac", "def7"]}, "unknown variant 'def7'"),
         ({"episodes": {"reach": 3}}, "needs a count for task 'velocity'"),

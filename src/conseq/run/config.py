@@ -320,7 +320,7 @@ def build(cls, values: Any, prefix: str = ""):
     if not isinstance(values, dict):
         where = f"config key {prefix.rstrip('.')!r}" if prefix else "a config"
         raise ConfigError(f"{where}: expected a table of {cls.__name__} keys, got {_show(values)}")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     hints = typing.get_type_hints(cls)
     kwargs = {}
     values = without_retired(values, prefix)

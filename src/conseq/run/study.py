@@ -10,11 +10,11 @@ the report reads them as one run.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import threading
 import time
 import tomllib
-import typing
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -22,12 +22,14 @@ from pathlib import Path
 from typing import Any
 
 from conseq.env.tasks import TASKS
+from conseq.learn import checks as ranges
 from conseq.run import ownership
 from conseq.run import variants as V
 from conseq.run.config import (
     MAX_SEED,
     ConfigError,
     TrainConfig,
+    build,
     check_type,
     config_from_dict,
     merge_values,
@@ -41,21 +43,6 @@ from conseq.run.storage import Storage, join, open_storage
 #: Approximators a study with fitted-approximator variants fits besides theirs (``Variant.fit``):
 #: ``mlp``, the thesis's network, for the report's Figs 4.3/4.4.
 APPROX_MODELS = ("mlp",)
-#: ``reach_variants`` is the older spelling of variants that run on reach only (kept so that older
-#: presets and study directories still load; see :func:`upgrade_preset`).
-_PRESET_KEYS = {
-    "name",
-    "seeds",
-    "tasks",
-    "variants",
-    "reach_variants",
-    "episodes",
-    "config",
-    "train",
-    "approx",
-    "populations",
-}
-_APPROX_KEYS = {"samples", "test_samples", "seed"}
 
 
 @dataclass(frozen=True)
@@ -77,24 +64,65 @@ class Job:
         }
 
 
+@dataclass(frozen=True)
+class ApproxSettings:
+    """A preset's ``[approx]`` table: how the study fits the approximators its variants need."""
+
+    #: Random-policy transitions the models are fitted on.
+    samples: int = field(default=20000, metadata=ranges.within(1, MAX_SEED))
+    #: Held-out transitions they are evaluated on.
+    test_samples: int = field(default=10000, metadata=ranges.within(1, MAX_SEED))
+    seed: int = field(default=0, metadata=ranges.within(0, MAX_SEED))
+
+
 @dataclass
 class Preset:
-    """A validated study preset (see ``presets/*.toml``)."""
+    """A validated study preset (see ``presets/*.toml``): its keys are these fields, typed and
+    checked by the same machinery as a training config (:func:`conseq.run.config.build`)."""
 
-    name: str
-    raw: dict[str, Any]
-    seeds: tuple[int, ...]
-    tasks: list[str]
-    variants: list[str]
-    episodes: dict[str, int]
+    name: str = "custom"
+    seeds: tuple[int, ...] = field(default=(0,), metadata={"parse": parse_seeds})
+    tasks: list[str] = field(default_factory=lambda: list(TASKS))
+    variants: list[str] = field(default_factory=lambda: ["sac"])
+    #: Task -> training episodes per agent; every task of the study needs one.
+    episodes: dict[str, int] = field(default_factory=dict)
     #: A shipped config name (``strong``) or config file every run starts from, resolved per task.
     config: str | None = None
+    #: Training-config keys over the config, for every run (checked when the grid is built).
     train: dict[str, Any] = field(default_factory=dict)
-    approx: dict[str, Any] = field(default_factory=dict)
+    approx: ApproxSettings = field(default_factory=ApproxSettings)
     #: Task -> how many population runs its seeds are split over (default 1: one population of all
     #: of them). One population is one process on one core; splitting a long task lets the local
     #: executor's workers share it (the strong study's velocity runs as 3 + 2 seeds on 2 cores).
     populations: dict[str, int] = field(default_factory=dict)
+    #: The preset as written (``study.json`` keeps it; a study continues only the same preset).
+    raw: dict[str, Any] = field(default_factory=dict, init=False, repr=False)
+
+    def validate(self) -> Preset:
+        """Raise ConfigError naming the first bad value; return self. (Types were checked when
+        the preset was built; these are the names and ranges across its keys.)"""
+        for task in [*self.tasks, *self.episodes]:
+            if task not in TASKS:
+                raise ConfigError(f"unknown task {task!r} in preset; valid tasks: {', '.join(TASKS)}")
+        for variant in self.variants:
+            try:
+                V.get(variant)
+            except V.UnknownVariant as exc:
+                raise ConfigError(f"{exc} (in preset)") from None
+        missing = [t for t in self.tasks if t not in self.episodes]
+        if missing:
+            raise ConfigError(f"[episodes] needs a count for task {missing[0]!r}")
+        for task, count in self.populations.items():
+            if task not in self.tasks:
+                raise ConfigError(f"[populations] names task {task!r}, which the preset does not run")
+            if not 1 <= count <= len(self.seeds):
+                raise ConfigError(
+                    f"populations.{task} must be between 1 and the {len(self.seeds)} seeds, got {count}"
+                )
+        for message in ranges.problems(self):
+            raise ConfigError(message)
+        expand_grid(self, Path("."))  # builds every TrainConfig once: bad [train] keys fail here
+        return self
 
     def needs_fit(self) -> bool:
         """Whether a variant of the study runs on a fitted state approximator."""
@@ -146,66 +174,8 @@ def upgrade_preset(raw: dict[str, Any]) -> dict[str, Any]:
 
 def parse_preset(raw: dict[str, Any]) -> Preset:
     """Validate a preset's contents; ConfigError names the first bad key or value."""
-    original = raw
-    unknown = set(raw) - _PRESET_KEYS
-    if unknown:
-        raise ConfigError(
-            f"unknown preset key {sorted(unknown)[0]!r}; valid keys: {', '.join(sorted(_PRESET_KEYS))}"
-        )
-    hints = typing.get_type_hints(Preset)
-    for key, value in raw.items():  # types from Preset's annotations; seeds may also be "0-4"
-        if not (key == "seeds" and isinstance(value, str)):
-            check_type(value, hints.get(key, list[str]), key)
-    raw = upgrade_preset(raw)
-    seeds = raw.get("seeds", "0")
-    seeds = parse_seeds(seeds) if isinstance(seeds, str) else tuple(seeds)
-    tasks = list(raw.get("tasks", list(TASKS)))
-    for task in tasks:
-        if task not in TASKS:
-            raise ConfigError(f"unknown task {task!r} in preset; valid tasks: {', '.join(TASKS)}")
-    variants = list(raw.get("variants", ["sac"]))
-    for variant in variants:
-        try:
-            V.get(variant)
-        except V.UnknownVariant as exc:
-            raise ConfigError(f"{exc} (in preset)") from None
-    episodes = dict(raw.get("episodes", {}))
-    for task in episodes:
-        if task not in TASKS:
-            raise ConfigError(f"unknown task {task!r} in [episodes]; valid tasks: {', '.join(TASKS)}")
-    missing = [t for t in tasks if t not in episodes]
-    if missing:
-        raise ConfigError(f"[episodes] needs a count for task {missing[0]!r}")
-    populations = dict(raw.get("populations", {}))
-    for task, count in populations.items():
-        if task not in tasks:
-            raise ConfigError(f"[populations] names task {task!r}, which the preset does not run")
-        if not 1 <= count <= len(seeds):
-            raise ConfigError(f"populations.{task} must be between 1 and the {len(seeds)} seeds, got {count}")
-    approx = dict(raw.get("approx", {}))
-    bad = set(approx) - _APPROX_KEYS
-    if bad:
-        raise ConfigError(
-            f"unknown [approx] key {sorted(bad)[0]!r}; valid keys: {', '.join(sorted(_APPROX_KEYS))}"
-        )
-    for key, value in approx.items():
-        check_type(value, int, f"approx.{key}")
-        low = 0 if key == "seed" else 1
-        if not low <= value <= MAX_SEED:
-            raise ConfigError(f"approx.{key} must be between {low} and {MAX_SEED}, got {value}")
-    preset = Preset(
-        raw.get("name", "custom"),
-        original,
-        seeds,
-        tasks,
-        variants,
-        episodes,
-        raw.get("config"),
-        dict(raw.get("train", {})),
-        approx,
-        populations,
-    )
-    expand_grid(preset, Path("."))  # builds every TrainConfig once: bad [train] keys fail here
+    preset = build(Preset, upgrade_preset(raw)).validate()
+    preset.raw = raw
     return preset
 
 
@@ -357,7 +327,7 @@ def fit_approximators(
     from conseq.approx import fit_and_evaluate
 
     store = study_dir if isinstance(study_dir, Storage) else open_storage(study_dir)
-    opts = {"samples": 20000, "test_samples": 10000, "seed": 0, **preset.approx}
+    opts = dataclasses.asdict(preset.approx)
     for model in models:
         saved = store.child("approx", model)
         if saved.is_file("model.pt") and saved.is_file("errors.parquet"):
