@@ -55,32 +55,102 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+#: How long the cluster may take to come up [s]: a busy 2-core machine can take minutes.
+STARTUP_S = 300.0
+NODES_ALIVE = """
+import sys, ray
+ray.init(address=sys.argv[1], logging_level="ERROR", log_to_driver=False)
+print(sum(bool(node["Alive"]) for node in ray.nodes()))
+"""
+
+
+def _alive_nodes(address: str, timeout_s: float) -> tuple[int, str]:
+    """How many nodes the cluster's GCS counts alive (0 where it cannot tell yet), and what the
+    query printed."""
+    try:
+        done = subprocess.run(
+            [sys.executable, "-c", NODES_ALIVE, address],
+            capture_output=True,
+            text=True,
+            timeout=max(timeout_s, 1.0),
+            env={**os.environ, "RAY_USAGE_STATS_ENABLED": "0"},
+        )
+    except subprocess.TimeoutExpired:
+        return 0, f"the query took over {timeout_s:.0f} s"
+    lines = done.stdout.strip().splitlines()
+    count = int(lines[-1]) if done.returncode == 0 and lines and lines[-1].isdigit() else 0
+    return count, (done.stdout + done.stderr)[-1500:]
+
+
+def _ray_logs(temp_dir: Path) -> str:
+    """The tail of the Ray processes' error logs under ``temp_dir``: Ray's own reason."""
+    tails = []
+    for log in sorted(temp_dir.glob("session_latest/logs/*.err")) + sorted(
+        temp_dir.glob("session_latest/logs/raylet*.out")
+    ):
+        text = log.read_text(errors="replace").strip()
+        if text:
+            tails.append(f"--- {log.name}: {text[-800:]}")
+    return "\n".join(tails[-6:])
+
+
+def _start_node(
+    args: list[str], env: dict, address: str, nodes: int, deadline: float, temp_dir: Path
+) -> None:
+    """``ray start`` with ``args``, then wait until the GCS counts ``nodes`` nodes alive, up to
+    ``deadline`` (time.monotonic()). ``ray start`` gives up on a node that has not registered
+    within its own 30 s, which a loaded machine can exceed while the node still comes up: the
+    cluster's own count decides. The failure says why, with Ray's output and logs."""
+    try:
+        started = subprocess.run(
+            [RAY, "start", *args],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=max(deadline - time.monotonic(), 1.0),
+        )
+        said = (started.stdout + started.stderr)[-1500:]
+    except subprocess.TimeoutExpired:
+        said = "ray start did not return in time"
+    last = ""
+    while time.monotonic() < deadline:
+        alive, last = _alive_nodes(address, deadline - time.monotonic())
+        if alive >= nodes:
+            return
+        time.sleep(1.0)
+    raise AssertionError(
+        f"the Ray cluster did not reach {nodes} live nodes within {STARTUP_S:.0f} s\n"
+        f"ray start {' '.join(args)}:\n{said}\nlast count:\n{last}\n{_ray_logs(temp_dir)}"
+    )
+
+
 @pytest.fixture(scope="module")
 def cluster():
     """A head node and a second node, each with its own TMPDIR (the jobs' scratch); yields
-    (address, {node: TMPDIR}). Every Ray process of the two is stopped at the end."""
+    (address, {node: TMPDIR}) once both are alive. Every Ray process of the two is stopped at the
+    end."""
     root = Path(tempfile.mkdtemp(prefix="rc", dir="/tmp"))  # short: Ray's socket paths have a limit
     port = _free_port()
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "RAY_health_check_period_ms": "1000"}
+    address = f"127.0.0.1:{port}"
+    # Health checks every second find the node that disappears quickly; 10 missed checks in a row
+    # (not Ray's 5) before a node counts as dead keep a busy machine's slow replies from it.
+    env = {
+        **os.environ,
+        "OMP_NUM_THREADS": "1",
+        "RAY_health_check_period_ms": "1000",
+        "RAY_health_check_failure_threshold": "10",
+    }
     common = ["--num-cpus=1", "--object-store-memory=80000000", "--disable-usage-stats"]
     nodes = {"head": root / "head", "second": root / "second"}
     for scratch in nodes.values():
         scratch.mkdir()
+    deadline = time.monotonic() + STARTUP_S
     try:
-        subprocess.run(
-            [RAY, "start", "--head", f"--port={port}", "--include-dashboard=false", f"--temp-dir={root}/ray"]
-            + common,
-            env={**env, "TMPDIR": str(nodes["head"])},
-            check=True,
-            capture_output=True,
-        )
-        subprocess.run(
-            [RAY, "start", f"--address=127.0.0.1:{port}", *common],
-            env={**env, "TMPDIR": str(nodes["second"])},
-            check=True,
-            capture_output=True,
-        )
-        yield f"127.0.0.1:{port}", nodes
+        head = ["--head", f"--port={port}", "--include-dashboard=false", f"--temp-dir={root}/ray", *common]
+        _start_node(head, {**env, "TMPDIR": str(nodes["head"])}, address, 1, deadline, root / "ray")
+        second = [f"--address={address}", *common]
+        _start_node(second, {**env, "TMPDIR": str(nodes["second"])}, address, 2, deadline, root / "ray")
+        yield address, nodes
     finally:
         subprocess.run([RAY, "stop", "--force"], capture_output=True)
         shutil.rmtree(root, ignore_errors=True)
