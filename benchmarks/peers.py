@@ -23,9 +23,17 @@ study reports: final training success (last 10% of episodes), convergence (the S
     python benchmarks/peers.py grid --seeds 0-2 --out out/peers --workers 2    # every job, resumable
     python benchmarks/peers.py summary --out out/peers --strong runs/strong-lean > peers.md
 
-Each job writes ``OUT/<task>__<peer>__<obs>/seed<S>/``: ``episodes.parquet`` (success, length per
-training episode), ``result.json`` (the numbers), both written atomically; a finished job is
-skipped when the grid runs again.
+The tuned head-to-head screens each peer over ``benchmarks/peers_grid.toml`` (its method and
+search space are written there) on the ``relative`` observation (``strong``, plus the goal
+relative to the flange computed by :class:`conseq.deploy.her.RelativeGoalExtractor` from the
+goal dictionaries, goals left unnormalised), with SB3's hindsight buffer (``--her stored``) and
+with termination recomputed for relabeled goals (``--her terminating``)::
+
+    python benchmarks/peers.py screen --out out/peers-screen --workers 2     # resumable
+
+Each job writes ``OUT/<task>__<peer>__<obs>[__<config>][__terminating]/seed<S>/``:
+``episodes.parquet`` (success, length per training episode), ``result.json`` (the numbers), both
+written atomically; a finished job is skipped when the grid runs again.
 """
 
 from __future__ import annotations
@@ -47,7 +55,17 @@ TASKS = ("reach", "via_point", "velocity")
 #: The strong study's episode budgets (presets/strong.toml).
 EPISODES = {"reach": 150, "via_point": 500, "velocity": 1500}
 FRESH_EPISODES = 1000
-OBSERVATIONS = ("zoo", "strong")
+OBSERVATIONS = ("zoo", "strong", "relative")
+#: How relabeled transitions end: SB3's stored done, or recomputed for the new goal.
+HER_SEMANTICS = ("stored", "terminating")
+#: The screening grid: peer -> configuration name -> changes to the peer's starting point.
+GRID_FILE = Path(__file__).with_name("peers_grid.toml")
+#: The grid's tasks and seeds (screening seeds only: docs/spec.md, section 8).
+SCREEN_TASKS = ("via_point", "velocity")
+SCREEN_SEEDS = (0, 1)
+#: Grid keys that go to the policy, to HER's buffer; the rest are the algorithm's arguments.
+POLICY_KEYS = ("net_arch", "n_critics")
+HER_KEYS = ("n_sampled_goal", "goal_selection_strategy")
 
 #: The zoo's FetchReach-v1 hyperparameters (her.yml for SAC, tqc.yml for TQC), as published.
 ZOO_COMMON = {
@@ -65,6 +83,24 @@ PEERS = {
 HER = {"goal_selection_strategy": "future", "n_sampled_goal": 4}
 
 
+def load_grid(path: Path = GRID_FILE) -> dict[str, dict[str, dict]]:
+    """The screening grid: peer -> configuration -> changes (ValueError names an unknown peer or
+    key)."""
+    import tomllib
+
+    grid = tomllib.loads(path.read_text())
+    allowed = {*POLICY_KEYS, *HER_KEYS, "gamma", "learning_rate", "batch_size", "gradient_steps"}
+    allowed |= {"target_entropy", "learning_starts"}
+    for peer, configs in grid.items():
+        if peer not in PEERS:
+            raise ValueError(f"{path.name}: unknown peer {peer!r}; valid: {', '.join(PEERS)}")
+        for name, changes in configs.items():
+            bad = set(changes) - allowed
+            if bad:
+                raise ValueError(f"{path.name}: [{peer}.{name}] has unknown key {sorted(bad)[0]!r}")
+    return grid
+
+
 @dataclass(frozen=True)
 class Job:
     task: str
@@ -72,10 +108,20 @@ class Job:
     obs: str
     seed: int
     episodes: int
+    #: A configuration of the grid ("" : the peer's published settings, as first run).
+    config: str = ""
+    her: str = "stored"
 
     @property
     def name(self) -> str:
-        return f"{self.task}__{self.peer}__{self.obs}"
+        name = f"{self.task}__{self.peer}__{self.obs}"
+        if self.config:
+            name += f"__{self.config}"
+        return name + ("__terminating" if self.her == "terminating" else "")
+
+    def changes(self) -> dict:
+        """The grid configuration's changes to the peer's starting point ({} for none)."""
+        return dict(load_grid()[self.peer][self.config]) if self.config else {}
 
     def dir(self, out: Path) -> Path:
         return out / self.name / f"seed{self.seed}"
@@ -89,6 +135,8 @@ def task_options(task: str, obs: str) -> dict:
     only: the via phase flag."""
     if obs == "zoo":
         return {}
+    if obs == "relative":
+        return task_options(task, "strong")
     from conseq.run.config import load_config
 
     options = dict(load_config("strong", assignments=[f"task={task}"]).task_options)
@@ -114,25 +162,50 @@ def _atomic_write(path: Path, write) -> None:
     os.replace(tmp, path)
 
 
-def _model(job: Job, venv):
-    from stable_baselines3 import SAC, HerReplayBuffer
+def model_arguments(job: Job) -> dict:
+    """The peer's constructor arguments for ``job``: the published settings, the grid
+    configuration's changes over them, the hindsight buffer and, for the ``relative``
+    observation, the relative-goal features."""
+    from stable_baselines3 import HerReplayBuffer
 
-    spec = PEERS[job.peer]
-    if spec["algo"] == "tqc":
+    from conseq.deploy.her import RelativeGoalExtractor, TerminatingHerReplayBuffer
+
+    changes = job.changes()
+    policy_kwargs = {
+        **PEERS[job.peer]["policy_kwargs"],
+        **{k: changes[k] for k in POLICY_KEYS if k in changes},
+    }
+    if job.obs == "relative":
+        policy_kwargs["features_extractor_class"] = RelativeGoalExtractor
+    her = {**HER, **{k: changes[k] for k in HER_KEYS if k in changes}}
+    rest = {k: v for k, v in changes.items() if k not in (*POLICY_KEYS, *HER_KEYS)}
+    return {
+        **ZOO_COMMON,
+        **rest,
+        "replay_buffer_class": TerminatingHerReplayBuffer if job.her == "terminating" else HerReplayBuffer,
+        "replay_buffer_kwargs": her,
+        "policy_kwargs": policy_kwargs,
+    }
+
+
+def _model(job: Job, venv, **overrides):
+    """The peer of ``job`` on ``venv`` (``overrides``: constructor arguments over its own)."""
+    from stable_baselines3 import SAC
+
+    if PEERS[job.peer]["algo"] == "tqc":
         from sb3_contrib import TQC as Algo
     else:
         Algo = SAC
-    return Algo(
-        "MultiInputPolicy",
-        venv,
-        replay_buffer_class=HerReplayBuffer,
-        replay_buffer_kwargs=dict(HER),
-        policy_kwargs=dict(spec["policy_kwargs"]),
-        seed=job.seed,
-        device="cpu",
-        verbose=0,
-        **ZOO_COMMON,
-    )
+    arguments = {**model_arguments(job), **overrides}
+    return Algo("MultiInputPolicy", venv, seed=job.seed, device="cpu", verbose=0, **arguments)
+
+
+def normalizer(venv, job: Job, gamma: float):
+    """VecNormalize as the zoo runs it; with the relative goal, the goals stay unnormalised."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    keys = ["observation"] if job.obs == "relative" else None
+    return VecNormalize(venv, norm_obs=True, norm_reward=True, gamma=gamma, norm_obs_keys=keys)
 
 
 def _episode_recorder(episodes: int):
@@ -186,19 +259,15 @@ def run_job(job: Job, out: Path) -> dict:
     """Train one peer on one task and seed, evaluate it, write its files; returns the result."""
     import pandas as pd
     import torch
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+    from stable_baselines3.common.vec_env import DummyVecEnv
 
     from conseq.analysis import metrics
 
     torch.set_num_threads(1)
     folder = job.dir(out)
     folder.mkdir(parents=True, exist_ok=True)
-    venv = VecNormalize(
-        DummyVecEnv([lambda: make_env(job.task, job.obs, job.seed)]),
-        norm_obs=True,
-        norm_reward=True,
-        gamma=ZOO_COMMON["gamma"],
-    )
+    arguments = model_arguments(job)
+    venv = normalizer(DummyVecEnv([lambda: make_env(job.task, job.obs, job.seed)]), job, arguments["gamma"])
     model = _model(job, venv)
     recorder = _episode_recorder(job.episodes)
     start = time.perf_counter()
@@ -224,7 +293,10 @@ def run_job(job: Job, out: Path) -> dict:
         "convergence_episode": conv,
         "fresh_success": fresh,
         "fresh_episodes": FRESH_EPISODES,
-        "hyperparameters": {**ZOO_COMMON, **PEERS[job.peer], "her": HER, "normalize": "VecNormalize"},
+        "config": job.config or "published",
+        "her_semantics": job.her,
+        "hyperparameters": _named(arguments)
+        | {"normalize": "VecNormalize" + (" (observation only)" if job.obs == "relative" else "")},
         "commit": _commit(),
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
     }
@@ -232,6 +304,14 @@ def run_job(job: Job, out: Path) -> dict:
     _atomic_write(folder / "episodes.parquet", lambda p: frame.to_parquet(p, index=False))
     _atomic_write(folder / "result.json", lambda p: p.write_text(json.dumps(result, indent=2)))
     return result
+
+
+def _named(values: dict) -> dict:
+    """``values`` for JSON: classes by their names, nested tables alike."""
+    return {
+        k: _named(v) if isinstance(v, dict) else (v.__name__ if isinstance(v, type) else v)
+        for k, v in values.items()
+    }
 
 
 def _commit() -> str:
@@ -256,6 +336,16 @@ def _grid_worker(args: tuple[Job, str]) -> str:
     )
 
 
+def run_jobs(jobs: list[Job], out: Path, workers: int) -> None:
+    """Run the jobs without a ``result.json`` yet, the longest first, on ``workers`` processes."""
+    todo = [j for j in jobs if not (j.dir(out) / "result.json").exists()]
+    todo.sort(key=lambda j: -EPISODES[j.task])  # the longest first, so the workers end together
+    print(f"{len(todo)} of {len(jobs)} jobs to run on {workers} workers", flush=True)
+    with ProcessPoolExecutor(workers) as pool:
+        for line in pool.map(_grid_worker, [(j, str(out)) for j in todo]):
+            print(line, flush=True)
+
+
 def parse_seeds(text: str) -> list[int]:
     if "-" in text:
         lo, hi = text.split("-")
@@ -272,20 +362,27 @@ def main(argv: list[str] | None = None) -> int:
     one.add_argument("--obs", choices=OBSERVATIONS, default="zoo")
     one.add_argument("--seed", type=int, default=0)
     one.add_argument("--episodes", type=int, default=None, help="default: the strong study's budget")
+    one.add_argument("--config", default="", help="a configuration of peers_grid.toml (default: published)")
+    one.add_argument("--her", choices=HER_SEMANTICS, default="stored")
     grid = sub.add_parser("grid", help="every job not yet finished, one process per worker")
     grid.add_argument("--seeds", default="0-2")
     grid.add_argument("--tasks", default=",".join(TASKS))
     grid.add_argument("--peers", default=",".join(PEERS))
     grid.add_argument("--obs", default=",".join(OBSERVATIONS))
     grid.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    screen = sub.add_parser("screen", help="the screening grid (peers_grid.toml), every job not yet finished")
+    screen.add_argument("--peers", default=",".join(PEERS))
+    screen.add_argument("--her", default=",".join(HER_SEMANTICS))
+    screen.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     summary = sub.add_parser("summary", help="the results as a Markdown page")
     summary.add_argument("--strong", type=Path, required=True, help="the strong study's directory")
-    for p in (one, grid, summary):
+    for p in (one, grid, screen, summary):
         p.add_argument("--out", type=Path, default=Path("out/peers"))
     args = parser.parse_args(argv)
 
     if args.command == "run":
-        job = Job(args.task, args.peer, args.obs, args.seed, args.episodes or EPISODES[args.task])
+        episodes = args.episodes or EPISODES[args.task]
+        job = Job(args.task, args.peer, args.obs, args.seed, episodes, args.config, args.her)
         print(_grid_worker((job, str(args.out))))
     elif args.command == "grid":
         jobs = [
@@ -299,12 +396,18 @@ def main(argv: list[str] | None = None) -> int:
         jobs = [
             j for j in jobs if j.obs == "zoo" or task_options(j.task, j.obs) != task_options(j.task, "zoo")
         ]
-        todo = [j for j in jobs if not (j.dir(args.out) / "result.json").exists()]
-        todo.sort(key=lambda j: -EPISODES[j.task])  # the longest first, so the workers end together
-        print(f"{len(todo)} of {len(jobs)} jobs to run on {args.workers} workers", flush=True)
-        with ProcessPoolExecutor(args.workers) as pool:
-            for line in pool.map(_grid_worker, [(j, str(args.out)) for j in todo]):
-                print(line, flush=True)
+        run_jobs(jobs, args.out, args.workers)
+    elif args.command == "screen":
+        grid = load_grid()
+        jobs = [
+            Job(task, peer, "relative", seed, EPISODES[task], config, her)
+            for peer in args.peers.split(",")
+            for config in grid[peer]
+            for her in args.her.split(",")
+            for task in SCREEN_TASKS
+            for seed in SCREEN_SEEDS
+        ]
+        run_jobs(jobs, args.out, args.workers)
     else:
         from peers_summary import summary_markdown  # benchmarks/peers_summary.py
 
