@@ -2,7 +2,10 @@
 
 Each file is one run (or one population of a run split over several) evaluated on one backend.
 Files of the same run, action space, training backend and evaluation backend are pooled per
-agent; each row is the mean over agents with a 95% percentile-bootstrap interval (as the report's)::
+agent (a run split into populations ``NAME__seedsA-B`` or ``NAME_sA-B`` is one run); each row is
+the mean over agents with a 95% percentile-bootstrap interval (as the report's), one row per policy
+mode the files hold (deterministic, critic, ...) and per episode range (screening: 2,000,000 + i;
+held out: 7,000,000 + i, docs/spec.md section 8)::
 
     conseq evaluate RUN --episodes 1000 --backend mujoco --backend-option mode=dynamic --json out/x.json
     python benchmarks/physics_table.py out/physics/*.json
@@ -11,6 +14,7 @@ agent; each row is the mean over agents with a 95% percentile-bootstrap interval
 from __future__ import annotations
 
 import json
+import re
 import sys
 from collections import defaultdict
 from pathlib import Path
@@ -18,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from conseq.analysis import stats as S
+from conseq.deploy.evaluation import HELD_OUT_SEED, RANGE
 
 
 def _evaluated_on(d: dict) -> str:
@@ -29,28 +34,36 @@ def _evaluated_on(d: dict) -> str:
     return f"{d['backend']} {options.get('mode', 'dynamic')}, servo {options.get('servo', 'soft')}"
 
 
+def _episodes(d: dict) -> str:
+    """Which named range the file's episodes come from."""
+    seed = d.get("eval_seed", 2_000_000)
+    return "held out" if HELD_OUT_SEED <= seed < HELD_OUT_SEED + RANGE else "screening"
+
+
 def table(paths: list[Path]) -> str:
-    pooled: dict[tuple[str, str, str], dict[int, dict]] = defaultdict(dict)
+    pooled: dict[tuple[str, ...], dict[int, dict]] = defaultdict(dict)
     for path in paths:
         d = json.loads(Path(path).read_text())
         space = d["task_options"].get("action_space", "joint")
-        run = Path(d["run"]).name.split("__seeds")[0]  # a population of a run split over several
-        key = (run, space, d["trained_backend"], _evaluated_on(d))
-        for seed, agent in d["modes"]["deterministic"]["agents"].items():
-            pooled[key][int(seed)] = agent
+        run = re.sub(r"(__seeds|_s)\d+-\d+$", "", Path(d["run"]).name)  # a population of a run
+        for mode, numbers in d["modes"].items():
+            key = (run, space, d["trained_backend"], _evaluated_on(d), _episodes(d), mode)
+            for seed, agent in numbers["agents"].items():
+                pooled[key][int(seed)] = agent
     lines = [
-        "| run | action space | trained on | evaluated on | agents | deterministic success % | per agent % "
-        "| timed out % |",
-        "|---|---|---|---|---|---|---|---|",
+        "| run | action space | trained on | evaluated on | episodes | mode | agents | success % "
+        "| per agent % | timed out % |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for (run, space, trained, evaluated), agents in sorted(pooled.items()):
+    for (run, space, trained, evaluated, episodes, mode), agents in sorted(pooled.items()):
         rates = np.array([a["success"] for _, a in sorted(agents.items())])
         e = S.bootstrap_ci(rates, reps=2000, rng=12345)
         timed_out = np.mean([a["timed_out"] for a in agents.values()])
         per_agent = " / ".join(f"{100 * r:.1f}" for r in rates)
         lines.append(
-            f"| {run} | {space} | {trained} | {evaluated} | {len(rates)} | {100 * e.value:.1f} "
-            f"[{100 * e.low:.1f}, {100 * e.high:.1f}] | {per_agent} | {100 * timed_out:.1f} |"
+            f"| {run} | {space} | {trained} | {evaluated} | {episodes} | {mode} | {len(rates)} "
+            f"| {100 * e.value:.1f} [{100 * e.low:.1f}, {100 * e.high:.1f}] | {per_agent} "
+            f"| {100 * timed_out:.1f} |"
         )
     return "\n".join(lines)
 
