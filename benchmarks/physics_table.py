@@ -29,7 +29,8 @@ def _evaluated_on(d: dict) -> str:
     """The backend, its mode and its servo model. Files without a servo were written before the
     streamed servo (commit ebda1d9) and ran what is now ``servo="soft"``."""
     if d["backend"] == "kinematic":
-        return "kinematic"
+        lag = d["backend_options"].get("lag", 0.0)
+        return f"kinematic, lag {lag} s" if lag else "kinematic"
     options = d["backend_options"]
     return f"{d['backend']} {options.get('mode', 'dynamic')}, servo {options.get('servo', 'soft')}"
 
