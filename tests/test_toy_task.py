@@ -33,6 +33,7 @@ def test_register_task_refuses_a_taken_name(ball):
         register_task(Other)
 
 
+@pytest.mark.filterwarnings("ignore:.*is different from the unwrapped version")
 def test_the_environment_checkers_pass(ball):
     check_env(UR5eTaskEnv(task=ball), skip_render_check=True)
     check_env(GoalDictWrapper(UR5eTaskEnv(task=ball)), skip_render_check=True)
