@@ -45,6 +45,8 @@ def table(paths: list[Path]) -> str:
     pooled: dict[tuple[str, ...], dict[int, dict]] = defaultdict(dict)
     for path in paths:
         d = json.loads(Path(path).read_text())
+        if "modes" not in d:  # not a conseq evaluate file (a robustness table, say)
+            continue
         space = d["task_options"].get("action_space", "joint")
         run = re.sub(r"(__seeds|_s)\d+-\d+$", "", Path(d["run"]).name)  # a population of a run
         for mode, numbers in d["modes"].items():
