@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from pathlib import Path
 
 import gymnasium as gym
-import numpy as np
 import typer
 
 import conseq
-from conseq.env.render import save_frames
+from conseq.env.render import rollout_frames, save_frames
 from conseq.env.sim import BACKENDS
 from conseq.run.config import MAX_SEED, ConfigError
 
@@ -65,34 +63,6 @@ def _load_policy(path: Path, agent_seed: int | None, task: str, selection: str =
             f"{obs_dim}: pass the --task it was trained on"
         )
     return policy
-
-
-def rollout_frames(
-    env_id: str,
-    seed: int,
-    backend: str = "kinematic",
-    policy: Callable[[np.ndarray], np.ndarray] | None = None,
-    task_options: dict | None = None,
-) -> tuple[list[np.ndarray], dict]:
-    """Frames and a summary of one episode of ``env_id`` (made with ``task_options``, those the
-    policy was trained with) with ``policy`` (random when None)."""
-    env = gym.make(env_id, backend=backend, render_mode="rgb_array", **(task_options or {}))
-    obs, _ = env.reset(seed=seed)
-    env.action_space.seed(seed)
-    act = policy or (lambda _: env.action_space.sample())
-    frames, total, steps, info = [env.render()], 0.0, 0, {}
-    done = False
-    while not done:
-        obs, reward, terminated, truncated, info = env.step(act(obs))
-        frames.append(env.render())
-        total, steps, done = total + reward, steps + 1, terminated or truncated
-    env.close()
-    return frames, {
-        "return": total,
-        "steps": steps,
-        "success": info["is_success"],
-        "final_distance": info["distance"],
-    }
 
 
 def register(app: typer.Typer) -> None:

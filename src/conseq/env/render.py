@@ -1,10 +1,14 @@
-"""Headless drawings of the arm (matplotlib Agg): the links, the flange path, targets and box."""
+"""Headless drawings of the arm (matplotlib Agg): the links, the flange path, targets and box; and
+one rolled-out episode as frames (:func:`rollout_frames`, what ``conseq demo`` and ``conseq render``
+save)."""
 
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable
 from pathlib import Path
 
+import gymnasium as gym
 import matplotlib
 
 matplotlib.use("Agg")
@@ -79,3 +83,31 @@ def save_frames(frames: list[np.ndarray], out: Path, fps: int = 10, strip_frames
     picks = np.unique(np.linspace(0, len(frames) - 1, min(strip_frames, len(frames))).round().astype(int))
     Image.fromarray(np.concatenate([frames[i] for i in picks], axis=1)).save(out)
     return out
+
+
+def rollout_frames(
+    env_id: str,
+    seed: int,
+    backend: str = "kinematic",
+    policy: Callable[[np.ndarray], np.ndarray] | None = None,
+    task_options: dict | None = None,
+) -> tuple[list[np.ndarray], dict]:
+    """Frames and a summary of one episode of ``env_id`` (made with ``task_options``, those the
+    policy was trained with) with ``policy`` (random when None)."""
+    env = gym.make(env_id, backend=backend, render_mode="rgb_array", **(task_options or {}))
+    obs, _ = env.reset(seed=seed)
+    env.action_space.seed(seed)
+    act = policy or (lambda _: env.action_space.sample())
+    frames, total, steps, info = [env.render()], 0.0, 0, {}
+    done = False
+    while not done:
+        obs, reward, terminated, truncated, info = env.step(act(obs))
+        frames.append(env.render())
+        total, steps, done = total + reward, steps + 1, terminated or truncated
+    env.close()
+    return frames, {
+        "return": total,
+        "steps": steps,
+        "success": info["is_success"],
+        "final_distance": info["distance"],
+    }
