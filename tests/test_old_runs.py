@@ -36,3 +36,18 @@ def test_an_old_policy_file_acts_as_it_did():
     obs, _ = policy.make_env().reset(seed=7_000_000)
     actions = policy.act(np.stack([obs, obs * 0.9]))
     np.testing.assert_allclose(actions, EXPECTED["policy_seed1_reset7000000_actions"], atol=1e-5)
+
+
+def test_the_public_import_paths_of_earlier_versions_still_work():
+    import gymnasium as gym
+
+    import conseq
+    from conseq.deploy.policy import TrainedPolicy as Moved
+    from conseq.deploy.sb3 import ConsequentialSAC as MovedSAC
+    from conseq.policy import TrainedPolicy as Public
+    from conseq.sb3 import ConsequentialSAC, make_vec_env
+
+    assert Public is Moved and ConsequentialSAC is MovedSAC
+    assert make_vec_env("conseq/UR5eReach-v0", 2, seed=0).reset().shape == (2, 9)
+    for env_id in ("conseq/UR5eReach-v0", "conseq/UR5eViaPoint-v0", "conseq/UR5eVelocity-v0"):
+        assert env_id in conseq.ENV_IDS.values() and gym.make(env_id).reset(seed=0)[0].ndim == 1
