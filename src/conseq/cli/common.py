@@ -9,6 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from conseq.errors import ConfigError
+from conseq.run.rundir import nearest_existing
 
 
 def backend_options(backend: str, assignments: list[str], base: dict | None = None) -> dict:
@@ -69,8 +70,6 @@ def check_json_path(path: Path, flag: str = "--json") -> None:
     """A file ``flag`` may write: not a folder, under a folder (made later where missing)."""
     if path.is_dir():
         raise ConfigError(f"{flag} {str(path)!r} is a folder; give a file name")
-    parent = path.parent
-    while not parent.exists():
-        parent = parent.parent
+    parent = nearest_existing(path)
     if not parent.is_dir():
         raise ConfigError(f"{flag} {str(path)!r}: {str(parent)!r} is a file, not a folder")

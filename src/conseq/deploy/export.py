@@ -34,7 +34,7 @@ from conseq.env.tasks import make_task
 from conseq.learn.actor import GaussianHead
 from conseq.learn.sac import StackedMLP
 from conseq.run.config import ConfigError
-from conseq.run.rundir import RunDir, atomic_write
+from conseq.run.rundir import RunDir, atomic_write, nearest_existing
 
 #: The graph's input and output names.
 INPUT, OUTPUT = "observation", "action"
@@ -123,9 +123,7 @@ def _check_out(out: Path, force: bool) -> None:
         raise ConfigError(f"the output {str(out)!r} is a folder; give a file name")
     if out.exists() and not force:
         raise ConfigError(f"{str(out)!r} exists already; replace it with --force (force=True)")
-    parent = out.parent
-    while not parent.exists():
-        parent = parent.parent
+    parent = nearest_existing(out)
     if not parent.is_dir():
         raise ConfigError(f"cannot write {str(out)!r}: {str(parent)!r} is a file, not a folder")
     if not os.access(parent, os.W_OK | os.X_OK):

@@ -63,6 +63,15 @@ def atomic_write(path: Path, write: Callable[[Path], None]) -> None:
         raise
 
 
+def nearest_existing(path: Path) -> Path:
+    """The closest of ``path``'s folders that exists: where a file at ``path`` would be written
+    once its missing folders are made (the caller checks that it is a writable folder)."""
+    parent = path.parent
+    while not parent.exists():
+        parent = parent.parent
+    return parent
+
+
 def json_bytes(data: dict) -> bytes:
     """How conseq writes a JSON file: indented, keys sorted, one newline at the end."""
     return (json.dumps(data, indent=2, sort_keys=True) + "\n").encode()
