@@ -1,39 +1,56 @@
 """The head-to-head: the recipes a user of the field would pick instead, against the strong recipe.
 
-Peers (Stable-Baselines3 and sb3-contrib, with hindsight experience replay on the goal-dictionary
-environments of :mod:`conseq.env.wrappers`), each with the RL Zoo's published hyperparameters for
-``FetchReach-v1`` (the zoo's reaching goal task; its panda-gym entries use the same values):
+Peers, each from its published hyperparameters:
 
-- ``sac_her``: SB3 SAC + HerReplayBuffer (zoo ``her.yml``, FetchReach-v1, SAC): 256-256 networks,
-  lr 1e-3, batch 256, gamma 0.95, 1,000 random warm-up steps, ``future`` goals 4 per transition,
-  observations normalised (VecNormalize).
+- ``sac_her``: SB3 SAC + HerReplayBuffer (RL Zoo ``her.yml``, FetchReach-v1, SAC, the zoo's
+  reaching goal task; its panda-gym entries use the same values): 256-256 networks, lr 1e-3, batch
+  256, gamma 0.95, 1,000 random warm-up steps, ``future`` goals 4 per transition, observations
+  normalised (VecNormalize).
 - ``tqc_her``: sb3-contrib TQC + HerReplayBuffer (zoo ``tqc.yml``, FetchReach-v1): as above with
   64-64 networks and one critic of 25 quantiles.
+- ``crossq``: sbx's CrossQ (sbx-rl 0.28, JAX; ``pip install sbx-rl``, imported only inside a
+  crossq job), with sbx's own defaults (the zoo has no goal-task entry for it): lr 1e-3 for actor
+  and critics (Adam, b1 0.5), batch 256, gamma 0.99, 100 random warm-up steps, one update per
+  step, the actor and the entropy coefficient updated every 3rd (``policy_delay`` 3), actor 256-256,
+  two critics 1024-1024 (the paper's are 2048 wide), batch renormalisation in actor and critics
+  (momentum 0.99, renormalisation warm-up 100,000 steps), no target networks, entropy target
+  -|A| = -3. It takes no goal dictionaries: no HER, and no VecNormalize (its batch
+  renormalisation normalises its inputs); it learns on the flat environment.
 
-Each runs on two observations: ``zoo`` (the thesis's observation, goal in world coordinates, no
-via phase: the task as published) and ``strong`` (the strong recipe's task options: goal relative to
-the flange, and the via phase flag on via point; a goal dictionary carries no relative goal, so
-only via point's phase flag differs), at the strong study's episode budgets (150 / 500
-/ 1,500). Each job is one process on one core (torch one thread) and measures what the strong
-study reports: final training success (last 10% of episodes), convergence (the SPEC rule, window
-100), the deterministic policy on 1,000 fresh episodes (episode i seeded 2,000,000 + i, as
-``conseq evaluate``), environment steps and wall time.
+The HER peers run on the goal-dictionary environments of :mod:`conseq.env.wrappers`, on two
+observations: ``zoo`` (the thesis's observation, goal in world coordinates, no via phase: the task
+as published) and ``strong`` (the strong recipe's task options: goal relative to the flange, and
+the via phase flag on via point; a goal dictionary carries no relative goal, so only via point's
+phase flag differs). CrossQ runs on ``zoo`` and on ``relative``: the flat observation with the
+strong recipe's task options themselves (goal relative to the flange, the via phase flag on via
+point), as ``conseq train --config strong`` sees it. Each peer runs at the strong study's episode
+budgets (150 / 500 / 1,500). Each job is one process on one core (torch one thread, XLA one
+thread) and measures what the strong study reports: final training success (last 10% of
+episodes), convergence (the SPEC rule, window 100), the deterministic policy on 1,000 fresh
+episodes (episode i seeded ``--eval-seed`` + i: by default 2,000,000 + i, the screening episodes
+``conseq evaluate`` uses; ``--eval-seed 7000000`` the held-out ones, final numbers only:
+docs/spec.md, section 8), environment steps and wall time.
 
     python benchmarks/peers.py run --task reach --peer sac_her --obs zoo --seed 0 --out out/peers
     python benchmarks/peers.py grid --seeds 0-2 --out out/peers --workers 2    # every job, resumable
     python benchmarks/peers.py summary --out out/peers --strong runs/strong-lean > peers.md
 
 The tuned head-to-head screens each peer over ``benchmarks/peers_grid.toml`` (its method and
-search space are written there) on the ``relative`` observation (``strong``, plus the goal
-relative to the flange computed by :class:`conseq.deploy.her.RelativeGoalExtractor` from the
-goal dictionaries, goals left unnormalised), with SB3's hindsight buffer (``--her stored``) and
-with termination recomputed for relabeled goals (``--her terminating``)::
+search space are written there) on the ``relative`` observation (for the HER peers: ``strong``,
+plus the goal relative to the flange computed by :class:`conseq.deploy.her.RelativeGoalExtractor`
+from the goal dictionaries, goals left unnormalised; for CrossQ: its flat observation above), with
+SB3's hindsight buffer (``--her stored``) and, for the HER peers, with termination recomputed for
+relabeled goals (``--her terminating``)::
 
     python benchmarks/peers.py screen --out out/peers-screen --workers 2     # resumable
 
 Each job writes ``OUT/<task>__<peer>__<obs>[__<config>][__terminating]/seed<S>/``:
 ``episodes.parquet`` (success, length per training episode), ``result.json`` (the numbers), both
-written atomically; a finished job is skipped when the grid runs again.
+written atomically; a finished job is skipped when the grid runs again. A job evaluated on other
+episodes than the screening ones (``--eval-seed`` other than 2,000,000) trains again (jobs keep no
+model) and writes ``episodes_eval<SEED>.parquet`` and ``result_eval<SEED>.json`` beside them: it
+never reuses, nor is taken for, a screening result (the summary and ``conseq report --peers`` read
+``result.json``, whose episodes the study's own SAC is measured on).
 """
 
 from __future__ import annotations
@@ -51,6 +68,8 @@ from pathlib import Path
 
 import numpy as np
 
+from conseq.deploy.evaluation import FRESH_SEED, HELD_OUT_SEED
+
 TASKS = ("reach", "via_point", "velocity")
 #: The strong study's episode budgets (presets/strong.toml).
 EPISODES = {"reach": 150, "via_point": 500, "velocity": 1500}
@@ -63,8 +82,19 @@ GRID_FILE = Path(__file__).with_name("peers_grid.toml")
 #: The grid's tasks and seeds (screening seeds only: docs/spec.md, section 8).
 SCREEN_TASKS = ("via_point", "velocity")
 SCREEN_SEEDS = (0, 1)
+#: Grid keys every peer takes: the algorithm's arguments, and the policy's (net_arch, n_critics).
+SHARED_KEYS = (
+    "gamma",
+    "learning_rate",
+    "batch_size",
+    "gradient_steps",
+    "target_entropy",
+    "learning_starts",
+    "net_arch",
+    "n_critics",
+)
 #: Grid keys that go to the policy, to HER's buffer; the rest are the algorithm's arguments.
-POLICY_KEYS = ("net_arch", "n_critics")
+POLICY_KEYS = ("net_arch", "n_critics", "renorm_warmup_steps")
 HER_KEYS = ("n_sampled_goal", "goal_selection_strategy")
 
 #: The zoo's FetchReach-v1 hyperparameters (her.yml for SAC, tqc.yml for TQC), as published.
@@ -76,24 +106,73 @@ ZOO_COMMON = {
     "learning_rate": 1e-3,
     "learning_starts": 1000,
 }
+#: sbx 0.28's CrossQ defaults (sbx/crossq/crossq.py, policies.py), as published; left to sbx, not
+#: repeated here: Adam's b1 0.5, batch renormalisation in actor and critics, two critics, ReLU,
+#: one update per step, entropy target -|A|.
+SBX_CROSSQ = {
+    "buffer_size": 1_000_000,
+    "ent_coef": "auto",
+    "batch_size": 256,
+    "gamma": 0.99,
+    "learning_rate": 1e-3,
+    "learning_starts": 100,
+    "policy_delay": 3,
+}
+SBX_CROSSQ_POLICY = {
+    "net_arch": {"pi": [256, 256], "qf": [1024, 1024]},
+    "batch_norm_momentum": 0.99,
+    "renorm_warmup_steps": 100_000,  # steps of the renormalisation's warm-up (r_max, d_max ramps)
+}
+#: Each peer: its algorithm, its published arguments and policy_kwargs, whether it learns on goal
+#: dictionaries with HER (otherwise on the flat environment, unnormalised), its observations and
+#: the grid keys it takes besides :data:`SHARED_KEYS`.
 PEERS = {
-    "sac_her": {"algo": "sac", "policy_kwargs": {}},  # SB3's default networks, 256-256
-    "tqc_her": {"algo": "tqc", "policy_kwargs": {"net_arch": [64, 64], "n_critics": 1}},
+    "sac_her": {  # SB3's default networks, 256-256
+        "algo": "sac",
+        "arguments": ZOO_COMMON,
+        "policy_kwargs": {},
+        "goal_dict": True,
+        "observations": OBSERVATIONS,
+        "grid_keys": HER_KEYS,
+    },
+    "tqc_her": {
+        "algo": "tqc",
+        "arguments": ZOO_COMMON,
+        "policy_kwargs": {"net_arch": [64, 64], "n_critics": 1},
+        "goal_dict": True,
+        "observations": OBSERVATIONS,
+        "grid_keys": HER_KEYS,
+    },
+    "crossq": {  # the flat observation carries the relative goal itself: no separate "strong"
+        "algo": "crossq",
+        "arguments": SBX_CROSSQ,
+        "policy_kwargs": SBX_CROSSQ_POLICY,
+        "goal_dict": False,
+        "observations": ("zoo", "relative"),
+        "grid_keys": ("policy_delay", "renorm_warmup_steps"),
+    },
 }
 HER = {"goal_selection_strategy": "future", "n_sampled_goal": 4}
+#: How a crossq job asks for sbx where it is missing (one line).
+SBX_MISSING = "the crossq peer needs sbx, which is not installed: pip install sbx-rl (it pulls jax)"
+#: XLA on one thread, as torch (set before jax is imported, where the user has not set XLA_FLAGS).
+ONE_THREAD_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+
+
+class PeerUnavailable(RuntimeError):
+    """A peer whose package is not installed; the message says how to install it, in one line."""
 
 
 def load_grid(path: Path = GRID_FILE) -> dict[str, dict[str, dict]]:
-    """The screening grid: peer -> configuration -> changes (ValueError names an unknown peer or
-    key)."""
+    """The screening grid: peer -> configuration -> changes (ValueError names an unknown peer, or a
+    key that peer does not take)."""
     import tomllib
 
     grid = tomllib.loads(path.read_text())
-    allowed = {*POLICY_KEYS, *HER_KEYS, "gamma", "learning_rate", "batch_size", "gradient_steps"}
-    allowed |= {"target_entropy", "learning_starts"}
     for peer, configs in grid.items():
         if peer not in PEERS:
             raise ValueError(f"{path.name}: unknown peer {peer!r}; valid: {', '.join(PEERS)}")
+        allowed = {*SHARED_KEYS, *PEERS[peer]["grid_keys"]}
         for name, changes in configs.items():
             bad = set(changes) - allowed
             if bad:
@@ -111,6 +190,21 @@ class Job:
     #: A configuration of the grid ("" : the peer's published settings, as first run).
     config: str = ""
     her: str = "stored"
+    #: Seed of the first evaluation episode (episode i: ``eval_seed + i``).
+    eval_seed: int = FRESH_SEED
+
+    def __post_init__(self) -> None:
+        """ValueError for an observation the peer has not, or HER semantics for a peer without HER."""
+        valid = PEERS[self.peer]["observations"]
+        if self.obs not in valid:
+            raise ValueError(f"{self.peer} has no observation {self.obs!r}; valid: {', '.join(valid)}")
+        if not self.goal_dict and self.her != "stored":
+            raise ValueError(f"{self.peer} learns without hindsight goals: --her {self.her} does not apply")
+
+    @property
+    def goal_dict(self) -> bool:
+        """Whether the peer learns on goal dictionaries with HER (else on the flat environment)."""
+        return PEERS[self.peer]["goal_dict"]
 
     @property
     def name(self) -> str:
@@ -119,39 +213,58 @@ class Job:
             name += f"__{self.config}"
         return name + ("__terminating" if self.her == "terminating" else "")
 
+    @property
+    def result_file(self) -> str:
+        """``result.json`` on the screening episodes, ``result_eval<SEED>.json`` on others."""
+        return f"result{self._eval_suffix}.json"
+
+    @property
+    def episodes_file(self) -> str:
+        """``episodes.parquet``, with the result's suffix (:attr:`result_file`)."""
+        return f"episodes{self._eval_suffix}.parquet"
+
+    @property
+    def _eval_suffix(self) -> str:
+        return "" if self.eval_seed == FRESH_SEED else f"_eval{self.eval_seed}"
+
     def changes(self) -> dict:
         """The grid configuration's changes to the peer's starting point ({} for none)."""
         return dict(load_grid()[self.peer][self.config]) if self.config else {}
+
+    def task_options(self) -> dict:
+        """The environment's task options for this peer and observation (:func:`task_options`)."""
+        return task_options(self.task, self.obs, self.goal_dict)
 
     def dir(self, out: Path) -> Path:
         return out / self.name / f"seed{self.seed}"
 
 
-def task_options(task: str, obs: str) -> dict:
-    """The environment's task options: none for the zoo's observation; for ``strong``, the strong
-    recipe's own (configs/strong.toml, read from there) but ``goal_relative``, which a goal
-    dictionary cannot carry (its goal columns would not follow a relabeled goal; the desired goal
-    is an input of the peer's networks anyway). So ``strong`` differs from ``zoo`` on via point
-    only: the via phase flag."""
+def task_options(task: str, obs: str, goal_dict: bool = True) -> dict:
+    """The environment's task options: none for the zoo's observation; for ``strong`` and
+    ``relative``, the strong recipe's own (configs/strong.toml, read from there). A goal dictionary
+    (``goal_dict``) drops ``goal_relative``: its goal columns would not follow a relabeled goal,
+    and the desired goal is an input of the peer's networks anyway. So on goal dictionaries
+    ``strong`` differs from ``zoo`` on via point only: the via phase flag."""
     if obs == "zoo":
         return {}
-    if obs == "relative":
-        return task_options(task, "strong")
     from conseq.run.config import load_config
 
     options = dict(load_config("strong", assignments=[f"task={task}"]).task_options)
-    options.pop("goal_relative", None)
+    if goal_dict:
+        options.pop("goal_relative", None)
     return options
 
 
-def make_env(task: str, obs: str, seed: int):
-    """One goal-dictionary environment of ``task`` (for training or evaluation)."""
+def make_env(task: str, obs: str, seed: int, goal_dict: bool = True):
+    """One environment of ``task`` (for training): a goal dictionary one, or the flat one."""
     import gymnasium as gym
 
     from conseq import ENV_IDS
     from conseq.env.wrappers import GoalDictWrapper
 
-    env = GoalDictWrapper(gym.make(ENV_IDS[task], **task_options(task, obs)))
+    env = gym.make(ENV_IDS[task], **task_options(task, obs, goal_dict))
+    if goal_dict:
+        env = GoalDictWrapper(env)
     env.reset(seed=seed)
     return env
 
@@ -164,23 +277,23 @@ def _atomic_write(path: Path, write) -> None:
 
 def model_arguments(job: Job) -> dict:
     """The peer's constructor arguments for ``job``: the published settings, the grid
-    configuration's changes over them, the hindsight buffer and, for the ``relative``
-    observation, the relative-goal features."""
+    configuration's changes over them and, for a HER peer, the hindsight buffer and, for the
+    ``relative`` observation, the relative-goal features."""
+    peer = PEERS[job.peer]
+    changes = job.changes()
+    policy_kwargs = {**peer["policy_kwargs"], **{k: changes[k] for k in POLICY_KEYS if k in changes}}
+    rest = {k: v for k, v in changes.items() if k not in (*POLICY_KEYS, *HER_KEYS)}
+    if not job.goal_dict:
+        return {**peer["arguments"], **rest, "policy_kwargs": policy_kwargs}
     from stable_baselines3 import HerReplayBuffer
 
     from conseq.deploy.her import RelativeGoalExtractor, TerminatingHerReplayBuffer
 
-    changes = job.changes()
-    policy_kwargs = {
-        **PEERS[job.peer]["policy_kwargs"],
-        **{k: changes[k] for k in POLICY_KEYS if k in changes},
-    }
     if job.obs == "relative":
         policy_kwargs["features_extractor_class"] = RelativeGoalExtractor
     her = {**HER, **{k: changes[k] for k in HER_KEYS if k in changes}}
-    rest = {k: v for k, v in changes.items() if k not in (*POLICY_KEYS, *HER_KEYS)}
     return {
-        **ZOO_COMMON,
+        **peer["arguments"],
         **rest,
         "replay_buffer_class": TerminatingHerReplayBuffer if job.her == "terminating" else HerReplayBuffer,
         "replay_buffer_kwargs": her,
@@ -188,16 +301,40 @@ def model_arguments(job: Job) -> dict:
     }
 
 
-def _model(job: Job, venv, **overrides):
-    """The peer of ``job`` on ``venv`` (``overrides``: constructor arguments over its own)."""
+def algorithm(peer: str):
+    """The peer's algorithm class. sbx (and with it jax) is imported here only, in a crossq job;
+    PeerUnavailable (one line) where it is not installed."""
+    algo = PEERS[peer]["algo"]
+    if algo == "crossq":
+        os.environ.setdefault("XLA_FLAGS", ONE_THREAD_XLA)
+        try:
+            from sbx import CrossQ
+        except ImportError:
+            raise PeerUnavailable(SBX_MISSING) from None
+        return CrossQ
+    if algo == "tqc":
+        from sb3_contrib import TQC
+
+        return TQC
     from stable_baselines3 import SAC
 
-    if PEERS[job.peer]["algo"] == "tqc":
-        from sb3_contrib import TQC as Algo
-    else:
-        Algo = SAC
+    return SAC
+
+
+def require_installed(peers: set[str]) -> None:
+    """PeerUnavailable (one line) where one of ``peers`` needs sbx and it is not installed; looks
+    without importing it (jax's threads would not survive the workers' fork)."""
+    import importlib.util
+
+    if any(PEERS[p]["algo"] == "crossq" for p in peers) and importlib.util.find_spec("sbx") is None:
+        raise PeerUnavailable(SBX_MISSING)
+
+
+def _model(job: Job, venv, **overrides):
+    """The peer of ``job`` on ``venv`` (``overrides``: constructor arguments over its own)."""
+    policy = "MultiInputPolicy" if job.goal_dict else "MlpPolicy"
     arguments = {**model_arguments(job), **overrides}
-    return Algo("MultiInputPolicy", venv, seed=job.seed, device="cpu", verbose=0, **arguments)
+    return algorithm(job.peer)(policy, venv, seed=job.seed, device="cpu", verbose=0, **arguments)
 
 
 def normalizer(venv, job: Job, gamma: float):
@@ -206,6 +343,15 @@ def normalizer(venv, job: Job, gamma: float):
 
     keys = ["observation"] if job.obs == "relative" else None
     return VecNormalize(venv, norm_obs=True, norm_reward=True, gamma=gamma, norm_obs_keys=keys)
+
+
+def training_env(job: Job, gamma: float):
+    """The one environment ``job`` trains on, as SB3's VecEnv: for a HER peer, goal dictionaries
+    normalised as the zoo runs them (:func:`normalizer`); for CrossQ, the flat one as it is."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    venv = DummyVecEnv([lambda: make_env(job.task, job.obs, job.seed, job.goal_dict)])
+    return normalizer(venv, job, gamma) if job.goal_dict else venv
 
 
 def _episode_recorder(episodes: int):
@@ -234,20 +380,23 @@ def _episode_recorder(episodes: int):
 
 def fresh_success(model, venv, job: Job, episodes: int = FRESH_EPISODES) -> float:
     """The deterministic policy's success on ``episodes`` fresh episodes, side by side (episode i
-    seeded 2,000,000 + i, as ``conseq evaluate``; each env's first episode), observations
-    normalised with the training statistics."""
+    seeded ``job.eval_seed`` + i, as ``conseq evaluate --eval-seed``; each env's first episode), on
+    the observation the peer trained on, normalised with the training statistics where ``venv``
+    normalised them."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
     from conseq import ENV_IDS
-    from conseq.deploy.evaluation import FRESH_SEED
     from conseq.deploy.sb3 import make_vec_env
 
     envs = make_vec_env(
-        ENV_IDS[job.task], episodes, seed=FRESH_SEED, goal_dict=True, monitor=False,
-        **task_options(job.task, job.obs),
+        ENV_IDS[job.task], episodes, seed=job.eval_seed, goal_dict=job.goal_dict, monitor=False,
+        **job.task_options(),
     )  # fmt: skip
+    normalize = venv.normalize_obs if isinstance(venv, VecNormalize) else lambda obs: obs
     obs = envs.reset()
     done, solved = np.zeros(episodes, dtype=bool), np.zeros(episodes, dtype=bool)
     while not done.all():
-        action, _ = model.predict(venv.normalize_obs(obs), deterministic=True)
+        action, _ = model.predict(normalize(obs), deterministic=True)
         obs, _, dones, infos = envs.step(action)
         for i in np.flatnonzero(dones & ~done):
             solved[i] = bool(infos[i]["is_success"])
@@ -255,19 +404,17 @@ def fresh_success(model, venv, job: Job, episodes: int = FRESH_EPISODES) -> floa
     return float(solved.mean())
 
 
-def run_job(job: Job, out: Path) -> dict:
-    """Train one peer on one task and seed, evaluate it, write its files; returns the result."""
+def run_job(job: Job, out: Path, fresh_episodes: int = FRESH_EPISODES) -> dict:
+    """Train one peer on one task and seed, evaluate it on ``fresh_episodes`` episodes, write its
+    files; returns the result."""
     import pandas as pd
     import torch
-    from stable_baselines3.common.vec_env import DummyVecEnv
 
     from conseq.analysis import metrics
 
     torch.set_num_threads(1)
-    folder = job.dir(out)
-    folder.mkdir(parents=True, exist_ok=True)
     arguments = model_arguments(job)
-    venv = normalizer(DummyVecEnv([lambda: make_env(job.task, job.obs, job.seed)]), job, arguments["gamma"])
+    venv = training_env(job, arguments["gamma"])
     model = _model(job, venv)
     recorder = _episode_recorder(job.episodes)
     start = time.perf_counter()
@@ -275,15 +422,16 @@ def run_job(job: Job, out: Path) -> dict:
     train_s = time.perf_counter() - start
     venv.training = False
     start = time.perf_counter()
-    fresh = fresh_success(model, venv, job)
+    fresh = fresh_success(model, venv, job, fresh_episodes)
     fresh_s = time.perf_counter() - start
     success = np.array(recorder.success[: job.episodes], dtype=np.float64)
     conv = metrics.convergence_episode(success)
+    normalize = "VecNormalize" + (" (observation only)" if job.obs == "relative" else "")
     result = {
         "task": job.task,
         "peer": job.peer,
         "obs": job.obs,
-        "task_options": task_options(job.task, job.obs),
+        "task_options": job.task_options(),
         "seed": job.seed,
         "episodes": len(success),
         "env_steps": int(model.num_timesteps),
@@ -292,17 +440,20 @@ def run_job(job: Job, out: Path) -> dict:
         "final_success": metrics.final_success_rate(success),
         "convergence_episode": conv,
         "fresh_success": fresh,
-        "fresh_episodes": FRESH_EPISODES,
+        "fresh_episodes": fresh_episodes,
+        "eval_seed": job.eval_seed,
         "config": job.config or "published",
-        "her_semantics": job.her,
+        "her_semantics": job.her if job.goal_dict else "none",
         "hyperparameters": _named(arguments)
-        | {"normalize": "VecNormalize" + (" (observation only)" if job.obs == "relative" else "")},
+        | {"normalize": normalize if job.goal_dict else "none (CrossQ's batch renormalisation)"},
         "commit": _commit(),
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
     }
     frame = pd.DataFrame({"success": success, "length": recorder.length[: job.episodes]})
-    _atomic_write(folder / "episodes.parquet", lambda p: frame.to_parquet(p, index=False))
-    _atomic_write(folder / "result.json", lambda p: p.write_text(json.dumps(result, indent=2)))
+    folder = job.dir(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    _atomic_write(folder / job.episodes_file, lambda p: frame.to_parquet(p, index=False))
+    _atomic_write(folder / job.result_file, lambda p: p.write_text(json.dumps(result, indent=2)))
     return result
 
 
@@ -330,20 +481,62 @@ def _commit() -> str:
 def _grid_worker(args: tuple[Job, str]) -> str:
     job, out = args
     r = run_job(job, Path(out))
+    episodes = "" if job.eval_seed == FRESH_SEED else f" (episodes from seed {job.eval_seed})"
     return (
-        f"{job.name} seed {job.seed}: final {r['final_success']:.3f}, fresh {r['fresh_success']:.3f}, "
-        f"{r['env_steps']} steps, {r['train_wall_s']:.0f} s"
+        f"{job.name} seed {job.seed}: final {r['final_success']:.3f}, fresh {r['fresh_success']:.3f}"
+        f"{episodes}, {r['env_steps']} steps, {r['train_wall_s']:.0f} s"
     )
 
 
+def unfinished(jobs: list[Job], out: Path) -> list[Job]:
+    """The jobs without their result file under ``out`` yet (:attr:`Job.result_file`: a job
+    evaluated on other episodes is not finished by the screening episodes' result, nor the reverse)."""
+    return [j for j in jobs if not (j.dir(out) / j.result_file).exists()]
+
+
 def run_jobs(jobs: list[Job], out: Path, workers: int) -> None:
-    """Run the jobs without a ``result.json`` yet, the longest first, on ``workers`` processes."""
-    todo = [j for j in jobs if not (j.dir(out) / "result.json").exists()]
+    """Run the :func:`unfinished` jobs, the longest first, on ``workers`` processes;
+    PeerUnavailable before any starts where a peer is not installed."""
+    todo = unfinished(jobs, out)
+    require_installed({j.peer for j in todo})
     todo.sort(key=lambda j: -EPISODES[j.task])  # the longest first, so the workers end together
     print(f"{len(todo)} of {len(jobs)} jobs to run on {workers} workers", flush=True)
     with ProcessPoolExecutor(workers) as pool:
         for line in pool.map(_grid_worker, [(j, str(out)) for j in todo]):
             print(line, flush=True)
+
+
+def grid_jobs(
+    tasks: list[str], peers: list[str], observations: list[str], seeds: list[int], eval_seed: int = FRESH_SEED
+) -> list[Job]:
+    """The published settings' jobs: each task, observation the peer has, peer and seed. An
+    observation other than ``zoo`` is a job of its own only where its task options differ from the
+    zoo's (on goal dictionaries: on via point only; CrossQ's ``relative``: on every task)."""
+    jobs = [
+        Job(task, peer, obs, seed, EPISODES[task], eval_seed=eval_seed)
+        for task in tasks
+        for obs in observations
+        for peer in peers
+        if obs in PEERS[peer]["observations"]
+        for seed in seeds
+    ]
+    return [j for j in jobs if j.obs == "zoo" or j.task_options() != task_options(j.task, "zoo")]
+
+
+def screen_jobs(peers: list[str], her: list[str], eval_seed: int = FRESH_SEED) -> list[Job]:
+    """The screening grid's jobs (:func:`load_grid`) on the ``relative`` observation: each peer,
+    configuration, HER semantics (a peer without HER: ``stored`` only, which stands for none), task
+    of :data:`SCREEN_TASKS` and seed of :data:`SCREEN_SEEDS`."""
+    grid = load_grid()
+    return [
+        Job(task, peer, "relative", seed, EPISODES[task], config, semantics, eval_seed)
+        for peer in peers
+        for config in grid[peer]
+        for semantics in her
+        if semantics == "stored" or PEERS[peer]["goal_dict"]
+        for task in SCREEN_TASKS
+        for seed in SCREEN_SEEDS
+    ]
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -378,41 +571,45 @@ def main(argv: list[str] | None = None) -> int:
     summary.add_argument("--strong", type=Path, required=True, help="the strong study's directory")
     for p in (one, grid, screen, summary):
         p.add_argument("--out", type=Path, default=Path("out/peers"))
+    for p in (one, grid, screen):
+        p.add_argument(
+            "--eval-seed",
+            type=int,
+            default=FRESH_SEED,
+            help=f"seed of the first evaluation episode (default {FRESH_SEED}, the screening episodes; "
+            f"{HELD_OUT_SEED}: the held-out ones, final numbers only)",
+        )
     args = parser.parse_args(argv)
+    try:
+        _command(args, parser)
+    except PeerUnavailable as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    return 0
 
+
+def _command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
+    """Carry out the parsed command."""
     if args.command == "run":
-        episodes = args.episodes or EPISODES[args.task]
-        job = Job(args.task, args.peer, args.obs, args.seed, episodes, args.config, args.her)
+        try:
+            job = Job(
+                args.task, args.peer, args.obs, args.seed, args.episodes or EPISODES[args.task],
+                args.config, args.her, args.eval_seed,
+            )  # fmt: skip
+        except ValueError as exc:
+            parser.error(str(exc))
         print(_grid_worker((job, str(args.out))))
     elif args.command == "grid":
-        jobs = [
-            Job(task, peer, obs, seed, EPISODES[task])
-            for task in args.tasks.split(",")
-            for obs in args.obs.split(",")
-            for peer in args.peers.split(",")
-            for seed in parse_seeds(args.seeds)
-        ]
-        # ``strong`` is a job of its own only where its task options differ from the zoo's.
-        jobs = [
-            j for j in jobs if j.obs == "zoo" or task_options(j.task, j.obs) != task_options(j.task, "zoo")
-        ]
+        tasks, peers, observations = (text.split(",") for text in (args.tasks, args.peers, args.obs))
+        jobs = grid_jobs(tasks, peers, observations, parse_seeds(args.seeds), args.eval_seed)
         run_jobs(jobs, args.out, args.workers)
     elif args.command == "screen":
-        grid = load_grid()
-        jobs = [
-            Job(task, peer, "relative", seed, EPISODES[task], config, her)
-            for peer in args.peers.split(",")
-            for config in grid[peer]
-            for her in args.her.split(",")
-            for task in SCREEN_TASKS
-            for seed in SCREEN_SEEDS
-        ]
+        jobs = screen_jobs(args.peers.split(","), args.her.split(","), args.eval_seed)
         run_jobs(jobs, args.out, args.workers)
     else:
         from peers_summary import summary_markdown  # benchmarks/peers_summary.py
 
         print(summary_markdown(args.out, args.strong))
-    return 0
 
 
 if __name__ == "__main__":

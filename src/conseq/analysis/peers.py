@@ -1,5 +1,6 @@
 """The report's head-to-head table: the field's recipes (benchmarks/peers.py: SB3 SAC + HER and
-sb3-contrib TQC + HER with the RL Zoo's settings) beside the study's own SAC runs.
+sb3-contrib TQC + HER with the RL Zoo's settings, sbx's CrossQ with its own) beside the study's own
+SAC runs.
 
 Each peer job writes ``<peers>/<task>__<peer>__<obs>/seed<k>/result.json`` (its final training
 success, convergence episode, deterministic success on fresh episodes ``FRESH_SEED + i``, env
@@ -22,7 +23,11 @@ from conseq.analysis.reportparts import ReportParts, Table
 from conseq.analysis.tables import Recorder, percent, task_label
 from conseq.deploy.evaluation import FRESH_SEED, evaluate_run
 
-PEER_LABELS = {"sac_her": "SB3 SAC + HER (zoo)", "tqc_her": "sb3-contrib TQC + HER (zoo)"}
+PEER_LABELS = {
+    "sac_her": "SB3 SAC + HER (zoo)",
+    "tqc_her": "sb3-contrib TQC + HER (zoo)",
+    "crossq": "sbx CrossQ (sbx defaults)",
+}
 OBS_LABELS = {"zoo": "thesis observation", "strong": "strong recipe's observation"}
 #: The fields every peer result.json holds.
 RESULT_FIELDS = (
@@ -151,7 +156,8 @@ def table_peers(parts: ReportParts) -> None:
             "table-peers",
             "Against the field's recipes",
             "The recipes a user would pick instead (benchmarks/peers.py: SB3 SAC + HER and sb3-contrib "
-            "TQC + HER with the RL Zoo's FetchReach settings), beside this study's SAC, at each run's "
+            "TQC + HER with the RL Zoo's FetchReach settings, sbx's CrossQ with its own defaults), beside "
+            "this study's SAC, at each run's "
             "episode budget: final training success, convergence (mean episode; seeds converged before "
             "the last 10% of their run), the deterministic policy on the peers' fresh episodes "
             f"(episode i seeded {FRESH_SEED} + i) and env steps per agent. Mean over seeds [95% "
