@@ -150,7 +150,7 @@ def test_a_config_extends_another_for_the_same_task(tmp_path):
     strong = load_config("strong", assignments=["task=velocity"])
     physics = load_config("strong_physics", assignments=["task=velocity"])
     assert physics.backend == "kinematic" and physics.backend_options == {"lag": 0.035, "lag_max": 0.085}
-    assert physics.episodes == 3000
+    assert physics.episodes == 4500
     assert physics.sac == strong.sac
     assert physics.task_options == {**strong.task_options, "command_in_obs": True}
     assert load_config("strong_physics", assignments=["task=reach"]) == load_config(
