@@ -1,23 +1,29 @@
-"""The strong recipe's training step on each task: against Stable-Baselines3 and the FLOP roofline.
+"""The strong recipe's training step on each task: against Stable-Baselines3, sbx and the roofline.
 
-For each task, in one process and at one thread count:
+For each task, in one process and at one thread count (``--core N`` pins the process to a core):
 - conseq: a population of the strong study's size (5 agents; velocity 3, the larger of its two
   populations) on ``--config strong`` (its per-task settings: velocity's mixture actor), in the
-  precision ``auto`` picks here, timed over ``--steps`` environment steps after warm-up (each
-  step: every agent's environment step, then ``updates_per_step`` = 2 gradient steps);
+  precision ``auto`` picks here (each step: every agent's environment step, then
+  ``updates_per_step`` = 2 gradient steps), eager and with ``compile = true`` (the update's losses
+  through torch.compile; compiled before timing);
 - SB3: Stable-Baselines3's SAC on the same task and task options with the same networks
   (128-128), batch (256) and updates per step (2), one agent (SB3 has neither the critics' layer
   norm nor the mixture actor: its update is the Gaussian SAC's);
+- sbx: sbx's SAC (JAX; ``pip install sbx-rl``), the same settings as SB3's, where it is installed
+  (XLA on one thread with ``--threads 1``);
 - the roofline: one update counts 2 x batch x (4 x actor MACs + (8 + 4K) x critic MACs) FLOPs,
   K the actor's components (1 for a Gaussian): the actor forward twice and backward once, the
   twin critics for the target, forward and backward, and the actor loss's forward and
   input-backward through K draws. It is divided by the rate of a 1024 x 1024 matrix product in
   the same precision and thread count, measured in the same run.
 
-Prints per task: ms per population step, agent steps/s, the ratio to SB3 per agent, and the share
-of the roofline; ``--json FILE`` writes the numbers.
+Every learner is built and warmed up first, then timed in ``--rounds`` interleaved rounds of
+``--steps`` environment steps each (the median round kept), so that a slow spell of the machine
+falls on all of them. Prints per task and learner the agent-steps per second and the ratio to
+sbx per agent (to SB3 where sbx is missing); ``--json FILE`` writes the numbers.
 
-    .venv/bin/python benchmarks/bench_step.py [--steps 200] [--threads 1] [--tasks reach via_point velocity]
+    .venv/bin/python benchmarks/bench_step.py [--steps 100] [--rounds 3] [--threads 1] [--core 1]
+        [--tasks reach via_point velocity]
 """
 
 from __future__ import annotations
@@ -25,17 +31,23 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import os
+import platform
+import statistics
+import tempfile
 import time
 
 import gymnasium as gym
 import torch
-from bench_sac_throughput import seconds_per_step
+from stable_baselines3 import SAC
 
 import conseq
 from conseq.env.robot import ACTION_DIM
 from conseq.env.tasks import TASKS
 from conseq.learn.precision import resolve
 from conseq.run.config import load_config
+from conseq.run.rundir import provenance
+from conseq.run.train import Trainer
 
 #: Agents per population in the strong study (velocity: the larger of its split populations).
 POPULATION = {"reach": 5, "via_point": 5, "velocity": 3}
@@ -65,7 +77,7 @@ def matmul_rate(dtype: torch.dtype, seconds: float = 1.5) -> float:
     return 2 * 1024**3 * count / (time.perf_counter() - start)
 
 
-def strong_config(task: str, warmup: int):
+def strong_config(task: str, warmup: int, compile: bool = False):
     return load_config(
         "strong",
         assignments=[
@@ -76,17 +88,32 @@ def strong_config(task: str, warmup: int):
             "eval_episodes=0",
             "log_steps=false",
             "tensorboard=false",
+            f"compile={str(compile).lower()}",
         ],
     )
 
 
-def sb3_seconds_per_step(config, untimed: int, steps: int) -> float:
-    """Seconds per environment step of SB3's SAC on the config's task, networks and updates."""
-    from stable_baselines3 import SAC
+def conseq_stepper(config, untimed: int, workdir: str):
+    """A fresh Trainer for ``config`` after ``untimed`` steps (the warm-up, then updates, which
+    also compile where ``compile`` is on); returns ``run(steps)``."""
+    trainer = Trainer(config, workdir)
+    trainer.start()
+    for _ in range(untimed):
+        trainer.train_step()
 
+    def run(steps: int) -> None:
+        for _ in range(steps):
+            trainer.train_step()
+
+    return run
+
+
+def peer_stepper(algorithm, config, untimed: int):
+    """SB3's or sbx's SAC (``algorithm``) on the config's task, networks and updates, after
+    ``untimed`` steps (half of them random warm-up); returns ``run(steps)``."""
     sac = config.sac
     env = gym.make(conseq.ENV_IDS[config.task], **config.task_options)
-    model = SAC(
+    model = algorithm(
         "MlpPolicy",
         env,
         policy_kwargs={"net_arch": list(sac.hidden)},
@@ -104,60 +131,109 @@ def sb3_seconds_per_step(config, untimed: int, steps: int) -> float:
         device="cpu",
     )
     model.learn(total_timesteps=untimed)
-    start = time.perf_counter()
-    model.learn(total_timesteps=steps, reset_num_timesteps=False)
-    return (time.perf_counter() - start) / steps
+
+    def run(steps: int) -> None:
+        model.learn(total_timesteps=steps, reset_num_timesteps=False)
+
+    return run
+
+
+def sbx_sac():
+    """sbx's SAC class, or None where sbx is not installed."""
+    try:
+        from sbx import SAC
+    except ImportError:
+        return None
+    return SAC
+
+
+def interleaved(steppers: dict, steps: int, rounds: int) -> dict[str, float]:
+    """Median seconds per environment step of each stepper over ``rounds`` interleaved rounds."""
+    times = {name: [] for name in steppers}
+    for _ in range(rounds):
+        for name, run in steppers.items():
+            start = time.perf_counter()
+            run(steps)
+            times[name].append((time.perf_counter() - start) / steps)
+    return {name: statistics.median(t) for name, t in times.items()}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=200, help="timed environment steps per side")
+    parser.add_argument("--steps", type=int, default=100, help="timed environment steps per round")
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved timing rounds")
     parser.add_argument("--warmup", type=int, default=300, help="untimed steps first (half uniform)")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--core", type=int, default=None, help="pin the process to this CPU core")
     parser.add_argument("--tasks", nargs="+", default=list(TASKS), choices=list(TASKS))
     parser.add_argument("--json", help="also write the numbers to this file")
     args = parser.parse_args()
+    if args.core is not None:
+        os.sched_setaffinity(0, {args.core})
+    if args.threads == 1:  # before jax is imported: XLA's CPU client on one thread, as torch
+        os.environ.setdefault(
+            "XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+        )
     torch.set_num_threads(args.threads)
-    torch.set_flush_denormal(True)  # both sides; without it SB3 and conseq slow down alike
+    torch.set_flush_denormal(True)  # all sides; without it SB3 and conseq slow down alike
     precision = resolve("auto")
     rate = matmul_rate(torch.bfloat16 if precision == "bfloat16" else torch.float32)
+    sbx = sbx_sac()
     print(
-        f"threads {args.threads}, precision {precision}, 1024x1024 matmul {rate / 1e9:.1f} GFLOP/s, "
-        f"cpu {torch.backends.cpu.get_cpu_capability()}"
+        f"threads {args.threads}, core {args.core}, precision {precision}, 1024x1024 matmul "
+        f"{rate / 1e9:.1f} GFLOP/s, cpu {torch.backends.cpu.get_cpu_capability()}, "
+        f"{platform.processor() or platform.machine()}; sbx {'installed' if sbx else 'not installed'}"
     )
+    reference = "sbx" if sbx else "SB3"
     print(
-        f"{'task':<10}{'agents':>7}{'ms/step':>9}{'agent steps/s':>15}{'SB3 steps/s':>13}"
-        f"{'vs SB3':>8}{'GFLOP/s':>9}{'of roofline':>12}"
+        f"{'task':<10}{'learner':<18}{'agents':>7}{'ms/step':>9}{'agent steps/s':>15}"
+        f"{'vs ' + reference:>9}{'of roofline':>13}"
     )
     rows = []
     for task in args.tasks:
         config = strong_config(task, args.warmup // 2)
         p, sac = len(config.seeds), config.sac
-        ours = seconds_per_step(config, args.warmup, args.steps)
-        theirs = sb3_seconds_per_step(config, args.warmup, args.steps)
+        with tempfile.TemporaryDirectory() as tmp:
+            steppers = {
+                "conseq": conseq_stepper(config, args.warmup, f"{tmp}/eager"),
+                "conseq compiled": conseq_stepper(
+                    strong_config(task, args.warmup // 2, compile=True), args.warmup, f"{tmp}/compiled"
+                ),
+                "SB3": peer_stepper(SAC, config, args.warmup),
+            }
+            if sbx:
+                steppers["sbx"] = peer_stepper(sbx, config, args.warmup)
+            seconds = interleaved(steppers, args.steps, args.rounds)
         obs_dim = gym.make(conseq.ENV_IDS[task], **config.task_options).observation_space.shape[0]
         flops = (
             p * sac.updates_per_step * update_flops(obs_dim, sac.hidden, sac.batch_size, sac.actor_components)
         )
-        achieved = flops / ours
-        row = {
-            "task": task,
-            "agents": p,
-            "ms_per_step": 1e3 * ours,
-            "agent_steps_per_s": p / ours,
-            "sb3_steps_per_s": 1 / theirs,
-            "vs_sb3_per_agent": (p / ours) / (1 / theirs),
-            "gflops": achieved / 1e9,
-            "of_roofline": achieved / rate,
-        }
-        rows.append(row)
-        print(
-            f"{task:<10}{p:>7}{row['ms_per_step']:>9.1f}{row['agent_steps_per_s']:>15.1f}"
-            f"{row['sb3_steps_per_s']:>13.1f}{row['vs_sb3_per_agent']:>7.2f}x{row['gflops']:>9.1f}"
-            f"{row['of_roofline']:>11.0%}"
-        )
+        agents = {name: (p if name.startswith("conseq") else 1) for name in seconds}
+        rates = {name: agents[name] / seconds[name] for name in seconds}
+        for name in seconds:
+            row = {
+                "task": task,
+                "learner": name,
+                "agents": agents[name],
+                "ms_per_step": 1e3 * seconds[name],
+                "agent_steps_per_s": rates[name],
+                f"vs_{reference.lower()}_per_agent": rates[name] / rates[reference],
+                "of_roofline": flops / seconds[name] / rate if name.startswith("conseq") else None,
+            }
+            rows.append(row)
+            roof = f"{row['of_roofline']:>12.0%}" if row["of_roofline"] is not None else f"{'':>12}"
+            print(
+                f"{task:<10}{name:<18}{agents[name]:>7}{row['ms_per_step']:>9.1f}{rates[name]:>15.1f}"
+                f"{rates[name] / rates[reference]:>8.2f}x {roof}"
+            )
     if args.json:
-        meta = {"threads": args.threads, "precision": precision, "matmul_gflops": rate / 1e9}
+        meta = {
+            "threads": args.threads,
+            "core": args.core,
+            "precision": precision,
+            "matmul_gflops": rate / 1e9,
+            **provenance(),
+        }
         with open(args.json, "w") as f:
             json.dump({**meta, "rows": rows}, f, indent=2)
 

@@ -122,3 +122,23 @@ def test_auto_alpha_moves_towards_target_entropy():
     assert sac.alpha.item() < start  # entropy far above target -> alpha shrinks
     assert start == pytest.approx(0.2)
     assert math.isfinite(sac.alpha.item())
+
+
+def test_compiled_update_gives_the_eager_losses():
+    """torch.compile'd losses: the eager update's losses and weights, to float32 rounding, over
+    several updates of a Gaussian and a mixture actor with the strong recipe's options."""
+    for config in (
+        SACConfig(
+            hidden=(32, 32), batch_size=16, critic_layer_norm=True, auto_alpha=True, policy_average=0.01
+        ),
+        SACConfig(hidden=(32, 32), batch_size=16, actor_components=3, mixture_floor=0.5, auto_alpha=True),
+    ):
+        eager = PopulationSAC(5, 3, [0, 1], config)
+        fused = PopulationSAC(5, 3, [0, 1], config, compiled=True)
+        for i in range(3):
+            batch = _batch(2, b=16, seed=i)
+            expected, got = eager.update(batch), fused.update(batch)
+            for name in expected:
+                assert torch.allclose(got[name], expected[name], rtol=1e-4, atol=1e-5), name
+        for (name, a), b in zip(eager.state_dict().items(), fused.state_dict().values()):
+            assert torch.allclose(a, b, rtol=1e-4, atol=1e-5), name

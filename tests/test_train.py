@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 
 from conseq.cli import app
 from conseq.run.config import ConfigError, load_config
-from conseq.run.train import TrainingDiverged, resume, train
+from conseq.run.train import Trainer, TrainingDiverged, resume, train
 
 TINY = [
     "episodes=30",
@@ -89,6 +89,22 @@ def test_resume_after_sigkill_equals_uninterrupted(tmp_path):
     assert not (killed / "owner.json").exists()
     for name, frame in _frames(whole).items():
         pd.testing.assert_frame_equal(frame, _frames(killed)[name], check_exact=True, obj=name)
+
+
+def test_compiled_training_resumes_bitwise(tmp_path):
+    """With ``compile``, a run stopped at a checkpoint and resumed writes the uninterrupted
+    run's logs exactly (the compiled kernels are the same in both)."""
+    config = load_config(assignments=[*TINY, "compile=true"])
+    whole = tmp_path / "whole"
+    train(config, whole)
+    stopped = Trainer(config, tmp_path / "stopped")
+    stopped.start()
+    while stopped.step_count < 200:  # past the warm-up and the first checkpoint, mid-episode
+        stopped.train_step()
+    stopped.save()
+    resume(tmp_path / "stopped")
+    for name, frame in _frames(whole).items():
+        pd.testing.assert_frame_equal(frame, _frames(tmp_path / "stopped")[name], check_exact=True, obj=name)
 
 
 @pytest.mark.learning

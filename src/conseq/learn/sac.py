@@ -20,7 +20,7 @@ import torch
 from torch import Tensor
 
 from conseq.learn import checks
-from conseq.learn.actor import Draw, make_head
+from conseq.learn.actor import make_head
 
 
 @dataclass(frozen=True)
@@ -135,6 +135,7 @@ class PopulationSAC(torch.nn.Module):
         seeds: list[int],
         config: SACConfig = SACConfig(),
         device: str | torch.device = "cpu",
+        compiled: bool = False,
     ) -> None:
         super().__init__()
         self.config = config
@@ -177,6 +178,14 @@ class PopulationSAC(torch.nn.Module):
         self.actor_optim = torch.optim.Adam(self.actor.parameters(), lr=config.lr)
         self.critic_optim = torch.optim.Adam(self.critic.parameters(), lr=config.lr)
         self.alpha_optim = torch.optim.Adam([self.log_alpha], lr=config.lr)
+        # The update's three losses are functions of tensors alone. ``compiled`` hands each to
+        # torch.compile (Inductor: elementwise work and its backward fused into C++ kernels,
+        # cached on disk across runs); the optimiser steps around them stay eager either way.
+        self.compiled = compiled
+        losses = (self._next_values, self._critic_loss, self._actor_loss)
+        if compiled:
+            losses = tuple(torch.compile(f, fullgraph=True, dynamic=False) for f in losses)
+        self._next_values_fn, self._critic_loss_fn, self._actor_loss_fn = losses
 
     # ----- policy -------------------------------------------------------------------------
     @property
@@ -246,56 +255,71 @@ class PopulationSAC(torch.nn.Module):
         next_noise = self.noise((obs.shape[1], self.head.noise_width))
         alpha = self.alpha  # this step uses the coefficient from before its own update, as SB3 does
         critic_loss = self.critic_step(obs, batch["action"], self.td_targets(batch, next_noise, alpha))
-        actor_loss, draw = self.actor_step(obs, actor_noise, alpha)
+        actor_loss, entropy_sample = self.actor_step(obs, actor_noise, alpha)
         # The entropy coefficient's gradient depends only on the draw's log-probability, which the
         # critic step does not change: stepping it last is SB3's update in another order.
-        alpha_loss = self.entropy_step(draw)
+        alpha_loss = self.entropy_step(entropy_sample)
         self.target_step()
         return {"critic_loss": critic_loss, "actor_loss": actor_loss, "alpha_loss": alpha_loss}
 
-    def entropy_step(self, draw: Draw) -> Tensor:
-        """Adam step on log alpha towards the target entropy (with ``auto_alpha``); its loss (P,)."""
+    def entropy_step(self, entropy_sample: Tensor) -> Tensor:
+        """Adam step on log alpha towards the target entropy (with ``auto_alpha``), from the
+        actor's draws' log-probability estimate (P, B, 1) before its step; its loss (P,)."""
         if not self.config.auto_alpha:
             return torch.zeros(self.num_agents)
-        entropy_sample = draw.entropy_sample().detach()  # of the draws before the actor's step
         per_agent = -(self.log_alpha * (entropy_sample + self.config.target_entropy)).mean(dim=(1, 2))
         self.alpha_optim.zero_grad(set_to_none=True)
         per_agent.sum().backward()
         self.alpha_optim.step()
         return per_agent.detach()
 
-    @torch.no_grad()
     def td_targets(self, batch: dict[str, Tensor], noise: Tensor, alpha: Tensor) -> Tensor:
         """Eq 2.4's targets (P, B) from the target critics at the policy's next actions, drawn
         with standard normal ``noise`` (P, B, ``head.noise_width``)."""
-        next_obs = batch["next_obs"]
-        next_action, next_log_prob = self.head.sample(self.actor(next_obs), noise)
-        next_q = self._twin_q(self.critic_target, next_obs, next_action).min(dim=1).values
         discount = batch.get("discount", self.config.gamma)
-        return td_target(
-            batch["reward"], batch["done"], next_q, next_log_prob[..., 0], alpha[:, :, 0], discount
-        )
+        return self._next_values_fn(batch["next_obs"], batch["reward"], batch["done"], discount, noise, alpha)
+
+    def _next_values(
+        self,
+        next_obs: Tensor,
+        reward: Tensor,
+        done: Tensor,
+        discount: Tensor | float,
+        noise: Tensor,
+        alpha: Tensor,
+    ) -> Tensor:
+        with torch.no_grad():
+            next_action, next_log_prob = self.head.sample(self.actor(next_obs), noise)
+            next_q = self._twin_q(self.critic_target, next_obs, next_action).min(dim=1).values
+            return td_target(reward, done, next_q, next_log_prob[..., 0], alpha[:, :, 0], discount)
 
     def critic_step(self, obs: Tensor, action: Tensor, target: Tensor) -> Tensor:
         """Adam step on both critics towards ``target`` (P, B); their loss (P,)."""
-        loss = twin_critic_loss(self._twin_q(self.critic, obs, action), target)
+        loss = self._critic_loss_fn(obs, action, target)
         self.critic_optim.zero_grad(set_to_none=True)
         loss.sum().backward()
         self.critic_optim.step()
         return loss.detach()
 
-    def actor_step(self, obs: Tensor, noise: Tensor, alpha: Tensor) -> tuple[Tensor, Draw]:
+    def _critic_loss(self, obs: Tensor, action: Tensor, target: Tensor) -> Tensor:
+        return twin_critic_loss(self._twin_q(self.critic, obs, action), target)
+
+    def actor_step(self, obs: Tensor, noise: Tensor, alpha: Tensor) -> tuple[Tensor, Tensor]:
         """Adam step on the actor against the updated critics (their weights held), with its
-        draws from ``noise`` (P, ``head.loss_noise_shape``); its loss (P,) and the draws."""
+        draws from ``noise`` (P, ``head.loss_noise_shape``); its loss (P,) and the draws'
+        log-probability estimate for the entropy step (P, B, 1; ``Draw.entropy_sample``)."""
+        loss, entropy_sample = self._actor_loss_fn(obs, noise, alpha)
+        self.actor_optim.zero_grad(set_to_none=True)
+        loss.sum().backward()
+        self.actor_optim.step()
+        return loss.detach(), entropy_sample
+
+    def _actor_loss(self, obs: Tensor, noise: Tensor, alpha: Tensor) -> tuple[Tensor, Tensor]:
         draw = self.head.draw(self.actor(obs), noise)
         p, b, k, a = draw.action.shape
         states = obs[:, :, None].expand(-1, -1, k, -1).reshape(p, b * k, -1) if k > 1 else obs
         q = self.q_value(states, draw.action.reshape(p, b * k, a), detach_params=True).view(p, b, k)
-        loss = self.head.loss(draw, q, alpha)
-        self.actor_optim.zero_grad(set_to_none=True)
-        loss.sum().backward()
-        self.actor_optim.step()
-        return loss.detach(), draw
+        return self.head.loss(draw, q, alpha), draw.entropy_sample().detach()
 
     @torch.no_grad()
     def target_step(self) -> None:

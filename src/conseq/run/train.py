@@ -81,7 +81,9 @@ class Trainer:
         self.env = TaskBatch(config.task, p, config.backend, config.task_options, config.backend_options)
         self.obs_dim = self.env.task.observation_dim
         self.env_rngs = [seeding.np_random(int(s))[0] for s in config.seeds]
-        self.sac = PopulationSAC(self.obs_dim, ACTION_DIM, list(config.seeds), config.sac, self.device)
+        self.sac = PopulationSAC(
+            self.obs_dim, ACTION_DIM, list(config.seeds), config.sac, self.device, compiled=config.compile
+        )
         capacity = min(config.sac.replay_size, config.episodes * MAX_EPISODE_STEPS + MAX_EPISODE_STEPS)
         self.replay = PopulationReplay(p, capacity, self.obs_dim, ACTION_DIM, self.device)
         sac = config.sac
