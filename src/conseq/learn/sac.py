@@ -12,6 +12,7 @@ Gaussian or a mixture) is its head (conseq.learn.actor).
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from dataclasses import dataclass, field
@@ -175,12 +176,14 @@ class PopulationSAC(torch.nn.Module):
             self.actor_average.requires_grad_(False)
         self.log_alpha = torch.nn.Parameter(torch.full((p, 1, 1), math.log(config.alpha)))
         self.to(device)
-        self.actor_optim = torch.optim.Adam(self.actor.parameters(), lr=config.lr)
-        self.critic_optim = torch.optim.Adam(self.critic.parameters(), lr=config.lr)
-        self.alpha_optim = torch.optim.Adam([self.log_alpha], lr=config.lr)
+        adam = functools.partial(torch.optim.Adam, lr=config.lr, fused=True if compiled else None)
+        self.actor_optim = adam(self.actor.parameters())
+        self.critic_optim = adam(self.critic.parameters())
+        self.alpha_optim = adam([self.log_alpha])
         # The update's three losses are functions of tensors alone. ``compiled`` hands each to
         # torch.compile (Inductor: elementwise work and its backward fused into C++ kernels,
-        # cached on disk across runs); the optimiser steps around them stay eager either way.
+        # cached on disk across runs), and the optimisers are torch's fused Adam (one kernel per
+        # step, the same state); backward stays torch's.
         self.compiled = compiled
         losses = (self._next_values, self._critic_loss, self._actor_loss)
         if compiled:
