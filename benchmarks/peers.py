@@ -523,15 +523,22 @@ def grid_jobs(
     return [j for j in jobs if j.obs == "zoo" or j.task_options() != task_options(j.task, "zoo")]
 
 
-def screen_jobs(peers: list[str], her: list[str], eval_seed: int = FRESH_SEED) -> list[Job]:
+def screen_jobs(
+    peers: list[str], her: list[str], eval_seed: int = FRESH_SEED, configs: list[str] | None = None
+) -> list[Job]:
     """The screening grid's jobs (:func:`load_grid`) on the ``relative`` observation: each peer,
-    configuration, HER semantics (a peer without HER: ``stored`` only, which stands for none), task
-    of :data:`SCREEN_TASKS` and seed of :data:`SCREEN_SEEDS`."""
+    configuration (those named in ``configs`` only, where given), HER semantics (a peer without
+    HER: ``stored`` only, which stands for none), task of :data:`SCREEN_TASKS` and seed of
+    :data:`SCREEN_SEEDS`. ValueError names a configuration that no peer of ``peers`` has."""
     grid = load_grid()
+    unknown = set(configs or ()) - {c for peer in peers for c in grid[peer]}
+    if unknown:
+        raise ValueError(f"no peer of {', '.join(peers)} has a configuration {sorted(unknown)[0]!r}")
     return [
         Job(task, peer, "relative", seed, EPISODES[task], config, semantics, eval_seed)
         for peer in peers
         for config in grid[peer]
+        if configs is None or config in configs
         for semantics in her
         if semantics == "stored" or PEERS[peer]["goal_dict"]
         for task in SCREEN_TASKS
@@ -566,6 +573,7 @@ def main(argv: list[str] | None = None) -> int:
     screen = sub.add_parser("screen", help="the screening grid (peers_grid.toml), every job not yet finished")
     screen.add_argument("--peers", default=",".join(PEERS))
     screen.add_argument("--her", default=",".join(HER_SEMANTICS))
+    screen.add_argument("--configs", default=None, help="only these configurations (comma list; default all)")
     screen.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     summary = sub.add_parser("summary", help="the results as a Markdown page")
     summary.add_argument("--strong", type=Path, required=True, help="the strong study's directory")
@@ -604,7 +612,11 @@ def _command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
         jobs = grid_jobs(tasks, peers, observations, parse_seeds(args.seeds), args.eval_seed)
         run_jobs(jobs, args.out, args.workers)
     elif args.command == "screen":
-        jobs = screen_jobs(args.peers.split(","), args.her.split(","), args.eval_seed)
+        configs = args.configs.split(",") if args.configs else None
+        try:
+            jobs = screen_jobs(args.peers.split(","), args.her.split(","), args.eval_seed, configs)
+        except ValueError as exc:
+            parser.error(str(exc))
         run_jobs(jobs, args.out, args.workers)
     else:
         from peers_summary import summary_markdown  # benchmarks/peers_summary.py

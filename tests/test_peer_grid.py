@@ -112,6 +112,17 @@ def test_the_screen_runs_crossq_once_per_configuration_task_and_seed(peers):
     assert len({(j.name, j.seed) for j in jobs}) == len(jobs)
 
 
+def test_the_screen_can_run_named_configurations_first(peers):
+    jobs = peers.screen_jobs(["sac_her", "tqc_her"], ["stored"], configs=["zoo"])
+    assert {(j.peer, j.config, j.her) for j in jobs} == {
+        ("sac_her", "zoo", "stored"),
+        ("tqc_her", "zoo", "stored"),
+    }
+    assert len(jobs) == 2 * len(peers.SCREEN_TASKS) * len(peers.SCREEN_SEEDS)
+    with pytest.raises(ValueError, match="no peer of sac_her has a configuration 'sbx'"):
+        peers.screen_jobs(["sac_her"], ["stored"], configs=["sbx"])
+
+
 def test_held_out_episodes_are_a_result_of_their_own(peers, tmp_path):
     screening = peers.Job("velocity", "crossq", "relative", 0, 10, "sbx")
     held_out = peers.Job("velocity", "crossq", "relative", 0, 10, "sbx", eval_seed=peers.HELD_OUT_SEED)
