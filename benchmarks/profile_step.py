@@ -8,7 +8,7 @@ out of the critic and actor steps and shown on their own. "other" is what is lef
 (the loop and the checks between the parts). Populations as the strong study's (5 agents;
 velocity 3).
 
-    .venv/bin/python benchmarks/profile_step.py [--steps 200] [--threads 1] [--tasks velocity]
+    .venv/bin/python benchmarks/profile_step.py [--steps 200] [--threads 1] [--tasks velocity] [--compile]
 """
 
 from __future__ import annotations
@@ -51,10 +51,11 @@ class Clock:
         setattr(owner, attribute, timed)
 
 
-def profile(task: str, warmup: int, steps: int) -> tuple[float, dict[str, float]]:
-    """Milliseconds per step and the share of each part, for ``task``."""
+def profile(task: str, warmup: int, steps: int, compile: bool = False) -> tuple[float, dict[str, float]]:
+    """Milliseconds per step and the share of each part, for ``task`` (``compile``: the
+    compiled update, compiled during the warm-up)."""
     with tempfile.TemporaryDirectory() as tmp:
-        trainer = Trainer(strong_config(task, warmup // 2), tmp)
+        trainer = Trainer(strong_config(task, warmup // 2, compile), tmp)
         trainer.start()
         for _ in range(warmup):
             trainer.train_step()
@@ -83,12 +84,14 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=300)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--tasks", nargs="+", default=list(TASKS), choices=list(TASKS))
+    parser.add_argument("--compile", action="store_true", help="the compiled update (compile = true)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.set_flush_denormal(True)
     for task in args.tasks:
-        ms, shares = profile(task, args.warmup, args.steps)
-        print(f"{task}: {ms:.1f} ms per step ({args.threads} thread(s))")
+        ms, shares = profile(task, args.warmup, args.steps, args.compile)
+        kind = "compiled" if args.compile else "eager"
+        print(f"{task}: {ms:.1f} ms per step ({args.threads} thread(s), {kind})")
         for name, share in sorted(shares.items(), key=lambda kv: -kv[1]):
             print(f"  {share:6.1%}  {name}")
 
