@@ -168,3 +168,10 @@ def test_a_config_extends_another_for_the_same_task(tmp_path):
     bad.write_text("extends = 3\n")
     with pytest.raises(ConfigError, match="extends must name a config, got 3"):
         load_config(bad)
+
+
+def test_compile_without_a_cpp_compiler_is_one_line(monkeypatch):
+    monkeypatch.setenv("CXX", "no-such-compiler-here")
+    with pytest.raises(ConfigError, match="compile = true needs a C\\+\\+ compiler.*'no-such-compiler-here'"):
+        load_config(assignments=["compile=true"])
+    assert load_config(assignments=["compile=false"]).compile is False  # eager needs none

@@ -13,6 +13,8 @@ import dataclasses
 import inspect
 import json
 import math
+import os
+import shutil
 import tomllib
 import types
 import typing
@@ -145,6 +147,11 @@ class TrainConfig:
                 check_approx_action_space(sel.approx, space)
         except ValueError as exc:
             raise ConfigError(f"task_options.action_space: {exc}") from None
+        if self.compile and self.device == "cpu" and not cpp_compiler():
+            raise ConfigError(
+                f"compile = true needs a C++ compiler for torch.compile's CPU kernels "
+                f"({os.environ.get('CXX', 'g++')!r} not found); install one or set compile = false"
+            )
         if self.device == "cuda":
             import torch
 
@@ -156,6 +163,11 @@ class TrainConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+
+def cpp_compiler() -> str | None:
+    """The C++ compiler torch.compile builds CPU kernels with (``$CXX``, else g++), or None."""
+    return shutil.which(os.environ.get("CXX", "g++"))
 
 
 # ----- retired keys ------------------------------------------------------------------------
