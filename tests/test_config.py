@@ -172,6 +172,6 @@ def test_a_config_extends_another_for_the_same_task(tmp_path):
 
 def test_compile_without_a_cpp_compiler_is_one_line(monkeypatch):
     monkeypatch.setenv("CXX", "no-such-compiler-here")
-    with pytest.raises(ConfigError, match="compile = true needs a C\\+\\+ compiler.*'no-such-compiler-here'"):
+    with pytest.raises(ConfigError, match=r"compile = true needs a C\+\+ compiler.*'no-such-compiler-here'"):
         load_config(assignments=["compile=true"])
     assert load_config(assignments=["compile=false"]).compile is False  # eager needs none
