@@ -524,16 +524,25 @@ def grid_jobs(
 
 
 def screen_jobs(
-    peers: list[str], her: list[str], eval_seed: int = FRESH_SEED, configs: list[str] | None = None
+    peers: list[str],
+    her: list[str],
+    eval_seed: int = FRESH_SEED,
+    configs: list[str] | None = None,
+    tasks: tuple[str, ...] = SCREEN_TASKS,
 ) -> list[Job]:
     """The screening grid's jobs (:func:`load_grid`) on the ``relative`` observation: each peer,
     configuration (those named in ``configs`` only, where given), HER semantics (a peer without
-    HER: ``stored`` only, which stands for none), task of :data:`SCREEN_TASKS` and seed of
-    :data:`SCREEN_SEEDS`. ValueError names a configuration that no peer of ``peers`` has."""
+    HER: ``stored`` only, which stands for none), task of ``tasks`` (of :data:`SCREEN_TASKS`) and
+    seed of :data:`SCREEN_SEEDS`. ValueError names a configuration that no peer of ``peers`` has,
+    or a task that the screen does not run."""
     grid = load_grid()
     unknown = set(configs or ()) - {c for peer in peers for c in grid[peer]}
     if unknown:
         raise ValueError(f"no peer of {', '.join(peers)} has a configuration {sorted(unknown)[0]!r}")
+    if not set(tasks) <= set(SCREEN_TASKS):
+        raise ValueError(
+            f"the screen runs {', '.join(SCREEN_TASKS)}, not {sorted(set(tasks) - set(SCREEN_TASKS))[0]!r}"
+        )
     return [
         Job(task, peer, "relative", seed, EPISODES[task], config, semantics, eval_seed)
         for peer in peers
@@ -541,7 +550,7 @@ def screen_jobs(
         if configs is None or config in configs
         for semantics in her
         if semantics == "stored" or PEERS[peer]["goal_dict"]
-        for task in SCREEN_TASKS
+        for task in tasks
         for seed in SCREEN_SEEDS
     ]
 
@@ -574,6 +583,7 @@ def main(argv: list[str] | None = None) -> int:
     screen.add_argument("--peers", default=",".join(PEERS))
     screen.add_argument("--her", default=",".join(HER_SEMANTICS))
     screen.add_argument("--configs", default=None, help="only these configurations (comma list; default all)")
+    screen.add_argument("--tasks", default=",".join(SCREEN_TASKS), help="only these of the screen's tasks")
     screen.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     summary = sub.add_parser("summary", help="the results as a Markdown page")
     summary.add_argument("--strong", type=Path, required=True, help="the strong study's directory")
@@ -614,7 +624,13 @@ def _command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
     elif args.command == "screen":
         configs = args.configs.split(",") if args.configs else None
         try:
-            jobs = screen_jobs(args.peers.split(","), args.her.split(","), args.eval_seed, configs)
+            jobs = screen_jobs(
+                args.peers.split(","),
+                args.her.split(","),
+                args.eval_seed,
+                configs,
+                tuple(args.tasks.split(",")),
+            )
         except ValueError as exc:
             parser.error(str(exc))
         run_jobs(jobs, args.out, args.workers)

@@ -121,6 +121,10 @@ def test_the_screen_can_run_named_configurations_first(peers):
     assert len(jobs) == 2 * len(peers.SCREEN_TASKS) * len(peers.SCREEN_SEEDS)
     with pytest.raises(ValueError, match="no peer of sac_her has a configuration 'sbx'"):
         peers.screen_jobs(["sac_her"], ["stored"], configs=["sbx"])
+    via = peers.screen_jobs(["sac_her"], ["stored"], configs=["zoo"], tasks=("via_point",))
+    assert {j.task for j in via} == {"via_point"} and len(via) == len(peers.SCREEN_SEEDS)
+    with pytest.raises(ValueError, match="not 'reach'"):
+        peers.screen_jobs(["sac_her"], ["stored"], tasks=("reach",))
 
 
 def test_held_out_episodes_are_a_result_of_their_own(peers, tmp_path):
