@@ -39,6 +39,7 @@ import time
 
 import gymnasium as gym
 import torch
+from peers import ONE_THREAD_XLA  # benchmarks/peers.py
 from stable_baselines3 import SAC
 
 import conseq
@@ -171,9 +172,7 @@ def main() -> None:
     if args.core is not None:
         os.sched_setaffinity(0, {args.core})
     if args.threads == 1:  # before jax is imported: XLA's CPU client on one thread, as torch
-        os.environ.setdefault(
-            "XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
-        )
+        os.environ.setdefault("XLA_FLAGS", ONE_THREAD_XLA)
     torch.set_num_threads(args.threads)
     torch.set_flush_denormal(True)  # all sides; without it SB3 and conseq slow down alike
     precision = resolve("auto")

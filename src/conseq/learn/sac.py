@@ -184,7 +184,6 @@ class PopulationSAC(torch.nn.Module):
         # torch.compile (Inductor: elementwise work and its backward fused into C++ kernels,
         # cached on disk across runs), and the optimisers are torch's fused Adam (one kernel per
         # step, the same state); backward stays torch's.
-        self.compiled = compiled
         losses = (self._next_values, self._critic_loss, self._actor_loss)
         if compiled:
             losses = tuple(torch.compile(f, fullgraph=True, dynamic=False) for f in losses)
