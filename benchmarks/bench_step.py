@@ -23,7 +23,10 @@ falls on all of them. Prints per task and learner the agent-steps per second and
 sbx per agent (to SB3 where sbx is missing); ``--json FILE`` writes the numbers.
 
     .venv/bin/python benchmarks/bench_step.py [--steps 100] [--rounds 3] [--threads 1] [--core 1]
-        [--tasks reach via_point velocity]
+        [--tasks reach via_point velocity] [--config strong | thesis | FILE] [--population P]
+
+``--config thesis --population 8`` times the thesis's networks (512-256-64, one update per step,
+SAC's defaults) at the paper study's population instead.
 """
 
 from __future__ import annotations
@@ -78,12 +81,15 @@ def matmul_rate(dtype: torch.dtype, seconds: float = 1.5) -> float:
     return 2 * 1024**3 * count / (time.perf_counter() - start)
 
 
-def strong_config(task: str, warmup: int, compile: bool = False):
+def step_config(task: str, warmup: int, compile: bool = False, config: str | None = "strong", population=None):
+    """The benchmarked config: ``config`` (a shipped name or path; None: the thesis's defaults) on
+    ``task`` with ``population`` agents (default: the strong study's, :data:`POPULATION`)."""
+    agents = population or POPULATION[task]
     return load_config(
-        "strong",
+        config,
         assignments=[
             f"task={task}",
-            f'seeds="0-{POPULATION[task] - 1}"',
+            f'seeds="0-{agents - 1}"',
             "episodes=100000",
             f"sac.warmup_steps={warmup}",
             "eval_episodes=0",
@@ -167,6 +173,10 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--core", type=int, default=None, help="pin the process to this CPU core")
     parser.add_argument("--tasks", nargs="+", default=list(TASKS), choices=list(TASKS))
+    parser.add_argument(
+        "--config", default="strong", help="a shipped config or file; 'thesis': the defaults (512-256-64, 1 update)"
+    )
+    parser.add_argument("--population", type=int, default=None, help="agents (default: the strong study's)")
     parser.add_argument("--json", help="also write the numbers to this file")
     args = parser.parse_args()
     if args.core is not None:
@@ -190,13 +200,14 @@ def main() -> None:
     )
     rows = []
     for task in args.tasks:
-        config = strong_config(task, args.warmup // 2)
+        name = None if args.config == "thesis" else args.config
+        config = step_config(task, args.warmup // 2, config=name, population=args.population)
         p, sac = len(config.seeds), config.sac
         with tempfile.TemporaryDirectory() as tmp:
             steppers = {
                 "conseq": conseq_stepper(config, args.warmup, f"{tmp}/eager"),
                 "conseq compiled": conseq_stepper(
-                    strong_config(task, args.warmup // 2, compile=True), args.warmup, f"{tmp}/compiled"
+                    step_config(task, args.warmup // 2, True, name, args.population), args.warmup, f"{tmp}/compiled"
                 ),
                 "SB3": peer_stepper(SAC, config, args.warmup),
             }
@@ -231,6 +242,8 @@ def main() -> None:
             "core": args.core,
             "precision": precision,
             "matmul_gflops": rate / 1e9,
+            "config": args.config,
+            "population": args.population,
             **provenance(),
         }
         with open(args.json, "w") as f:

@@ -19,7 +19,7 @@ import time
 from collections import defaultdict
 
 import torch
-from bench_step import strong_config
+from bench_step import step_config
 
 from conseq.env.tasks import TASKS
 from conseq.run.train import Trainer
@@ -55,7 +55,7 @@ def profile(task: str, warmup: int, steps: int, compile: bool = False) -> tuple[
     """Milliseconds per step and the share of each part, for ``task`` (``compile``: the
     compiled update, compiled during the warm-up)."""
     with tempfile.TemporaryDirectory() as tmp:
-        trainer = Trainer(strong_config(task, warmup // 2, compile), tmp)
+        trainer = Trainer(step_config(task, warmup // 2, compile), tmp)
         trainer.start()
         for _ in range(warmup):
             trainer.train_step()
