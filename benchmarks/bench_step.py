@@ -3,11 +3,11 @@
 For each task, in one process and at one thread count (``--core N`` pins the process to a core):
 - conseq: a population of the strong study's size (5 agents; velocity 3, the larger of its two
   populations) on ``--config strong`` (its per-task settings: velocity's mixture actor), in the
-  precision ``auto`` picks here (each step: every agent's environment step, then
-  ``updates_per_step`` = 2 gradient steps), eager and with ``compile = true`` (the update's losses
+  precision ``auto`` picks here (each step: every agent's environment step, then the config's
+  ``updates_per_step`` gradient steps), eager and with ``compile = true`` (the update's losses
   through torch.compile; compiled before timing);
 - SB3: Stable-Baselines3's SAC on the same task and task options with the same networks
-  (128-128), batch (256) and updates per step (2), one agent (SB3 has neither the critics' layer
+  (128-128), batch (256) and updates per step, one agent (SB3 has neither the critics' layer
   norm nor the mixture actor: its update is the Gaussian SAC's);
 - sbx: sbx's SAC (JAX; ``pip install sbx-rl``), the same settings as SB3's, where it is installed
   (XLA on one thread with ``--threads 1``);
@@ -81,7 +81,13 @@ def matmul_rate(dtype: torch.dtype, seconds: float = 1.5) -> float:
     return 2 * 1024**3 * count / (time.perf_counter() - start)
 
 
-def step_config(task: str, warmup: int, compile: bool = False, config: str | None = "strong", population=None):
+def step_config(
+    task: str,
+    warmup: int,
+    compile: bool = False,
+    config: str | None = "strong",
+    population: int | None = None,
+):
     """The benchmarked config: ``config`` (a shipped name or path; None: the thesis's defaults) on
     ``task`` with ``population`` agents (default: the strong study's, :data:`POPULATION`)."""
     agents = population or POPULATION[task]
@@ -174,7 +180,7 @@ def main() -> None:
     parser.add_argument("--core", type=int, default=None, help="pin the process to this CPU core")
     parser.add_argument("--tasks", nargs="+", default=list(TASKS), choices=list(TASKS))
     parser.add_argument(
-        "--config", default="strong", help="a shipped config or file; 'thesis': the defaults (512-256-64, 1 update)"
+        "--config", default="strong", help="a shipped config or file; 'thesis': the defaults (512-256-64)"
     )
     parser.add_argument("--population", type=int, default=None, help="agents (default: the strong study's)")
     parser.add_argument("--json", help="also write the numbers to this file")
@@ -207,7 +213,9 @@ def main() -> None:
             steppers = {
                 "conseq": conseq_stepper(config, args.warmup, f"{tmp}/eager"),
                 "conseq compiled": conseq_stepper(
-                    step_config(task, args.warmup // 2, True, name, args.population), args.warmup, f"{tmp}/compiled"
+                    step_config(task, args.warmup // 2, True, name, args.population),
+                    args.warmup,
+                    f"{tmp}/compiled",
                 ),
                 "SB3": peer_stepper(SAC, config, args.warmup),
             }

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import typing
+from pathlib import Path
 
 import pytest
 from hypothesis import given, settings
@@ -105,12 +106,27 @@ def test_the_strong_config_resolves_per_task():
         assert config.sac.hidden == (128, 128) and config.sac.her_ratio == 0.8
         assert config.task_options["goal_relative"] is True
     velocity = configs["velocity"].sac
-    assert (velocity.actor_components, velocity.mixture_floor, velocity.policy_average) == (4, 0.5, 0.002)
+    assert (velocity.actor_components, velocity.mixture_floor, velocity.policy_average) == (2, 0.5, 0.002)
+    # The lean recipe: one update per step, except via point's two.
+    assert {task: config.sac.updates_per_step for task, config in configs.items()} == {
+        "reach": 1,
+        "via_point": 2,
+        "velocity": 1,
+    }
     assert (velocity.mixture_weight_penalty, velocity.mixture_weight_bound) == (0.1, 1e-6)
     for task in ("reach", "via_point"):
         assert configs[task].sac.actor_components == 1 and configs[task].sac.policy_average == 0
     assert configs["via_point"].task_options.get("phase_in_obs") is True
     assert "phase_in_obs" not in configs["reach"].task_options
+
+
+def test_the_shipped_strong_recipe_is_the_one_confirmed_on_held_out_seeds(monkeypatch):
+    """configs/strong.toml resolves, task by task, to the config whose study on held-out seeds
+    25-29 and held-out episodes docs/recipe.md reports (docs/results/strong_lean_via2/)."""
+    monkeypatch.chdir(Path(__file__).resolve().parents[1])  # its extends names a repository path
+    confirmed = Path("docs/results/strong_lean_via2/config.toml")
+    for task in ("reach", "via_point", "velocity"):
+        assert load_config("strong", {"task": task}) == load_config(confirmed, {"task": task}), task
 
 
 def test_old_runs_with_retired_keys_at_their_off_value_still_load(tmp_path):
@@ -151,10 +167,12 @@ def test_a_config_extends_another_for_the_same_task(tmp_path):
     physics = load_config("strong_physics", assignments=["task=velocity"])
     assert physics.backend == "kinematic" and physics.backend_options == {"lag": 0.035, "lag_max": 0.085}
     assert physics.episodes == 4500
-    assert physics.sac == strong.sac
+    # strong_physics keeps the recipe its results were measured with: 2 updates, a mixture of 4.
+    assert physics.sac == dataclasses.replace(strong.sac, updates_per_step=2, actor_components=4)
     assert physics.task_options == {**strong.task_options, "command_in_obs": True}
-    assert load_config("strong_physics", assignments=["task=reach"]) == load_config(
-        "strong", assignments=["task=reach"]
+    reach = load_config("strong", assignments=["task=reach"])
+    assert load_config("strong_physics", assignments=["task=reach"]) == dataclasses.replace(
+        reach, sac=dataclasses.replace(reach.sac, updates_per_step=2)
     )
     child = tmp_path / "child.toml"
     child.write_text('extends = "strong"\n[sac]\nlr = 1e-3\n')

@@ -248,3 +248,27 @@ def test_pink_noise_run_draws_correlated_actions(tmp_path, components):
         a = a - a.mean(dim=1, keepdim=True)
         lags[beta] = float(((a[:, 1:] * a[:, :-1]).mean(dim=(1, 2)) / a.pow(2).mean(dim=(1, 2))).mean())
     assert lags[1.0] > lags[0.0] + 0.15, lags
+
+
+@pytest.mark.learning
+def test_the_strong_recipe_learns_reach_as_the_recipe_before_it(tmp_path):
+    """The lean strong recipe (one update per step on reach) keeps the recipe before it (two:
+    strong.toml of commit 4bbdcef) on a short run: reach, 100 episodes, seeds 0-1. Measured when
+    the recipe changed (seeds 0-3, the same protocol): both recipes succeed in every training
+    episode from 70 to 99 on every seed (first 30 episodes: 13-23% lean, 20-30% before)."""
+    import pandas as pd
+
+    from conseq.run.train import train
+
+    config = load_config(
+        "strong",
+        assignments=[
+            "task=reach", "episodes=100", "seeds=0-1", "eval_episodes=0", "log_steps=false",
+            "tensorboard=false", "precision=float32",
+        ],
+    )  # fmt: skip
+    assert config.sac.updates_per_step == 1
+    train(config, tmp_path / "run")
+    episodes = pd.read_parquet(tmp_path / "run" / "episodes.parquet")
+    late = episodes[episodes.episode >= 70].groupby("seed").is_success.mean()
+    assert (late >= 0.9).all(), late

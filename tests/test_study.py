@@ -332,12 +332,12 @@ def test_recipe_variants_take_out_one_ingredient_of_the_strong_config(tmp_path):
         "fixed_alpha": {"sac": {"auto_alpha": False}},
         "bootstrap_goal": {"sac": {"bootstrap_at_goal": True}},
         "plus_pink_noise": {"sac": {"noise_beta": 1.0}},
-        "one_update": {"sac": {"updates_per_step": 1}},
+        "one_update": {"sac": {"updates_per_step": 1}},  # via point's 2 (reach and velocity take 1)
         "entropy_3": {"sac": {"target_entropy": -3.0}},
         "no_goal_relative": {"task_options": {"goal_relative": False, "phase_in_obs": True}},
         "no_phase_flag": {"task_options": {"goal_relative": True, "phase_in_obs": False}},
     }
-    velocity_only = {
+    velocity_variants = {
         "no_mixture": {
             "sac": {
                 "actor_components": 1,
@@ -348,8 +348,9 @@ def test_recipe_variants_take_out_one_ingredient_of_the_strong_config(tmp_path):
         },
         "no_policy_average": {"sac": {"policy_average": 0.0}},
     }
-    assert set(recipe) == set(expected) | set(velocity_only)
-    assert not set(velocity_only) & set(configs)  # they run on velocity only
+    velocity_variants["two_updates"] = {"sac": {"updates_per_step": 2}}  # also on reach
+    assert set(recipe) == set(expected) | set(velocity_variants)
+    assert not set(velocity_variants) & set(configs)  # none runs on via point
     velocity = parse_preset(
         {
             **tiny,
@@ -360,8 +361,8 @@ def test_recipe_variants_take_out_one_ingredient_of_the_strong_config(tmp_path):
     )
     velocity_configs = {j.variant: j.config for j in expand_grid(velocity, tmp_path)}
     velocity_base = velocity_configs["sac"]
-    assert velocity_base.sac.actor_components == 4 and velocity_base.sac.policy_average > 0
-    for name, change in velocity_only.items():
+    assert velocity_base.sac.actor_components == 2 and velocity_base.sac.policy_average > 0
+    for name, change in velocity_variants.items():
         want = replace(velocity_base, sac=replace(velocity_base.sac, **change["sac"]))
         assert velocity_configs[name] == want, name
     for name, change in expected.items():
@@ -379,6 +380,7 @@ def test_recipe_variants_take_out_one_ingredient_of_the_strong_config(tmp_path):
         )
     }
     assert "no_phase_flag" not in reach and "no_her" in reach
+    assert "two_updates" in reach and "one_update" not in reach
 
 
 def test_a_variant_registered_in_one_place_runs_in_a_preset_and_has_its_report_style(tmp_path):

@@ -220,7 +220,15 @@ _RECIPE = [
     ("fixed_alpha", {"sac": {"auto_alpha": False}}, "- automatic α (α = 0.2)", "#98df8a", None),
     ("bootstrap_goal", {"sac": {"bootstrap_at_goal": True}}, "- terminal goal (bootstrap)", "#ff9896", None),
     ("plus_pink_noise", {"sac": {"noise_beta": 1.0}}, "+ pink noise", "#c5b0d5", None),
-    ("one_update", {"sac": {"updates_per_step": 1}}, "- 2 updates per step (1)", "#c49c94", None),
+    # The recipe takes one update per step on reach and velocity, two on via point.
+    ("one_update", {"sac": {"updates_per_step": 1}}, "- 2 updates per step (1)", "#c49c94", ("via_point",)),
+    (
+        "two_updates",
+        {"sac": {"updates_per_step": 2}},
+        "- 1 update per step (2)",
+        "#8c564b",
+        ("reach", "velocity"),
+    ),
     ("entropy_3", {"sac": {"target_entropy": -3.0}}, "- target entropy -6 (-3)", "#dbdb8d", None),
     # Velocity's actor (configs/strong.toml [per_task.velocity.sac]; docs/recipe.md, fourth round).
     (
