@@ -529,11 +529,13 @@ def screen_jobs(
     eval_seed: int = FRESH_SEED,
     configs: list[str] | None = None,
     tasks: tuple[str, ...] = SCREEN_TASKS,
+    seeds: tuple[int, ...] = SCREEN_SEEDS,
 ) -> list[Job]:
     """The screening grid's jobs (:func:`load_grid`) on the ``relative`` observation: each peer,
     configuration (those named in ``configs`` only, where given), HER semantics (a peer without
     HER: ``stored`` only, which stands for none), task of ``tasks`` (of :data:`SCREEN_TASKS`) and
-    seed of :data:`SCREEN_SEEDS`. ValueError names a configuration that no peer of ``peers`` has,
+    seed of ``seeds`` (the screening seeds :data:`SCREEN_SEEDS`; a chosen configuration's held-out
+    training seeds for its confirmation). ValueError names a configuration that no peer of ``peers`` has,
     or a task that the screen does not run."""
     grid = load_grid()
     unknown = set(configs or ()) - {c for peer in peers for c in grid[peer]}
@@ -551,7 +553,7 @@ def screen_jobs(
         for semantics in her
         if semantics == "stored" or PEERS[peer]["goal_dict"]
         for task in tasks
-        for seed in SCREEN_SEEDS
+        for seed in seeds
     ]
 
 
@@ -584,10 +586,23 @@ def main(argv: list[str] | None = None) -> int:
     screen.add_argument("--her", default=",".join(HER_SEMANTICS))
     screen.add_argument("--configs", default=None, help="only these configurations (comma list; default all)")
     screen.add_argument("--tasks", default=",".join(SCREEN_TASKS), help="only these of the screen's tasks")
+    screen.add_argument(
+        "--seeds", default=None, help="training seeds (default: the screening seeds; held-out: 25-29)"
+    )
     screen.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     summary = sub.add_parser("summary", help="the results as a Markdown page")
     summary.add_argument("--strong", type=Path, required=True, help="the strong study's directory")
-    for p in (one, grid, screen, summary):
+    table = sub.add_parser("screen-table", help="the screen by configuration (Markdown)")
+    curves = sub.add_parser("curves", help="learning curves beside the strong recipe")
+    curves.add_argument("--task", choices=TASKS, required=True)
+    curves.add_argument(
+        "--pick", action="append", required=True, help="PEER:CONFIG:HER (HER: terminating, stored or none)"
+    )
+    curves.add_argument("--strong-run", type=Path, default=None, help="a strong recipe run of the task")
+    curves.add_argument("--png", type=Path, required=True)
+    for p in (table, curves):
+        p.add_argument("--eval-seed", type=int, default=FRESH_SEED, help="their first evaluation episode")
+    for p in (one, grid, screen, summary, table, curves):
         p.add_argument("--out", type=Path, default=Path("out/peers"))
     for p in (one, grid, screen):
         p.add_argument(
@@ -624,16 +639,33 @@ def _command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
     elif args.command == "screen":
         configs = args.configs.split(",") if args.configs else None
         try:
+            seeds = tuple(parse_seeds(args.seeds)) if args.seeds else SCREEN_SEEDS
             jobs = screen_jobs(
                 args.peers.split(","),
                 args.her.split(","),
                 args.eval_seed,
                 configs,
                 tuple(args.tasks.split(",")),
+                seeds,
             )
         except ValueError as exc:
             parser.error(str(exc))
         run_jobs(jobs, args.out, args.workers)
+    elif args.command in ("screen-table", "curves"):
+        from peers_summary import learning_curves, screen_markdown  # benchmarks/peers_summary.py
+
+        result_file = Job("reach", "sac_her", "zoo", 0, 1, eval_seed=args.eval_seed).result_file
+        if args.command == "screen-table":
+            print(screen_markdown(args.out, result_file))
+            return
+        picks = [tuple(p.split(":")) for p in args.pick]
+        if any(len(p) != 3 for p in picks):
+            parser.error(f"--pick takes PEER:CONFIG:HER, got {args.pick}")
+        try:
+            learning_curves(args.out, args.task, picks, args.strong_run, args.png, result_file)
+        except ValueError as exc:
+            parser.error(str(exc))
+        print(args.png)
     else:
         from peers_summary import summary_markdown  # benchmarks/peers_summary.py
 

@@ -1,11 +1,15 @@
 """The head-to-head's page: the peers' ``result.json`` files (benchmarks/peers.py) beside the strong
-study's runs, one table per task, mean over seeds with a 95% bootstrap interval."""
+study's runs, one table per task, mean over seeds with a 95% bootstrap interval; the screen's table
+(every configuration, seed by seed); and the learning curves of chosen configurations beside the
+strong recipe's, one figure per task."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 from conseq.analysis import stats as S
 from conseq.analysis.peers import OBS_LABELS, PEER_LABELS, peer_results, sac_measures
@@ -66,3 +70,110 @@ def summary_markdown(out: Path, strong_dir: Path) -> str:
                 f"| {_cell(g.train_wall_s, digits=0)} |"
             )
     return "\n".join(lines)
+
+
+def _peer(peer: str) -> str:
+    """The peer's name without its starting point ("SB3 SAC + HER")."""
+    return PEER_LABELS.get(peer, peer).split(" (")[0]
+
+
+def _job_rows(out: Path, result_file: str = "result.json") -> pd.DataFrame:
+    """One row per finished job under ``out`` (its ``result_file``: result.json on the screening
+    episodes, result_eval<SEED>.json on others), with the job's folder."""
+    rows = []
+    for path in sorted(Path(out).glob(f"*/seed*/{result_file}")):
+        row = json.loads(path.read_text())
+        rows.append({**row, "folder": str(path.parent)})
+    return pd.DataFrame(rows)
+
+
+def screen_markdown(out: Path, result_file: str = "result.json") -> str:
+    """The screen as a Markdown table: per task and peer, each configuration and hindsight buffer
+    with every seed's deterministic success, their mean, final training success, convergence
+    episode and wall time per job; best mean first within a peer."""
+    jobs = _job_rows(out, result_file)
+    if jobs.empty:
+        return f"no finished jobs ({result_file}) under {out}"
+    lines = [
+        "| task | peer | configuration | hindsight buffer | seeds "
+        "| deterministic, 1,000 episodes, per seed % | mean % | final training success % "
+        "| converged at episode | wall per job [s] |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    keys = ["task", "peer", "config", "her_semantics"]
+    groups = jobs.groupby(keys, sort=False)
+    table = groups.agg(mean=("fresh_success", "mean")).reset_index()
+    table["task_order"] = table.task.map({t: i for i, t in enumerate(TASK_LABELS)})
+    table = table.sort_values(["task_order", "peer", "mean"], ascending=[True, True, False])
+    for row in table.itertuples():
+        g = groups.get_group(tuple(getattr(row, k) for k in keys)).sort_values("seed")
+        buffer = {"terminating": "termination recomputed", "stored": "SB3's"}.get(row.her_semantics, "none")
+        conv = " / ".join(
+            "–" if c is None or not np.isfinite(c) else f"{c:.0f}" for c in g.convergence_episode
+        )
+        per_seed = " / ".join(f"{100 * v:.1f}" for v in g.fresh_success)
+        lines.append(
+            f"| {TASK_LABELS[row.task]} | {_peer(row.peer)} | {row.config} | {buffer} "
+            f"| {', '.join(str(s) for s in g.seed)} | {per_seed} "
+            f"| {100 * row.mean:.1f} | {' / '.join(f'{100 * v:.0f}' for v in g.final_success)} | {conv} "
+            f"| {g.train_wall_s.mean():.0f} |"
+        )
+    return "\n".join(lines)
+
+
+def rolling_success(success: np.ndarray, window: int) -> np.ndarray:
+    """The success rate over the last ``window`` training episodes (fewer at the start)."""
+    cumulative = np.concatenate([[0.0], np.cumsum(success, dtype=np.float64)])
+    ends = np.arange(1, len(success) + 1)
+    starts = np.maximum(0, ends - window)
+    return (cumulative[ends] - cumulative[starts]) / (ends - starts)
+
+
+def learning_curves(
+    out: Path, task: str, picks: list[tuple[str, str, str]], strong_run: Path | None, png: Path,
+    result_file: str = "result.json", window: int = 50,
+) -> None:  # fmt: skip
+    """One figure for ``task``: the training success (rolling over ``window`` episodes; the mean
+    over seeds, the band from the lowest to the highest seed) of each picked peer configuration
+    ``(peer, config, her_semantics)`` under ``out`` and of the strong recipe's run ``strong_run``
+    (a run directory with its episodes.parquet), against the training episode."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    jobs = _job_rows(out, result_file)
+    episodes_file = result_file.replace("result", "episodes").replace(".json", ".parquet")
+    curves = {}
+    for peer, config, her in picks:
+        g = jobs[
+            (jobs.task == task) & (jobs.peer == peer) & (jobs.config == config) & (jobs.her_semantics == her)
+        ]
+        if g.empty:
+            raise ValueError(f"no finished {peer} {config} ({her}) jobs on {task} under {out}")
+        runs = [pd.read_parquet(Path(f) / episodes_file).success.to_numpy() for f in g.folder]
+        seeds = ", ".join(str(s) for s in g.seed)
+        buffer = {"terminating": ", termination recomputed", "stored": ", SB3's buffer"}.get(her, "")
+        curves[f"{_peer(peer)}: {config}{buffer} (seeds {seeds})"] = runs
+    if strong_run is not None:
+        frame = pd.read_parquet(Path(strong_run) / "episodes.parquet")
+        runs = [s.sort_values("episode").is_success.to_numpy(np.float64) for _, s in frame.groupby("seed")]
+        seeds = ", ".join(str(s) for s in sorted(frame.seed.unique()))
+        curves[f"strong recipe, conseq (seeds {seeds})"] = runs
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for label, runs in curves.items():
+        length = min(len(r) for r in runs)
+        stack = np.stack([rolling_success(r[:length], window) for r in runs])
+        x = np.arange(1, length + 1)
+        (line,) = ax.plot(x, stack.mean(axis=0), label=label)
+        ax.fill_between(x, stack.min(axis=0), stack.max(axis=0), color=line.get_color(), alpha=0.15)
+    ax.set_xlabel("training episode")
+    ax.set_ylabel(f"training success, last {window} episodes")
+    ax.set_ylim(0, 1.02)
+    ax.set_title(f"{TASK_LABELS[task]}: learning curves (mean over seeds, band: lowest to highest seed)")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(png, dpi=120)
+    plt.close(fig)

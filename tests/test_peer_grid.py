@@ -190,3 +190,41 @@ def test_a_tiny_job_writes_its_result(peers, tmp_path, peer):
         == peers.model_arguments(job)["policy_kwargs"]["net_arch"]
     )
     assert hyperparameters["normalize"].startswith("none" if peer == "crossq" else "VecNormalize")
+
+
+def test_the_screen_takes_held_out_seeds_for_a_chosen_configuration(peers, tmp_path, monkeypatch):
+    ran = []
+    monkeypatch.setattr(peers, "run_jobs", lambda jobs, out, workers: ran.extend(jobs))
+    argv = ["screen", "--peers", "sac_her", "--configs", "zoo", "--her", "terminating", "--seeds", "25-29"]
+    assert peers.main([*argv, "--eval-seed", "7000000", "--out", str(tmp_path)]) == 0
+    assert {j.seed for j in ran} == set(range(25, 30)) and {j.eval_seed for j in ran} == {peers.HELD_OUT_SEED}
+    assert {(j.config, j.her) for j in ran} == {("zoo", "terminating")}
+    assert {j.seed for j in peers.screen_jobs(["sac_her"], ["stored"])} == set(peers.SCREEN_SEEDS)
+
+
+def test_the_screen_table_and_the_learning_curves_read_the_jobs(peers, tmp_path, capsys):
+    job = peers.Job("via_point", "sac_her", "relative", 0, 3, "zoo", "terminating")
+    peers.run_job(job, tmp_path, fresh_episodes=5)
+    result = json.loads((job.dir(tmp_path) / job.result_file).read_text())
+    assert peers.main(["screen-table", "--out", str(tmp_path)]) == 0
+    rows = [line for line in capsys.readouterr().out.splitlines() if "| zoo |" in line]
+    assert len(rows) == 1 and "termination recomputed" in rows[0]
+    assert f"| {100 * result['fresh_success']:.1f} |" in rows[0]
+    png = tmp_path / "curves.png"
+    curves = ["curves", "--out", str(tmp_path), "--task", "via_point", "--png", str(png)]
+    assert peers.main([*curves, "--pick", "sac_her:zoo:terminating"]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for bad in ("sac_her:zoo", "sac_her:net256:terminating"):  # malformed; not run
+        with pytest.raises(SystemExit) as exit_:
+            peers.main([*curves, "--pick", bad])
+        assert exit_.value.code == 2
+
+
+def test_rolling_success_is_the_mean_of_the_last_episodes():
+    sys.path.insert(0, str(BENCHMARKS))
+    try:
+        from peers_summary import rolling_success
+    finally:
+        sys.path.remove(str(BENCHMARKS))
+    got = rolling_success([1, 0, 1, 1, 0], window=2)
+    assert list(got) == [1.0, 0.5, 0.5, 1.0, 0.5]
