@@ -1,20 +1,23 @@
-"""Every committed result file names the commit of the code that wrote it and the command that did.
+"""Every committed result file names the commit of the code that wrote it, the command that did and
+the machine it ran on.
 
 The rule (docs/design.md, "Result provenance"), for each file that git tracks under docs/results/
 (``git ls-files``, so untracked files do not count; without git, every file there):
 
 * it carries its provenance itself: a JSON object with a top-level ``"provenance": {"commit",
-  "command"}`` block or top-level ``"commit"`` and ``"command"`` keys (what ``conseq evaluate``,
-  ``conseq oracle`` and ``benchmarks/robustness.py`` write, ``rundir.provenance``); or
+  "command", "machine"}`` block or top-level ``"commit"``, ``"command"`` and ``"machine"`` keys
+  (what ``conseq evaluate``, ``conseq oracle`` and ``benchmarks/robustness.py`` write,
+  ``rundir.provenance``); or
 * an entry of the sidecar ``PROVENANCE.toml`` nearest above it (its own folder, else the closest
   parent folder under docs/results/ that has one) names it, by path relative to the sidecar's
   folder or by an ``fnmatch`` glob (``*`` also matches ``/``), with a ``commit`` (one, or a list
-  where the docs name several) and a ``command``, and optionally ``machine`` and ``note``.
-  A file that records part of it (the peers' result.json: a commit, no command) takes the rest from
-  its sidecar, and where both name a commit they agree.
+  where the docs name several), a ``command`` and a ``machine``, and optionally a ``note``.
+  A file that records part of it (the peers' result.json: a commit and a machine, no command)
+  takes the rest from its sidecar, and where both name a commit they agree.
 
 Exempt are the files people write, not commands: ``README.md`` pages, docs/results/research.md, a
-study's input ``preset.toml`` (the commands in the sidecar name it) and the sidecars themselves.
+study's input ``preset.toml`` and ``config.toml`` (the commands in the sidecar name them) and the
+sidecars themselves.
 Reports that a command writes (a study's ``report.md``, ``index.html``, ``summary.csv``, figures)
 are not exempt. Every commit named is 7-40 hex digits (and, in a full clone, a commit of the
 repository); every sidecar pattern names a committed file, and no file matches two entries.
@@ -35,7 +38,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "docs" / "results"
 SIDECAR = "PROVENANCE.toml"
-EXEMPT_NAMES = {"README.md", "preset.toml", SIDECAR}
+EXEMPT_NAMES = {"README.md", "preset.toml", "config.toml", SIDECAR}
 EXEMPT_PATHS = {"research.md"}
 HEX = re.compile(r"[0-9a-f]{7,40}")
 ENTRY_KEYS = {"files", "commit", "command", "machine", "note"}
@@ -74,7 +77,7 @@ def commits_of(value) -> list:
 
 
 def in_file(path: Path) -> dict[str, object]:
-    """The commit and command a JSON result records itself ({} for other files and for none)."""
+    """The commit, command and machine a JSON result records itself ({} for other files and for none)."""
     if path.suffix != ".json":
         return {}
     try:
@@ -85,7 +88,7 @@ def in_file(path: Path) -> dict[str, object]:
         return {}
     block = data.get("provenance") if isinstance(data.get("provenance"), dict) else {}
     found = {}
-    for key in ("commit", "command"):
+    for key in ("commit", "command", "machine"):
         value = block.get(key) or data.get(key)
         if value:
             found[key] = value
@@ -162,7 +165,7 @@ def check(results: Path, files: list[str]) -> tuple[list[str], set[str]]:
         if len(hits) > 1:
             problems.append(f"{rel}: {len(hits)} entries of {folder}/{SIDECAR} name it (one may)")
         entry = hits[0] if len(hits) == 1 else {}
-        missing = [key for key in ("commit", "command") if not (own.get(key) or entry.get(key))]
+        missing = [key for key in ("commit", "command", "machine") if not (own.get(key) or entry.get(key))]
         if missing:
             where = f"{folder}/{SIDECAR}".lstrip("/") if folder is not None else f"a {SIDECAR} in its folder"
             hint = ""
@@ -186,7 +189,7 @@ def repository_check() -> tuple[tuple[str, ...], frozenset[str]]:
     return tuple(problems), frozenset(named)
 
 
-def test_every_result_file_has_a_commit_and_a_command():
+def test_every_result_file_has_a_commit_a_command_and_a_machine():
     problems, named = repository_check()
     assert not problems, "\n".join(problems)
     assert named
@@ -228,7 +231,10 @@ def _tree(tmp_path: Path, files: dict[str, str]) -> list[str]:
     return sorted(files)
 
 
-SIDE = '[[entry]]\nfiles = ["a.csv", "figs/*.png"]\ncommit = "abc1234"\ncommand = "conseq report r --out x"\n'
+SIDE = (
+    '[[entry]]\nfiles = ["a.csv", "figs/*.png"]\ncommit = "abc1234"\ncommand = "conseq report r --out x"\n'
+    'machine = "2-core x86-64"\n'
+)
 
 
 def test_the_check_accepts_in_file_and_sidecar_provenance(tmp_path):
@@ -239,8 +245,12 @@ def test_the_check_accepts_in_file_and_sidecar_provenance(tmp_path):
             "s/PROVENANCE.toml": SIDE,
             "s/a.csv": "x\n",
             "s/figs/f.png": "",
-            "s/new.json": json.dumps({"commit": "0123456789abcdef", "command": "conseq evaluate r", "x": 1}),
-            "s/block.json": json.dumps({"provenance": {"commit": "fedcba9", "command": "conseq oracle"}}),
+            "s/new.json": json.dumps(
+                {"commit": "0123456789abcdef", "command": "conseq evaluate r", "machine": "m", "x": 1}
+            ),
+            "s/block.json": json.dumps(
+                {"provenance": {"commit": "fedcba9", "command": "conseq oracle", "machine": "m"}}
+            ),
         },
     )
     assert check(tmp_path, files) == ([], {"abc1234", "0123456789abcdef", "fedcba9"})
@@ -255,6 +265,7 @@ def test_the_check_accepts_in_file_and_sidecar_provenance(tmp_path):
         ({"s/PROVENANCE.toml": SIDE.replace("abc1234", "HEAD~1"), "s/a.csv": "", "s/figs/f.png": ""}, "hex"),
         ({"s/PROVENANCE.toml": SIDE + SIDE, "s/a.csv": "", "s/figs/f.png": ""}, "2 entries"),
         ({"s/old.json": json.dumps({"commit": "abc1234"})}, "s/old.json: no command"),
+        ({"s/m.json": json.dumps({"commit": "abc1234", "command": "c"})}, "s/m.json: no machine"),
         (
             {
                 "s/PROVENANCE.toml": SIDE.replace("a.csv", "r.json"),
@@ -265,7 +276,8 @@ def test_the_check_accepts_in_file_and_sidecar_provenance(tmp_path):
         ),
         ({"s/report.md": "# Study report\n"}, "s/report.md: no commit"),
     ],
-    ids=["nothing", "unnamed", "stale", "not-hex", "ambiguous", "half-in-file", "disagree", "report.md"],
+    ids=["nothing", "unnamed", "stale", "not-hex", "ambiguous", "half-in-file", "no-machine", "disagree"]
+    + ["report.md"],
 )
 def test_the_check_finds_what_is_missing(tmp_path, files, expected):
     problems, _ = check(tmp_path, _tree(tmp_path, files))
