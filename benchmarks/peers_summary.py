@@ -89,8 +89,9 @@ def _job_rows(out: Path, result_file: str = "result.json") -> pd.DataFrame:
 
 def screen_markdown(out: Path, result_file: str = "result.json") -> str:
     """The screen as a Markdown table: per task and peer, each configuration and hindsight buffer
-    with every seed's deterministic success, their mean, final training success, convergence
-    episode and wall time per job; best mean first within a peer."""
+    with every seed's deterministic success, their mean (with a 95% bootstrap interval over seeds
+    from 3 seeds on), final training success, convergence episode and wall time per job; best mean
+    first within a peer."""
     jobs = _job_rows(out, result_file)
     if jobs.empty:
         return f"no finished jobs ({result_file}) under {out}"
@@ -112,10 +113,11 @@ def screen_markdown(out: Path, result_file: str = "result.json") -> str:
             "–" if c is None or not np.isfinite(c) else f"{c:.0f}" for c in g.convergence_episode
         )
         per_seed = " / ".join(f"{100 * v:.1f}" for v in g.fresh_success)
+        mean = _cell(g.fresh_success, 100) if len(g) >= 3 else f"{100 * row.mean:.1f}"
         lines.append(
             f"| {TASK_LABELS[row.task]} | {_peer(row.peer)} | {row.config} | {buffer} "
             f"| {', '.join(str(s) for s in g.seed)} | {per_seed} "
-            f"| {100 * row.mean:.1f} | {' / '.join(f'{100 * v:.0f}' for v in g.final_success)} | {conv} "
+            f"| {mean} | {' / '.join(f'{100 * v:.0f}' for v in g.final_success)} | {conv} "
             f"| {g.train_wall_s.mean():.0f} |"
         )
     return "\n".join(lines)
