@@ -191,12 +191,11 @@ def main() -> None:
         os.environ.setdefault("XLA_FLAGS", ONE_THREAD_XLA)
     torch.set_num_threads(args.threads)
     torch.set_flush_denormal(True)  # all sides; without it SB3 and conseq slow down alike
-    precision = resolve("auto")
-    rate = matmul_rate(torch.bfloat16 if precision == "bfloat16" else torch.float32)
+    config_name = None if args.config == "thesis" else args.config
+    rates_of = {}  # precision -> FLOP/s of the roofline's matmul, measured once
     sbx = sbx_sac()
     print(
-        f"threads {args.threads}, core {args.core}, precision {precision}, 1024x1024 matmul "
-        f"{rate / 1e9:.1f} GFLOP/s, cpu {torch.backends.cpu.get_cpu_capability()}, "
+        f"threads {args.threads}, core {args.core}, cpu {torch.backends.cpu.get_cpu_capability()}, "
         f"{platform.processor() or platform.machine()}; sbx {'installed' if sbx else 'not installed'}"
     )
     reference = "sbx" if sbx else "SB3"
@@ -206,14 +205,18 @@ def main() -> None:
     )
     rows = []
     for task in args.tasks:
-        name = None if args.config == "thesis" else args.config
-        config = step_config(task, args.warmup // 2, config=name, population=args.population)
+        config = step_config(task, args.warmup // 2, config=config_name, population=args.population)
         p, sac = len(config.seeds), config.sac
+        precision = resolve(config.precision)
+        if precision not in rates_of:
+            rates_of[precision] = matmul_rate(torch.bfloat16 if precision == "bfloat16" else torch.float32)
+            print(f"precision {precision}: 1024x1024 matmul {rates_of[precision] / 1e9:.1f} GFLOP/s")
+        rate = rates_of[precision]
         with tempfile.TemporaryDirectory() as tmp:
             steppers = {
                 "conseq": conseq_stepper(config, args.warmup, f"{tmp}/eager"),
                 "conseq compiled": conseq_stepper(
-                    step_config(task, args.warmup // 2, True, name, args.population),
+                    step_config(task, args.warmup // 2, True, config_name, args.population),
                     args.warmup,
                     f"{tmp}/compiled",
                 ),
@@ -233,6 +236,7 @@ def main() -> None:
                 "task": task,
                 "learner": name,
                 "agents": agents[name],
+                "precision": precision if name.startswith("conseq") else "float32",
                 "ms_per_step": 1e3 * seconds[name],
                 "agent_steps_per_s": rates[name],
                 f"vs_{reference.lower()}_per_agent": rates[name] / rates[reference],
@@ -248,8 +252,7 @@ def main() -> None:
         meta = {
             "threads": args.threads,
             "core": args.core,
-            "precision": precision,
-            "matmul_gflops": rate / 1e9,
+            "matmul_gflops": {k: v / 1e9 for k, v in rates_of.items()},
             "config": args.config,
             "population": args.population,
             **provenance(),

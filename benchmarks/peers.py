@@ -43,6 +43,11 @@ SB3's hindsight buffer (``--her stored``) and, for the HER peers, with terminati
 relabeled goals (``--her terminating``)::
 
     python benchmarks/peers.py screen --out out/peers-screen --workers 2     # resumable
+    python benchmarks/peers.py screen-table --out out/peers-screen            # by configuration
+    python benchmarks/peers.py screen --peers sac_her --configs zoo --her terminating \
+        --seeds 25-29 --eval-seed 7000000 --out out/peers-held-out            # a chosen one, held out
+    python benchmarks/peers.py curves --out out/peers-screen --task via_point \
+        --pick sac_her:zoo:terminating --strong-run RUN --png curves.png      # learning curves
 
 Each job writes ``OUT/<task>__<peer>__<obs>[__<config>][__terminating]/seed<S>/``:
 ``episodes.parquet`` (success, length per training episode), ``result.json`` (the numbers), both
@@ -69,6 +74,7 @@ from pathlib import Path
 import numpy as np
 
 from conseq.deploy.evaluation import FRESH_SEED, HELD_OUT_SEED
+from conseq.run.config import parse_seeds
 
 TASKS = ("reach", "via_point", "velocity")
 #: The strong study's episode budgets (presets/strong.toml).
@@ -180,6 +186,14 @@ def load_grid(path: Path = GRID_FILE) -> dict[str, dict[str, dict]]:
     return grid
 
 
+def result_files(eval_seed: int) -> tuple[str, str]:
+    """A job's result and episodes file names for evaluation episodes from ``eval_seed``:
+    ``result.json`` and ``episodes.parquet`` on the screening episodes, ``result_eval<SEED>.json``
+    and ``episodes_eval<SEED>.parquet`` on others."""
+    suffix = "" if eval_seed == FRESH_SEED else f"_eval{eval_seed}"
+    return f"result{suffix}.json", f"episodes{suffix}.parquet"
+
+
 @dataclass(frozen=True)
 class Job:
     task: str
@@ -216,16 +230,12 @@ class Job:
     @property
     def result_file(self) -> str:
         """``result.json`` on the screening episodes, ``result_eval<SEED>.json`` on others."""
-        return f"result{self._eval_suffix}.json"
+        return result_files(self.eval_seed)[0]
 
     @property
     def episodes_file(self) -> str:
         """``episodes.parquet``, with the result's suffix (:attr:`result_file`)."""
-        return f"episodes{self._eval_suffix}.parquet"
-
-    @property
-    def _eval_suffix(self) -> str:
-        return "" if self.eval_seed == FRESH_SEED else f"_eval{self.eval_seed}"
+        return result_files(self.eval_seed)[1]
 
     def changes(self) -> dict:
         """The grid configuration's changes to the peer's starting point ({} for none)."""
@@ -557,13 +567,6 @@ def screen_jobs(
     ]
 
 
-def parse_seeds(text: str) -> list[int]:
-    if "-" in text:
-        lo, hi = text.split("-")
-        return list(range(int(lo), int(hi) + 1))
-    return [int(s) for s in text.split(",")]
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -600,6 +603,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     curves.add_argument("--strong-run", type=Path, default=None, help="a strong recipe run of the task")
     curves.add_argument("--png", type=Path, required=True)
+    table.set_defaults(pick=None)
     for p in (table, curves):
         p.add_argument("--eval-seed", type=int, default=FRESH_SEED, help="their first evaluation episode")
     for p in (one, grid, screen, summary, table, curves):
@@ -634,12 +638,15 @@ def _command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
         print(_grid_worker((job, str(args.out))))
     elif args.command == "grid":
         tasks, peers, observations = (text.split(",") for text in (args.tasks, args.peers, args.obs))
-        jobs = grid_jobs(tasks, peers, observations, parse_seeds(args.seeds), args.eval_seed)
+        try:
+            jobs = grid_jobs(tasks, peers, observations, list(parse_seeds(args.seeds)), args.eval_seed)
+        except ValueError as exc:
+            parser.error(str(exc))
         run_jobs(jobs, args.out, args.workers)
     elif args.command == "screen":
         configs = args.configs.split(",") if args.configs else None
         try:
-            seeds = tuple(parse_seeds(args.seeds)) if args.seeds else SCREEN_SEEDS
+            seeds = parse_seeds(args.seeds) if args.seeds else SCREEN_SEEDS
             jobs = screen_jobs(
                 args.peers.split(","),
                 args.her.split(","),
@@ -654,15 +661,17 @@ def _command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
     elif args.command in ("screen-table", "curves"):
         from peers_summary import learning_curves, screen_markdown  # benchmarks/peers_summary.py
 
-        result_file = Job("reach", "sac_her", "zoo", 0, 1, eval_seed=args.eval_seed).result_file
-        if args.command == "screen-table":
-            print(screen_markdown(args.out, result_file))
-            return
-        picks = [tuple(p.split(":")) for p in args.pick]
+        if not args.out.is_dir():
+            parser.error(f"--out {str(args.out)!r} is not a directory of peer jobs")
+        files = result_files(args.eval_seed)
+        picks = [tuple(p.split(":")) for p in args.pick or ()]
         if any(len(p) != 3 for p in picks):
             parser.error(f"--pick takes PEER:CONFIG:HER, got {args.pick}")
         try:
-            learning_curves(args.out, args.task, picks, args.strong_run, args.png, result_file)
+            if args.command == "screen-table":
+                print(screen_markdown(args.out, files[0]))
+                return
+            learning_curves(args.out, args.task, picks, args.strong_run, args.png, *files)
         except ValueError as exc:
             parser.error(str(exc))
         print(args.png)

@@ -77,13 +77,21 @@ def _peer(peer: str) -> str:
     return PEER_LABELS.get(peer, peer).split(" (")[0]
 
 
+#: The screen's observation (benchmarks/peers.py): the tables and curves read its jobs only.
+SCREEN_OBS = "relative"
+
+
 def _job_rows(out: Path, result_file: str = "result.json") -> pd.DataFrame:
-    """One row per finished job under ``out`` (its ``result_file``: result.json on the screening
-    episodes, result_eval<SEED>.json on others), with the job's folder."""
+    """One row per finished job of the screen's observation under ``out`` (its ``result_file``:
+    result.json on the screening episodes, result_eval<SEED>.json on others), with the job's
+    folder; ValueError where there is none."""
     rows = []
     for path in sorted(Path(out).glob(f"*/seed*/{result_file}")):
         row = json.loads(path.read_text())
-        rows.append({**row, "folder": str(path.parent)})
+        if row.get("obs") == SCREEN_OBS:
+            rows.append({**row, "folder": str(path.parent)})
+    if not rows:
+        raise ValueError(f"no finished jobs ({result_file}, observation {SCREEN_OBS!r}) under {str(out)!r}")
     return pd.DataFrame(rows)
 
 
@@ -93,8 +101,6 @@ def screen_markdown(out: Path, result_file: str = "result.json") -> str:
     from 3 seeds on), final training success, convergence episode and wall time per job; best mean
     first within a peer."""
     jobs = _job_rows(out, result_file)
-    if jobs.empty:
-        return f"no finished jobs ({result_file}) under {out}"
     lines = [
         "| task | peer | configuration | hindsight buffer | seeds "
         "| deterministic, 1,000 episodes, per seed % | mean % | final training success % "
@@ -133,7 +139,7 @@ def rolling_success(success: np.ndarray, window: int) -> np.ndarray:
 
 def learning_curves(
     out: Path, task: str, picks: list[tuple[str, str, str]], strong_run: Path | None, png: Path,
-    result_file: str = "result.json", window: int = 50,
+    result_file: str = "result.json", episodes_file: str = "episodes.parquet", window: int = 50,
 ) -> None:  # fmt: skip
     """One figure for ``task``: the training success (rolling over ``window`` episodes; the mean
     over seeds, the band from the lowest to the highest seed) of each picked peer configuration
@@ -145,7 +151,12 @@ def learning_curves(
     import matplotlib.pyplot as plt
 
     jobs = _job_rows(out, result_file)
-    episodes_file = result_file.replace("result", "episodes").replace(".json", ".parquet")
+    if strong_run is not None:
+        config = Path(strong_run) / "config.json"
+        if not config.is_file():
+            raise ValueError(f"--strong-run {str(strong_run)!r} is not a finished run (no config.json)")
+        if json.loads(config.read_text()).get("task") != task:
+            raise ValueError(f"--strong-run {str(strong_run)!r} is not a run of {task}")
     curves = {}
     for peer, config, her in picks:
         g = jobs[

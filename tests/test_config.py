@@ -11,6 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from conseq.env.tasks import TASKS
 from conseq.run.config import ConfigError, TrainConfig, config_from_dict, load_config
 
 
@@ -162,18 +163,21 @@ def test_old_runs_with_retired_keys_at_their_off_value_still_load(tmp_path):
         TrainedPolicy(run)
 
 
+def test_strong_physics_is_the_recipe_its_results_were_measured_with(monkeypatch):
+    """strong_physics holds the strong recipe of before the lean one (docs/results/strong/
+    config.toml, commit 4bbdcef's strong.toml) on every task, with velocity's physics changes."""
+    monkeypatch.chdir(Path(__file__).resolve().parents[1])
+    before = {t: load_config(Path("docs/results/strong/config.toml"), {"task": t}) for t in TASKS}
+    physics = {t: load_config("strong_physics", {"task": t}) for t in TASKS}
+    assert physics["reach"] == before["reach"] and physics["via_point"] == before["via_point"]
+    assert before["reach"].sac.updates_per_step == 2 and before["velocity"].sac.actor_components == 4
+    velocity = physics["velocity"]
+    assert velocity.backend == "kinematic" and velocity.backend_options == {"lag": 0.035, "lag_max": 0.085}
+    assert velocity.episodes == 4500 and velocity.sac == before["velocity"].sac
+    assert velocity.task_options == {**before["velocity"].task_options, "command_in_obs": True}
+
+
 def test_a_config_extends_another_for_the_same_task(tmp_path):
-    strong = load_config("strong", assignments=["task=velocity"])
-    physics = load_config("strong_physics", assignments=["task=velocity"])
-    assert physics.backend == "kinematic" and physics.backend_options == {"lag": 0.035, "lag_max": 0.085}
-    assert physics.episodes == 4500
-    # strong_physics keeps the recipe its results were measured with: 2 updates, a mixture of 4.
-    assert physics.sac == dataclasses.replace(strong.sac, updates_per_step=2, actor_components=4)
-    assert physics.task_options == {**strong.task_options, "command_in_obs": True}
-    reach = load_config("strong", assignments=["task=reach"])
-    assert load_config("strong_physics", assignments=["task=reach"]) == dataclasses.replace(
-        reach, sac=dataclasses.replace(reach.sac, updates_per_step=2)
-    )
     child = tmp_path / "child.toml"
     child.write_text('extends = "strong"\n[sac]\nlr = 1e-3\n')
     got = load_config(child, assignments=["task=via_point"])

@@ -214,10 +214,20 @@ def test_the_screen_table_and_the_learning_curves_read_the_jobs(peers, tmp_path,
     curves = ["curves", "--out", str(tmp_path), "--task", "via_point", "--png", str(png)]
     assert peers.main([*curves, "--pick", "sac_her:zoo:terminating"]) == 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    for bad in ("sac_her:zoo", "sac_her:net256:terminating"):  # malformed; not run
+    bad = [
+        [*curves, "--pick", "sac_her:zoo"],  # malformed
+        [*curves, "--pick", "sac_her:net256:terminating"],  # not run
+        [*curves, "--pick", "sac_her:zoo:terminating", "--strong-run", str(tmp_path / "none")],
+        ["screen-table", "--out", str(tmp_path / "missing")],
+        ["screen-table", "--out", str(tmp_path), "--eval-seed", "7000000"],  # none held out
+        ["screen", "--seeds", "a-b", "--out", str(tmp_path)],
+        ["grid", "--seeds", "3-1", "--out", str(tmp_path)],
+    ]
+    for argv in bad:
         with pytest.raises(SystemExit) as exit_:
-            peers.main([*curves, "--pick", bad])
-        assert exit_.value.code == 2
+            peers.main(argv)
+        assert exit_.value.code == 2, argv
+    assert len(capsys.readouterr().err.strip().splitlines()) == 2 * len(bad)  # usage and one line each
 
 
 def test_rolling_success_is_the_mean_of_the_last_episodes():

@@ -251,7 +251,7 @@ def test_pink_noise_run_draws_correlated_actions(tmp_path, components):
 
 
 @pytest.mark.learning
-def test_the_strong_recipe_learns_reach_as_the_recipe_before_it(tmp_path):
+def test_the_strong_recipe_learns_reach_by_episode_70(tmp_path):
     """The lean strong recipe (one update per step on reach) keeps the recipe before it (two:
     strong.toml of commit 4bbdcef) on a short run: reach, 100 episodes, seeds 0-1. Measured when
     the recipe changed (seeds 0-3, the same protocol): both recipes succeed in every training

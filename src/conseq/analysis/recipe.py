@@ -52,11 +52,10 @@ def table_recipe(parts: ReportParts) -> None:
         Table(
             "table-recipe",
             "Solving the tasks",
-            "The strong recipe (configs/strong.toml: hindsight goals, 3-step returns, critic layer "
-            "norm, 1 update per step (via point: 2), automatic α with target entropy -6, the terminal "
-            "target at the goal, goal-relative observations, the via phase flag; on velocity a mixture "
-            "of 2 Gaussians) and each variant that takes one "
-            "ingredient out of it (or adds one): final "
+            "The strong recipe (the study's config, each run's config.json; docs/recipe.md: hindsight "
+            "goals, n-step returns, critic layer norm, automatic α, the terminal target at the goal, "
+            "goal-relative observations, the via phase flag; on velocity a mixture actor) and each "
+            "variant that takes one ingredient out of it (or adds one): final "
             "success rate, episodes before convergence, seeds converged, the deterministic policy's "
             "success at the last evaluation, and the differences to the full recipe on the same task "
             "(pp: percentage points; between finished runs). Mean over seeds [95% bootstrap interval].",

@@ -226,7 +226,7 @@ _RECIPE = [
         "two_updates",
         {"sac": {"updates_per_step": 2}},
         "- 1 update per step (2)",
-        "#8c564b",
+        "#637939",
         ("reach", "velocity"),
     ),
     ("entropy_3", {"sac": {"target_entropy": -3.0}}, "- target entropy -6 (-3)", "#dbdb8d", None),
