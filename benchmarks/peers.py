@@ -603,6 +603,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     curves.add_argument("--strong-run", type=Path, default=None, help="a strong recipe run of the task")
     curves.add_argument("--png", type=Path, required=True)
+    table.add_argument(
+        "--recipe", type=Path, nargs="*", default=(), help="conseq evaluate --json files of the strong recipe"
+    )
     table.set_defaults(pick=None)
     for p in (table, curves):
         p.add_argument("--eval-seed", type=int, default=FRESH_SEED, help="their first evaluation episode")
@@ -669,7 +672,7 @@ def _command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
             parser.error(f"--pick takes PEER:CONFIG:HER, got {args.pick}")
         try:
             if args.command == "screen-table":
-                print(screen_markdown(args.out, files[0]))
+                print(screen_markdown(args.out, files[0], tuple(args.recipe)))
                 return
             learning_curves(args.out, args.task, picks, args.strong_run, args.png, *files)
         except ValueError as exc:

@@ -95,18 +95,54 @@ def _job_rows(out: Path, result_file: str = "result.json") -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def screen_markdown(out: Path, result_file: str = "result.json") -> str:
+def recipe_success(evaluation: Path) -> tuple[str, int, dict[int, float]]:
+    """The task, first evaluation episode and per-seed deterministic success of the strong recipe's
+    agents in a ``conseq evaluate RUN --json FILE`` file; ValueError for another file."""
+    try:
+        data = json.loads(Path(evaluation).read_text())
+        agents = data["modes"]["deterministic"]["agents"]
+        return data["task"], int(data["eval_seed"]), {int(s): a["success"] for s, a in agents.items()}
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"{str(evaluation)!r} is not a conseq evaluate --json file ({exc})") from None
+
+
+def _difference(peer: np.ndarray, recipe: np.ndarray) -> str:
+    """The peer's mean minus the recipe's in percentage points, with a 95% bootstrap interval that
+    resamples each side's seeds independently (their agents are not paired)."""
+    band = S.bootstrap_difference_curve(
+        np.asarray(peer, dtype=np.float64)[:, None],
+        np.asarray(recipe, dtype=np.float64)[:, None],
+        rng=data_rng(S.DEFAULT_SEED, np.concatenate([peer, recipe])),
+    )
+    return f"{100 * band.mean[0]:+.1f} [{100 * band.low[0]:+.1f}, {100 * band.high[0]:+.1f}]"
+
+
+def screen_markdown(out: Path, result_file: str = "result.json", recipes: tuple[Path, ...] = ()) -> str:
     """The screen as a Markdown table: per task and peer, each configuration and hindsight buffer
     with every seed's deterministic success, their mean (with a 95% bootstrap interval over seeds
     from 3 seeds on), final training success, convergence episode and wall time per job; best mean
-    first within a peer."""
+    first within a peer. ``recipes``: ``conseq evaluate --json`` files of the strong recipe on the
+    same evaluation episodes, one per task: its row, and each peer's difference to it."""
     jobs = _job_rows(out, result_file)
+    recipe = {}
+    for path in recipes:
+        task, eval_seed, success = recipe_success(path)
+        if eval_seed not in set(jobs.eval_seed):
+            raise ValueError(f"{str(path)!r} evaluates from episode seed {eval_seed}, the jobs do not")
+        recipe[task] = success
     lines = [
         "| task | peer | configuration | hindsight buffer | seeds "
         "| deterministic, 1,000 episodes, per seed % | mean % | final training success % "
-        "| converged at episode | wall per job [s] |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| converged at episode | wall per job [s] |" + (" vs the strong recipe, pp |" if recipe else ""),
+        "|---|---|---|---|---|---|---|---|---|---|" + ("---|" if recipe else ""),
     ]
+    for task, success in recipe.items():
+        values = np.array(list(success.values()))
+        lines.append(
+            f"| {TASK_LABELS[task]} | **strong recipe (conseq)** | shipped | | "
+            f"{', '.join(str(s) for s in success)} | {' / '.join(f'{100 * v:.1f}' for v in values)} "
+            f"| {_cell(values, 100)} | | | |" + (" |" if recipe else "")
+        )
     keys = ["task", "peer", "config", "her_semantics"]
     groups = jobs.groupby(keys, sort=False)
     table = groups.agg(mean=("fresh_success", "mean")).reset_index()
@@ -125,7 +161,9 @@ def screen_markdown(out: Path, result_file: str = "result.json") -> str:
             f"| {', '.join(str(s) for s in g.seed)} | {per_seed} "
             f"| {mean} | {' / '.join(f'{100 * v:.0f}' for v in g.final_success)} | {conv} "
             f"| {g.train_wall_s.mean():.0f} |"
-        )
+            + (f" {_difference(g.fresh_success.to_numpy(), np.array(list(recipe[row.task].values())))} |"
+               if row.task in recipe else (" |" if recipe else ""))
+        )  # fmt: skip
     return "\n".join(lines)
 
 

@@ -210,6 +210,15 @@ def test_the_screen_table_and_the_learning_curves_read_the_jobs(peers, tmp_path,
     rows = [line for line in capsys.readouterr().out.splitlines() if "| zoo |" in line]
     assert len(rows) == 1 and "termination recomputed" in rows[0]
     assert f"| {100 * result['fresh_success']:.1f} |" in rows[0]
+    evaluation = tmp_path / "recipe.json"  # what conseq evaluate --json writes, in part
+    agents = {"0": {"success": 1.0}, "1": {"success": 0.9}}
+    evaluation.write_text(json.dumps({"task": "via_point", "eval_seed": 2_000_000, "modes": {
+        "deterministic": {"agents": agents}}}))  # fmt: skip
+    assert peers.main(["screen-table", "--out", str(tmp_path), "--recipe", str(evaluation)]) == 0
+    rows = capsys.readouterr().out.splitlines()
+    assert "| 100.0 / 90.0 |" in next(r for r in rows if "**strong recipe" in r)
+    peer_row = next(r for r in rows if "| zoo |" in r)
+    assert f"| {100 * result['fresh_success'] - 95:+.1f} [" in peer_row  # the difference, in pp
     png = tmp_path / "curves.png"
     curves = ["curves", "--out", str(tmp_path), "--task", "via_point", "--png", str(png)]
     assert peers.main([*curves, "--pick", "sac_her:zoo:terminating"]) == 0
@@ -220,6 +229,7 @@ def test_the_screen_table_and_the_learning_curves_read_the_jobs(peers, tmp_path,
         [*curves, "--pick", "sac_her:zoo:terminating", "--strong-run", str(tmp_path / "none")],
         ["screen-table", "--out", str(tmp_path / "missing")],
         ["screen-table", "--out", str(tmp_path), "--eval-seed", "7000000"],  # none held out
+        ["screen-table", "--out", str(tmp_path), "--recipe", str(tmp_path / "curves.png")],
         ["screen", "--seeds", "a-b", "--out", str(tmp_path)],
         ["grid", "--seeds", "3-1", "--out", str(tmp_path)],
     ]
