@@ -129,19 +129,18 @@ def screen_markdown(out: Path, result_file: str = "result.json", recipes: tuple[
         task, eval_seed, success = recipe_success(path)
         if eval_seed not in set(jobs.eval_seed):
             raise ValueError(f"{str(path)!r} evaluates from episode seed {eval_seed}, the jobs do not")
-        recipe[task] = success
+        recipe[task] = (list(success), np.array(list(success.values())))
     lines = [
         "| task | peer | configuration | hindsight buffer | seeds "
         "| deterministic, 1,000 episodes, per seed % | mean % | final training success % "
         "| converged at episode | wall per job [s] |" + (" vs the strong recipe, pp |" if recipe else ""),
         "|---|---|---|---|---|---|---|---|---|---|" + ("---|" if recipe else ""),
     ]
-    for task, success in recipe.items():
-        values = np.array(list(success.values()))
+    for task, (seeds, values) in recipe.items():
         lines.append(
             f"| {TASK_LABELS[task]} | **strong recipe (conseq)** | shipped | | "
-            f"{', '.join(str(s) for s in success)} | {' / '.join(f'{100 * v:.1f}' for v in values)} "
-            f"| {_cell(values, 100)} | | | |" + (" |" if recipe else "")
+            f"{', '.join(str(s) for s in seeds)} | {' / '.join(f'{100 * v:.1f}' for v in values)} "
+            f"| {_cell(values, 100)} | | | | |"
         )
     keys = ["task", "peer", "config", "her_semantics"]
     groups = jobs.groupby(keys, sort=False)
@@ -161,18 +160,10 @@ def screen_markdown(out: Path, result_file: str = "result.json", recipes: tuple[
             f"| {', '.join(str(s) for s in g.seed)} | {per_seed} "
             f"| {mean} | {' / '.join(f'{100 * v:.0f}' for v in g.final_success)} | {conv} "
             f"| {g.train_wall_s.mean():.0f} |"
-            + (f" {_difference(g.fresh_success.to_numpy(), np.array(list(recipe[row.task].values())))} |"
+            + (f" {_difference(g.fresh_success.to_numpy(), recipe[row.task][1])} |"
                if row.task in recipe else (" |" if recipe else ""))
         )  # fmt: skip
     return "\n".join(lines)
-
-
-def rolling_success(success: np.ndarray, window: int) -> np.ndarray:
-    """The success rate over the last ``window`` training episodes (fewer at the start)."""
-    cumulative = np.concatenate([[0.0], np.cumsum(success, dtype=np.float64)])
-    ends = np.arange(1, len(success) + 1)
-    starts = np.maximum(0, ends - window)
-    return (cumulative[ends] - cumulative[starts]) / (ends - starts)
 
 
 def learning_curves(
@@ -214,7 +205,7 @@ def learning_curves(
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for label, runs in curves.items():
         length = min(len(r) for r in runs)
-        stack = np.stack([rolling_success(r[:length], window) for r in runs])
+        stack = np.stack([S.rolling_mean(r[:length], window) for r in runs])
         x = np.arange(1, length + 1)
         (line,) = ax.plot(x, stack.mean(axis=0), label=label)
         ax.fill_between(x, stack.min(axis=0), stack.max(axis=0), color=line.get_color(), alpha=0.15)

@@ -240,11 +240,8 @@ def test_the_screen_table_and_the_learning_curves_read_the_jobs(peers, tmp_path,
     assert len(capsys.readouterr().err.strip().splitlines()) == 2 * len(bad)  # usage and one line each
 
 
-def test_rolling_success_is_the_mean_of_the_last_episodes():
-    sys.path.insert(0, str(BENCHMARKS))
-    try:
-        from peers_summary import rolling_success
-    finally:
-        sys.path.remove(str(BENCHMARKS))
-    got = rolling_success([1, 0, 1, 1, 0], window=2)
+def test_the_curves_rolling_success_is_the_mean_of_the_last_episodes():
+    from conseq.analysis.stats import rolling_mean  # what the learning curves draw
+
+    got = rolling_mean([1, 0, 1, 1, 0], window=2)
     assert list(got) == [1.0, 0.5, 0.5, 1.0, 0.5]
