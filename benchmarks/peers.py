@@ -601,7 +601,13 @@ def main(argv: list[str] | None = None) -> int:
     curves.add_argument(
         "--pick", action="append", required=True, help="PEER:CONFIG:HER (HER: terminating, stored or none)"
     )
-    curves.add_argument("--strong-run", type=Path, default=None, help="a strong recipe run of the task")
+    curves.add_argument(
+        "--strong-run",
+        type=Path,
+        action="append",
+        default=[],
+        help="a strong recipe run of the task (repeatable)",
+    )
     curves.add_argument("--png", type=Path, required=True)
     table.add_argument(
         "--recipe", type=Path, nargs="*", default=(), help="conseq evaluate --json files of the strong recipe"
@@ -674,7 +680,7 @@ def _command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
             if args.command == "screen-table":
                 print(screen_markdown(args.out, files[0], tuple(args.recipe)))
                 return
-            learning_curves(args.out, args.task, picks, args.strong_run, args.png, *files)
+            learning_curves(args.out, args.task, picks, tuple(args.strong_run), args.png, *files)
         except ValueError as exc:
             parser.error(str(exc))
         print(args.png)

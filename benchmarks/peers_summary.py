@@ -122,14 +122,19 @@ def screen_markdown(out: Path, result_file: str = "result.json", recipes: tuple[
     with every seed's deterministic success, their mean (with a 95% bootstrap interval over seeds
     from 3 seeds on), final training success, convergence episode and wall time per job; best mean
     first within a peer. ``recipes``: ``conseq evaluate --json`` files of the strong recipe on the
-    same evaluation episodes, one per task: its row, and each peer's difference to it."""
+    same evaluation episodes (several for one task, a study's populations, merge their agents):
+    its row, and each peer's difference to it."""
     jobs = _job_rows(out, result_file)
-    recipe = {}
+    agents: dict[str, dict[int, float]] = {}
     for path in recipes:
         task, eval_seed, success = recipe_success(path)
         if eval_seed not in set(jobs.eval_seed):
             raise ValueError(f"{str(path)!r} evaluates from episode seed {eval_seed}, the jobs do not")
-        recipe[task] = (list(success), np.array(list(success.values())))
+        shared = set(success) & set(agents.get(task, {}))
+        if shared:
+            raise ValueError(f"{str(path)!r} evaluates seeds {sorted(shared)} of {task} a second time")
+        agents.setdefault(task, {}).update(success)
+    recipe = {task: (sorted(s), np.array([s[k] for k in sorted(s)])) for task, s in agents.items()}
     lines = [
         "| task | peer | configuration | hindsight buffer | seeds "
         "| deterministic, 1,000 episodes, per seed % | mean % | final training success % "
@@ -167,20 +172,21 @@ def screen_markdown(out: Path, result_file: str = "result.json", recipes: tuple[
 
 
 def learning_curves(
-    out: Path, task: str, picks: list[tuple[str, str, str]], strong_run: Path | None, png: Path,
+    out: Path, task: str, picks: list[tuple[str, str, str]], strong_runs: tuple[Path, ...], png: Path,
     result_file: str = "result.json", episodes_file: str = "episodes.parquet", window: int = 50,
 ) -> None:  # fmt: skip
     """One figure for ``task``: the training success (rolling over ``window`` episodes; the mean
     over seeds, the band from the lowest to the highest seed) of each picked peer configuration
-    ``(peer, config, her_semantics)`` under ``out`` and of the strong recipe's run ``strong_run``
-    (a run directory with its episodes.parquet), against the training episode."""
+    ``(peer, config, her_semantics)`` under ``out`` and of the strong recipe's runs ``strong_runs``
+    (run directories with their episodes.parquet: a study's populations of the task, their agents
+    pooled), against the training episode."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     jobs = _job_rows(out, result_file)
-    if strong_run is not None:
+    for strong_run in strong_runs:
         config = Path(strong_run) / "config.json"
         if not config.is_file():
             raise ValueError(f"--strong-run {str(strong_run)!r} is not a finished run (no config.json)")
@@ -197,8 +203,11 @@ def learning_curves(
         seeds = ", ".join(str(s) for s in g.seed)
         buffer = {"terminating": ", termination recomputed", "stored": ", SB3's buffer"}.get(her, "")
         curves[f"{_peer(peer)}: {config}{buffer} (seeds {seeds})"] = runs
-    if strong_run is not None:
-        frame = pd.read_parquet(Path(strong_run) / "episodes.parquet")
+    if strong_runs:
+        frames = [pd.read_parquet(Path(r) / "episodes.parquet") for r in strong_runs]
+        if sum(f.seed.nunique() for f in frames) != len(set().union(*(set(f.seed) for f in frames))):
+            raise ValueError("the --strong-run runs share a seed")
+        frame = pd.concat(frames)
         runs = [s.sort_values("episode").is_success.to_numpy(np.float64) for _, s in frame.groupby("seed")]
         seeds = ", ".join(str(s) for s in sorted(frame.seed.unique()))
         curves[f"strong recipe, conseq (seeds {seeds})"] = runs

@@ -219,6 +219,12 @@ def test_the_screen_table_and_the_learning_curves_read_the_jobs(peers, tmp_path,
     assert "| 100.0 / 90.0 |" in next(r for r in rows if "**strong recipe" in r)
     peer_row = next(r for r in rows if "| zoo |" in r)
     assert f"| {100 * result['fresh_success'] - 95:+.1f} [" in peer_row  # the difference, in pp
+    halves = [tmp_path / "recipe_seed0.json", tmp_path / "recipe_seed1.json"]  # two populations
+    for half, seed in zip(halves, agents, strict=True):
+        half.write_text(json.dumps({"task": "via_point", "eval_seed": 2_000_000, "modes": {
+            "deterministic": {"agents": {seed: agents[seed]}}}}))  # fmt: skip
+    assert peers.main(["screen-table", "--out", str(tmp_path), "--recipe", *map(str, halves[::-1])]) == 0
+    assert capsys.readouterr().out.splitlines() == rows  # pooled, in seed order
     png = tmp_path / "curves.png"
     curves = ["curves", "--out", str(tmp_path), "--task", "via_point", "--png", str(png)]
     assert peers.main([*curves, "--pick", "sac_her:zoo:terminating"]) == 0
@@ -230,6 +236,7 @@ def test_the_screen_table_and_the_learning_curves_read_the_jobs(peers, tmp_path,
         ["screen-table", "--out", str(tmp_path / "missing")],
         ["screen-table", "--out", str(tmp_path), "--eval-seed", "7000000"],  # none held out
         ["screen-table", "--out", str(tmp_path), "--recipe", str(tmp_path / "curves.png")],
+        ["screen-table", "--out", str(tmp_path), "--recipe", str(evaluation), str(halves[0])],  # seed 0 twice
         ["screen", "--seeds", "a-b", "--out", str(tmp_path)],
         ["grid", "--seeds", "3-1", "--out", str(tmp_path)],
     ]
