@@ -15,7 +15,9 @@ Peers, each from its published hyperparameters:
   two critics 1024-1024 (the paper's are 2048 wide), batch renormalisation in actor and critics
   (momentum 0.99, renormalisation warm-up 100,000 steps), no target networks, entropy target
   -|A| = -3. It takes no goal dictionaries: no HER, and no VecNormalize (its batch
-  renormalisation normalises its inputs); it learns on the flat environment.
+  renormalisation normalises its inputs); it learns on the flat environment. Its screen starts
+  from critics 256-256 (``qf256``), about 10x faster a step on CPU cores than 1024 wide
+  (peers_grid.toml says what each width costs).
 
 The HER peers run on the goal-dictionary environments of :mod:`conseq.env.wrappers`, on two
 observations: ``zoo`` (the thesis's observation, goal in world coordinates, no via phase: the task

@@ -80,6 +80,10 @@ def test_crossq_arguments_are_sbx_defaults_with_the_grid_changes(peers):
         assert arguments == {**peers.SBX_CROSSQ, **{k: changes[k] for k in changes.keys() - policy_changes}}
     qf256 = peers.model_arguments(peers.Job("velocity", "crossq", "relative", 0, 10, "qf256"))
     assert qf256["policy_kwargs"]["net_arch"] == {"pi": [256, 256], "qf": [256, 256]}
+    around_qf256 = {
+        c for c, changes in grid.items() if changes.get("net_arch") == {"pi": [256, 256], "qf": [256, 256]}
+    }
+    assert len(around_qf256) >= 9 and grid.keys() - around_qf256 == {"sbx", "qf512"}  # the CPU anchor
     assert (
         peers.model_arguments(peers.Job("velocity", "crossq", "relative", 0, 10, "delay1"))["policy_delay"]
         == 1
