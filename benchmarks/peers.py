@@ -65,7 +65,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import time
@@ -77,6 +76,7 @@ import numpy as np
 
 from conseq.deploy.evaluation import FRESH_SEED, HELD_OUT_SEED
 from conseq.run.config import parse_seeds
+from conseq.run.rundir import machine
 
 TASKS = ("reach", "via_point", "velocity")
 #: The strong study's episode budgets (presets/strong.toml).
@@ -459,7 +459,7 @@ def run_job(job: Job, out: Path, fresh_episodes: int = FRESH_EPISODES) -> dict:
         "hyperparameters": _named(arguments)
         | {"normalize": normalize if job.goal_dict else "none (CrossQ's batch renormalisation)"},
         "commit": _commit(),
-        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+        "machine": machine(),
     }
     frame = pd.DataFrame({"success": success, "length": recorder.length[: job.episodes]})
     folder = job.dir(out)

@@ -287,3 +287,20 @@ def test_the_check_finds_what_is_missing(tmp_path, files, expected):
 def test_without_git_every_file_counts(tmp_path):
     files = _tree(tmp_path, {"s/a.csv": "", "s/figs/f.png": "", "README.md": ""})
     assert committed_files(tmp_path) == files
+
+
+def test_the_machine_names_its_cpu_and_vector_instructions(tmp_path, monkeypatch):
+    from conseq.run import rundir
+
+    cpuinfo = tmp_path / "cpuinfo"
+    cpuinfo.write_text("processor\t: 0\nmodel name\t: AMD EPYC 7B13\nflags\t\t: fpu sse2 avx avx2 fma\n" * 2)
+    real_path = rundir.Path
+    monkeypatch.setattr(rundir, "Path", lambda p: cpuinfo if p == "/proc/cpuinfo" else real_path(p))
+    monkeypatch.setattr(rundir.os, "cpu_count", lambda: 2)
+    monkeypatch.setattr(rundir.platform, "machine", lambda: "x86_64")
+    assert rundir.machine() == "x86_64, 2 cores, AMD EPYC 7B13, AVX2"
+    cpuinfo.write_text("model name\t: Xeon\nflags\t\t: avx2 avx512f avx512_bf16\n")
+    assert rundir.machine().endswith("Xeon, AVX-512 BF16")
+    cpuinfo.unlink()  # not Linux
+    assert rundir.machine() == "x86_64, 2 cores"
+    assert rundir.provenance()["machine"] == "x86_64, 2 cores"

@@ -12,6 +12,7 @@ foreign raises :class:`RunDirError` naming the file and what is wrong with it.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import platform
@@ -96,12 +97,34 @@ def git_commit() -> str | None:
     return out.stdout.strip() or None if out.returncode == 0 else None
 
 
+#: CPU flags of /proc/cpuinfo and the instructions they name, widest first (:func:`machine`).
+VECTOR_ISAS = (("avx512_bf16", "AVX-512 BF16"), ("avx512f", "AVX-512"), ("avx2", "AVX2"))
+
+
+def machine() -> str:
+    """The machine a result was measured on, as a speed figure needs it: architecture, cores, the
+    CPU's model and its widest vector instructions (``AVX-512 BF16``, ``AVX-512``, ``AVX2``: what
+    float32 and bfloat16 products run at), e.g. ``x86_64, 2 cores, AMD EPYC, AVX2``. The model and
+    instructions come from /proc/cpuinfo, and are left out where it is missing (not Linux)."""
+    model, flags = "", set()
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            key, _, value = line.partition(":")
+            if key.strip() == "model name" and not model:
+                model = value.strip()
+            elif key.strip() == "flags" and not flags:
+                flags = set(value.split())
+    isa = next((name for flag, name in VECTOR_ISAS if flag in flags), "")
+    return ", ".join(p for p in (platform.machine(), f"{os.cpu_count()} cores", model, isa) if p)
+
+
 def provenance() -> dict[str, str | None]:
-    """Where a result comes from: the source commit, the command line and the machine (CPU, cores)."""
+    """Where a result comes from: the source commit, the command line and the machine
+    (:func:`machine`)."""
     return {
         "commit": git_commit(),
         "command": shlex.join([Path(sys.argv[0]).name, *sys.argv[1:]]),
-        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+        "machine": machine(),
     }
 
 
