@@ -10,6 +10,7 @@ import json
 import sys
 from pathlib import Path
 
+import pandas as pd
 import pytest
 from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -233,10 +234,23 @@ def test_the_screen_table_and_the_learning_curves_read_the_jobs(peers, tmp_path,
     curves = ["curves", "--out", str(tmp_path), "--task", "via_point", "--png", str(png)]
     assert peers.main([*curves, "--pick", "sac_her:zoo:terminating"]) == 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    populations = []  # the recipe's runs as a study's populations write them, in part
+    for name, seeds in (("pop0", [25, 26]), ("pop1", [27])):
+        run = tmp_path / name
+        run.mkdir()
+        (run / "config.json").write_text(json.dumps({"task": "via_point"}))
+        episodes = [{"seed": s, "episode": e, "is_success": e > 1} for s in seeds for e in range(4)]
+        pd.DataFrame(episodes).to_parquet(run / "episodes.parquet")
+        populations.append(str(run))
+    png.unlink()
+    pick = ["--pick", "sac_her:zoo:terminating"]
+    assert peers.main([*curves, *pick, "--strong-run", populations[0], "--strong-run", populations[1]]) == 0
+    assert png.is_file()
     bad = [
         [*curves, "--pick", "sac_her:zoo"],  # malformed
         [*curves, "--pick", "sac_her:net256:terminating"],  # not run
         [*curves, "--pick", "sac_her:zoo:terminating", "--strong-run", str(tmp_path / "none")],
+        [*curves, *pick, "--strong-run", populations[0], "--strong-run", populations[0]],  # seeds twice
         ["screen-table", "--out", str(tmp_path / "missing")],
         ["screen-table", "--out", str(tmp_path), "--eval-seed", "7000000"],  # none held out
         ["screen-table", "--out", str(tmp_path), "--recipe", str(tmp_path / "curves.png")],
