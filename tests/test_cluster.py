@@ -5,6 +5,7 @@ end in runs identical, episode for episode, to an uninterrupted study's."""
 
 import json
 import os
+import secrets
 import shutil
 import signal
 import socket
@@ -140,6 +141,12 @@ def cluster():
         "RAY_health_check_period_ms": "1000",
         "RAY_health_check_failure_threshold": "10",
     }
+    # Ray 2.61 and newer refuse to start a cluster without an authentication token; every node and
+    # client gets the same one (the drivers and queries copy os.environ: docs/scale_out.md).
+    auth = pytest.MonkeyPatch()
+    auth.setenv("RAY_AUTH_MODE", "token")
+    auth.setenv("RAY_AUTH_TOKEN", secrets.token_hex(32))
+    env.update(RAY_AUTH_MODE=os.environ["RAY_AUTH_MODE"], RAY_AUTH_TOKEN=os.environ["RAY_AUTH_TOKEN"])
     common = ["--num-cpus=1", "--object-store-memory=80000000", "--disable-usage-stats"]
     nodes = {"head": root / "head", "second": root / "second"}
     for scratch in nodes.values():
@@ -152,8 +159,9 @@ def cluster():
         _start_node(second, {**env, "TMPDIR": str(nodes["second"])}, address, 2, deadline, root / "ray")
         yield address, nodes
     finally:
-        subprocess.run([RAY, "stop", "--force"], capture_output=True)
+        subprocess.run([RAY, "stop", "--force"], capture_output=True, env=env)
         shutil.rmtree(root, ignore_errors=True)
+        auth.undo()
 
 
 @pytest.fixture(scope="module")
