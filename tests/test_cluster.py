@@ -135,18 +135,17 @@ def cluster():
     address = f"127.0.0.1:{port}"
     # Health checks every second find the node that disappears quickly; 10 missed checks in a row
     # (not Ray's 5) before a node counts as dead keep a busy machine's slow replies from it.
+    # Ray 2.61 and newer refuse to start a cluster without an authentication token; every node and
+    # client gets the same one (the drivers and queries copy os.environ: docs/scale_out.md).
+    auth = pytest.MonkeyPatch()
+    auth.setenv("RAY_AUTH_MODE", "token")
+    auth.setenv("RAY_AUTH_TOKEN", secrets.token_hex(32))
     env = {
         **os.environ,
         "OMP_NUM_THREADS": "1",
         "RAY_health_check_period_ms": "1000",
         "RAY_health_check_failure_threshold": "10",
     }
-    # Ray 2.61 and newer refuse to start a cluster without an authentication token; every node and
-    # client gets the same one (the drivers and queries copy os.environ: docs/scale_out.md).
-    auth = pytest.MonkeyPatch()
-    auth.setenv("RAY_AUTH_MODE", "token")
-    auth.setenv("RAY_AUTH_TOKEN", secrets.token_hex(32))
-    env.update(RAY_AUTH_MODE=os.environ["RAY_AUTH_MODE"], RAY_AUTH_TOKEN=os.environ["RAY_AUTH_TOKEN"])
     common = ["--num-cpus=1", "--object-store-memory=80000000", "--disable-usage-stats"]
     nodes = {"head": root / "head", "second": root / "second"}
     for scratch in nodes.values():
