@@ -117,6 +117,31 @@ def _replay_with(rewards, ended, obs_dim=9):
     return replay
 
 
+def test_a_gathered_batch_holds_each_fields_values_and_is_a_copy():
+    replay = PopulationReplay(2, 8, 4, 3)
+    for i in range(5):
+        value = torch.tensor([float(i), 10.0 + i])
+        replay.add(
+            value[:, None].expand(2, 4),
+            value[:, None].expand(2, 3) + 0.5,
+            value + 0.25,
+            value[:, None].expand(2, 4) + 1,
+            value * 0,
+            value * 0 + 1,
+            value + 2,
+        )
+    index = torch.tensor([[4, 0], [2, 3]])
+    batch = replay.gather(index)
+    agent = torch.tensor([[0.0], [10.0]])
+    assert torch.equal(batch["obs"], (agent + index)[..., None].expand(2, 2, 4))
+    assert torch.equal(batch["action"], (agent + index + 0.5)[..., None].expand(2, 2, 3))
+    assert torch.equal(batch["reward"], agent + index + 0.25)
+    assert torch.equal(batch["next_obs"][..., 0], agent + index + 1)
+    assert torch.equal(batch["ended"], torch.ones(2, 2)) and torch.equal(batch["phase"], agent + index + 2)
+    batch["obs"] += 100.0
+    assert torch.equal(replay.gather(index)["obs"], (agent + index)[..., None].expand(2, 2, 4))
+
+
 def test_n_step_targets_sum_the_right_rewards():
     rewards = [1.0, 2.0, 4.0, 8.0, 16.0, 32.0]
     ended = [0, 0, 1, 0, 0, 0]  # episode 1: steps 0-2; episode 2: steps 3-5 (still running)

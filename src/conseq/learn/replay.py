@@ -34,9 +34,17 @@ class PopulationReplay:
             "ended": (),
             "phase": (),
         }
-        self.data = {
-            k: torch.zeros(num_agents, capacity, *shape, device=self.device) for k, shape in shapes.items()
-        }
+        # One (P, capacity, width) tensor holds every field side by side, so that a batch is one
+        # gather rather than one per field; ``data`` names each field's columns (views into it).
+        widths = {k: shape[0] if shape else 1 for k, shape in shapes.items()}
+        self._storage = torch.zeros(num_agents, capacity, sum(widths.values()), device=self.device)
+        self._columns: dict[str, slice] = {}
+        start = 0
+        for k, width in widths.items():
+            self._columns[k] = slice(start, start + width)
+            start += width
+        self._shapes = shapes
+        self.data = {k: self._field(self._storage, k) for k in shapes}
         #: Slot of the last transition of each slot's episode (-1 while the episode runs).
         self.episode_end = torch.full((num_agents, capacity), -1, dtype=torch.long, device=self.device)
         #: Slot where each agent's current episode began.
@@ -90,10 +98,20 @@ class PopulationReplay:
         end = self.episode_end[rows, index]
         return torch.where(end >= 0, (end - index) % self.capacity, self.newer(index)) + 1
 
+    def _field(self, packed: Tensor, name: str) -> Tensor:
+        """Field ``name`` (..., *shape) of packed rows (..., width): a view."""
+        columns = packed[..., self._columns[name]]
+        return columns if self._shapes[name] else columns[..., 0]
+
     def gather(self, index: Tensor, names: tuple[str, ...] = _FIELDS) -> dict[str, Tensor]:
-        """The transitions at slots ``index`` (P, B): a dict of (P, B, ...) tensors."""
-        rows = torch.arange(self.num_agents, device=self.device)[:, None]
-        return {name: self.data[name][rows, index % self.capacity] for name in names}
+        """The transitions at slots ``index`` (P, B): a dict of (P, B, ...) tensors, views into
+        one gathered copy (writing to one leaves the replay as it was)."""
+        flat = (
+            torch.arange(self.num_agents, device=self.device)[:, None] * self.capacity + index % self.capacity
+        )
+        packed = self._storage.view(-1, self._storage.shape[-1]).index_select(0, flat.flatten())
+        packed = packed.view(*index.shape, -1)
+        return {name: self._field(packed, name) for name in names}
 
     def sample(self, batch_size: int, generators: list[torch.Generator]) -> dict[str, Tensor]:
         """A batch (P, batch_size, ...) per agent of one-step transitions, uniform over what is stored."""

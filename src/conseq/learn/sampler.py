@@ -104,19 +104,21 @@ class BatchSampler:
         step = self.replay.gather(index)
         if relabel is None or not relabel.any():
             return step
-        rows = relabel.cpu().numpy()
+        # Every row relabeled, then kept where ``relabel`` says: one pass, no masked copies.
         obs, next_obs, reward, terminated = self.task.relabel(
-            step["obs"].cpu().numpy()[rows],
-            step["next_obs"].cpu().numpy()[rows],
-            step["phase"].cpu().numpy()[rows],
-            goal.cpu().numpy()[rows].astype(np.float64),
+            step["obs"].cpu().numpy(),
+            step["next_obs"].cpu().numpy(),
+            step["phase"].cpu().numpy(),
+            goal.cpu().numpy().astype(np.float64),
         )
         device = index.device
-        where = torch.from_numpy(rows).to(device)
-        step["obs"][where] = torch.from_numpy(obs).to(device)
-        step["next_obs"][where] = torch.from_numpy(next_obs).to(device)
-        step["reward"][where] = torch.from_numpy(reward.astype(np.float32)).to(device)
         terminated = torch.from_numpy(terminated).to(device)
-        step["done"][where] = (terminated & (not self.bootstrap_at_goal)).float()
-        step["ended"][where] = torch.maximum(step["ended"][where], terminated.float())
+        mask = relabel[..., None]
+        step["obs"] = torch.where(mask, torch.from_numpy(obs).to(device), step["obs"])
+        step["next_obs"] = torch.where(mask, torch.from_numpy(next_obs).to(device), step["next_obs"])
+        step["reward"] = torch.where(
+            relabel, torch.from_numpy(reward.astype(np.float32)).to(device), step["reward"]
+        )
+        step["done"] = torch.where(relabel, (terminated & (not self.bootstrap_at_goal)).float(), step["done"])
+        step["ended"] = torch.where(relabel, torch.maximum(step["ended"], terminated.float()), step["ended"])
         return step
