@@ -36,14 +36,13 @@ class PopulationReplay:
         }
         # One (P, capacity, width) tensor holds every field side by side, so that a batch is one
         # gather rather than one per field; ``data`` names each field's columns (views into it).
-        widths = {k: shape[0] if shape else 1 for k, shape in shapes.items()}
-        self._storage = torch.zeros(num_agents, capacity, sum(widths.values()), device=self.device)
-        self._columns: dict[str, slice] = {}
-        start = 0
-        for k, width in widths.items():
-            self._columns[k] = slice(start, start + width)
-            start += width
-        self._shapes = shapes
+        # A vector field is a slice of columns, a scalar one a single column.
+        self._columns: dict[str, slice | int] = {}
+        width = 0
+        for k, shape in shapes.items():
+            self._columns[k] = slice(width, width + shape[0]) if shape else width
+            width += shape[0] if shape else 1
+        self._storage = torch.zeros(num_agents, capacity, width, device=self.device)
         self.data = {k: self._field(self._storage, k) for k in shapes}
         #: Slot of the last transition of each slot's episode (-1 while the episode runs).
         self.episode_end = torch.full((num_agents, capacity), -1, dtype=torch.long, device=self.device)
@@ -100,8 +99,7 @@ class PopulationReplay:
 
     def _field(self, packed: Tensor, name: str) -> Tensor:
         """Field ``name`` (..., *shape) of packed rows (..., width): a view."""
-        columns = packed[..., self._columns[name]]
-        return columns if self._shapes[name] else columns[..., 0]
+        return packed[..., self._columns[name]]
 
     def gather(self, index: Tensor, names: tuple[str, ...] = _FIELDS) -> dict[str, Tensor]:
         """The transitions at slots ``index`` (P, B): a dict of (P, B, ...) tensors, views into
