@@ -49,6 +49,7 @@ import conseq
 from conseq.env.robot import ACTION_DIM
 from conseq.env.tasks import TASKS
 from conseq.learn.precision import resolve
+from conseq.learn.process import prepare_cpu_process
 from conseq.run.config import load_config
 from conseq.run.rundir import provenance
 from conseq.run.train import Trainer
@@ -87,9 +88,11 @@ def step_config(
     compile: bool = False,
     config: str | None = "strong",
     population: int | None = None,
+    extra: tuple[str, ...] = (),
 ):
     """The benchmarked config: ``config`` (a shipped name or path; None: the thesis's defaults) on
-    ``task`` with ``population`` agents (default: the strong study's, :data:`POPULATION`)."""
+    ``task`` with ``population`` agents (default: the strong study's, :data:`POPULATION`) and
+    the ``extra`` assignments (key=value)."""
     agents = population or POPULATION[task]
     return load_config(
         config,
@@ -102,6 +105,7 @@ def step_config(
             "log_steps=false",
             "tensorboard=false",
             f"compile={str(compile).lower()}",
+            *extra,
         ],
     )
 
@@ -190,7 +194,7 @@ def main() -> None:
     if args.threads == 1:  # before jax is imported: XLA's CPU client on one thread, as torch
         os.environ.setdefault("XLA_FLAGS", ONE_THREAD_XLA)
     torch.set_num_threads(args.threads)
-    torch.set_flush_denormal(True)  # all sides; without it SB3 and conseq slow down alike
+    prepare_cpu_process()  # all sides: flushed denormals, and glibc keeping freed memory
     config_name = None if args.config == "thesis" else args.config
     rates_of = {}  # precision -> FLOP/s of the roofline's matmul, measured once
     sbx = sbx_sac()

@@ -15,6 +15,7 @@ import argparse
 import torch
 from bench_sac_throughput import seconds_per_step
 
+from conseq.learn.process import prepare_cpu_process
 from conseq.run.config import load_config
 
 #: Takes velocity's actor out of configs/strong.toml: the single Gaussian without the average.
@@ -51,7 +52,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=200, help="timed population steps")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    torch.set_flush_denormal(True)
+    prepare_cpu_process()
     # Interleaved, twice each, the faster of the two kept: the first timing in a process runs slow.
     gaussian, mixture = float("inf"), float("inf")
     for _ in range(2):

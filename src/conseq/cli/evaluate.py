@@ -75,9 +75,8 @@ def register(app: typer.Typer) -> None:
         json_path: Path = typer.Option(None, "--json", help="Also write the numbers to this JSON file."),
     ) -> None:
         """A finished run's agents on fresh episodes: success [95% interval], time-outs, stalls."""
-        import torch
-
         from conseq.deploy.evaluation import evaluate_run, parse_modes, run_backend
+        from conseq.learn.process import prepare_cpu_process
         from conseq.run.rundir import atomic_write, provenance
 
         if episodes < 1:
@@ -106,7 +105,7 @@ def register(app: typer.Typer) -> None:
         options = backend_options(name, backend_option, base)
         if json_path is not None:
             check_json_path(json_path)
-        torch.set_flush_denormal(True)
+        prepare_cpu_process()
         agents = None if seed is None else [seed]
         try:
             results = evaluate_run(run, episodes, eval_seed, noise_seed, modes, agents, name, options)

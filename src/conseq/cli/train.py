@@ -10,6 +10,7 @@ import torch
 import typer
 from tqdm import tqdm
 
+from conseq.learn.process import prepare_cpu_process
 from conseq.run.config import ConfigError, load_config, parse_seeds
 from conseq.run.ownership import Owned
 from conseq.run.rundir import RunDirError, RunFinished
@@ -90,7 +91,7 @@ def register(app: typer.Typer) -> None:
         """Train SAC agents, one per seed, in lockstep; logs, checkpoints and resumes."""
         if threads:
             torch.set_num_threads(threads)
-        torch.set_flush_denormal(True)
+        prepare_cpu_process()
         progress = _Progress()
         try:
             if resume_dir is not None:

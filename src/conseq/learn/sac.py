@@ -114,7 +114,13 @@ class StackedMLP(torch.nn.Module):
         for i, (w, b) in enumerate(zip(self.weights, self.biases)):
             if detach_params:
                 w, b = w.detach(), b.detach()
-            x = torch.baddbmm(b, x, w)
+            if w.shape[-1] == 1:
+                # A single output (the critics' value) as a product and a sum over features: the
+                # batched matrix product of width 1 and its backward (an outer product and a
+                # matrix-vector product) run several times slower per FLOP on the CPU.
+                x = torch.sum(x * w.mT, dim=-1, keepdim=True) + b
+            else:
+                x = torch.baddbmm(b, x, w)
             if i < last:
                 if self.layer_norm:
                     x = torch.nn.functional.layer_norm(x, x.shape[-1:])

@@ -247,11 +247,10 @@ def run_job(
     Returns the outcome ('trained', 'resumed', 'skipped'; ``"busy: <who>"`` for a run that
     another live process writes in place), or, where the worker cannot see the storage,
     ``(outcome, files)``: the finished run's files (name -> bytes, without its checkpoint)."""
-    import torch
-
     from conseq.approx import provided_files
+    from conseq.learn.process import prepare_cpu_process
 
-    torch.set_flush_denormal(True)
+    prepare_cpu_process()
     if placement is None:
         return _run_in_place(config_dict, Path(run_dir))
     with provided_files(approximators or {}):

@@ -1,0 +1,56 @@
+"""The process settings the training loop's CPU arithmetic runs fastest under.
+
+Two are set, once per process, by :func:`prepare_cpu_process`:
+
+- **Denormal floats flushed to zero.** Without it, the tiny gradients late in training drive
+  SB3's update and ours into the CPU's slow path alike.
+- **glibc's allocator keeps the memory a step frees.** glibc hands each allocation above its
+  mmap threshold (128 KiB at start, raised as large blocks come back) fresh pages from the
+  kernel, and gives the heap's free top back to it above its trim threshold. An update allocates
+  and frees tens of activations and gradients of 0.1-3 MB each. So, untuned, every update faults
+  its memory in again: 300-2,800 page faults per update of the strong recipe's step (P = 5,
+  128-128 networks), 8-21% of its time (``benchmarks/bench_allocator.py``). Raising both
+  thresholds keeps that memory in the process, to be reused from the next update on. The process
+  holds its peak heap for as long as it runs; the replay's buffers (above 32 MiB) are mapped as
+  before.
+
+Both settings are process-wide and change no number a run computes.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import functools
+import platform
+
+import torch
+
+#: mallopt's parameter numbers (glibc's malloc.h).
+M_TRIM_THRESHOLD = -1
+M_MMAP_THRESHOLD = -3
+
+#: Allocations at or below this size come from the heap, and are reused there once freed [bytes]:
+#: glibc's largest accepted value on 64-bit systems (half of HEAP_MAX_SIZE).
+MMAP_THRESHOLD_BYTES = 32 * 1024 * 1024
+#: Free memory at the heap's top up to this size stays in the process [bytes].
+TRIM_THRESHOLD_BYTES = 1024 * 1024 * 1024
+
+
+@functools.cache
+def keep_freed_memory() -> bool:
+    """Raise glibc's mmap and trim thresholds (see the module's docstring); True where they
+    were set, False where the C library is not glibc (macOS, musl) and nothing changed."""
+    if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
+        return False
+    libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+    return bool(
+        libc.mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)
+        and libc.mallopt(M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES)
+    )
+
+
+def prepare_cpu_process() -> None:
+    """Denormals flushed to zero and glibc's allocator keeping freed memory, for this process."""
+    torch.set_flush_denormal(True)
+    keep_freed_memory()
