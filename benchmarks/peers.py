@@ -423,10 +423,10 @@ def run_job(job: Job, out: Path, fresh_episodes: int = FRESH_EPISODES) -> dict:
     import torch
 
     from conseq.analysis import metrics
-    from conseq.learn.process import prepare_cpu_process
+    from conseq.learn.process import keep_freed_memory
 
     torch.set_num_threads(1)
-    prepare_cpu_process()  # as conseq's own training runs
+    keep_freed_memory()  # changes no number; denormals are left as the peers' users have them
     arguments = model_arguments(job)
     venv = training_env(job, arguments["gamma"])
     model = _model(job, venv)
