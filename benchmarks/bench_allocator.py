@@ -54,7 +54,7 @@ def child(task: str, side: str, args) -> None:
     torch.set_num_threads(1)
     torch.set_flush_denormal(True)
     if side == SIDES[1] and not keep_freed_memory():
-        raise SystemExit("this C library is not glibc: nothing to compare")
+        raise SystemExit("glibc's allocator cannot be set here (not glibc, or mallopt refused)")
     config = step_config(task, WARMUP, compile=not args.eager, extra=tuple(args.set))
     with tempfile.TemporaryDirectory() as workdir:
         if args.learner == "conseq":
@@ -76,24 +76,32 @@ def child(task: str, side: str, args) -> None:
 def measure_together(task: str, cores: dict[str, int], args) -> dict[str, dict]:
     """Both sides' numbers, each side in a child process on its core, timed at the same time."""
     children = {}
-    for side, core in cores.items():
-        command = [sys.executable, __file__, "--child", side, "--tasks", task, "--steps", str(args.steps)]
-        command += ["--core", str(core), "--learner", args.learner, *(["--eager"] if args.eager else [])]
-        command += [item for a in args.set for item in ("--set", a)]
-        children[side] = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-    for side, process in children.items():
-        while process.stdout.readline().strip() != "ready":
-            if process.poll() is not None:
+    try:
+        for side, core in cores.items():
+            command = [sys.executable, __file__, "--child", side, "--tasks", task, "--steps", str(args.steps)]
+            command += ["--core", str(core), "--learner", args.learner, *(["--eager"] if args.eager else [])]
+            command += [item for a in args.set for item in ("--set", a)]
+            children[side] = subprocess.Popen(
+                command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+            )
+        for side, process in children.items():
+            while (line := process.stdout.readline()) and line.strip() != "ready":
+                pass
+            if not line:
+                raise SystemExit(f"the {side} side on {task} exited with {process.wait()} before its steps")
+        for process in children.values():
+            process.stdin.write("go\n")
+            process.stdin.flush()
+        results = {}
+        for side, process in children.items():
+            out, _ = process.communicate()
+            if process.returncode:
                 raise SystemExit(f"the {side} side on {task} exited with {process.returncode}")
-    for process in children.values():
-        process.stdin.write("go\n")
-        process.stdin.flush()
-    results = {}
-    for side, process in children.items():
-        out, _ = process.communicate()
-        if process.returncode:
-            raise SystemExit(f"the {side} side on {task} exited with {process.returncode}")
-        results[side] = json.loads(out.strip().splitlines()[-1])
+            results[side] = json.loads(out.strip().splitlines()[-1])
+    finally:
+        for process in children.values():
+            if process.poll() is None:
+                process.kill()
     return results
 
 

@@ -41,12 +41,13 @@ def run_sb3(seed: int, episodes: int, out: str) -> str:
     from stable_baselines3.common.callbacks import BaseCallback
 
     import conseq  # noqa: F401
+    from conseq.learn.process import prepare_cpu_process
 
     path = Path(out) / f"sb3_seed{seed}.parquet"
     if path.exists():
         return f"sb3 seed {seed}: cached"
     torch.set_num_threads(1)
-    torch.set_flush_denormal(True)
+    prepare_cpu_process()
     successes: list[bool] = []
 
     class StopAfterEpisodes(BaseCallback):
@@ -82,12 +83,13 @@ def run_sb3(seed: int, episodes: int, out: str) -> str:
 def run_conseq(seeds: int, episodes: int, out: str, precision: str = "float32") -> str:
     import torch
 
+    from conseq.learn.process import prepare_cpu_process
     from conseq.run.config import load_config
     from conseq.run.rundir import RunDir
     from conseq.run.train import resume, train
 
     torch.set_num_threads(1)
-    torch.set_flush_denormal(True)
+    prepare_cpu_process()
     run_dir = Path(out) / f"conseq_{precision}"
     state = RunDir(run_dir).status()
     if state == "finished":

@@ -18,6 +18,7 @@ import gymnasium as gym
 import torch
 
 import conseq  # noqa: F401
+from conseq.learn.process import prepare_cpu_process
 from conseq.run.config import load_config
 from conseq.run.train import Trainer
 
@@ -114,7 +115,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    torch.set_flush_denormal(True)  # both sides; without it SB3 and conseq slow down alike
+    prepare_cpu_process()  # both sides, as conseq's training: flushed denormals, freed memory kept
     peak = matmul_peak()
     rows = [
         (

@@ -22,6 +22,7 @@ import torch
 from bench_step import step_config
 
 from conseq.env.tasks import TASKS
+from conseq.learn.process import prepare_cpu_process
 from conseq.run.train import Trainer
 
 
@@ -87,7 +88,7 @@ def main() -> None:
     parser.add_argument("--compile", action="store_true", help="the compiled update (compile = true)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    torch.set_flush_denormal(True)
+    prepare_cpu_process()
     for task in args.tasks:
         ms, shares = profile(task, args.warmup, args.steps, args.compile)
         kind = "compiled" if args.compile else "eager"

@@ -29,6 +29,9 @@ def register(app: typer.Typer) -> None:
         """Build the study report: Tables 4.1/4.2, IQM and P(improvement), Figures 4.1-4.7, D.1/D.2."""
         from conseq.analysis.peers import PeersError, peer_results
         from conseq.analysis.report import StudyError, build_study_report
+        from conseq.learn.process import prepare_cpu_process
+
+        prepare_cpu_process()  # its fresh and physics episodes run as conseq evaluate's
 
         if reps < 1:
             typer.echo("error: --reps must be at least 1", err=True)

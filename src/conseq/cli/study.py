@@ -34,8 +34,10 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Run tasks x variants x seeds (resuming what an earlier call left), then the report."""
         from conseq.analysis.report import build_study_report
+        from conseq.learn.process import prepare_cpu_process
         from conseq.run.study import load_preset, run_study
 
+        prepare_cpu_process()  # the report's fresh episodes run here, as conseq evaluate's
         try:
             spec = load_preset(preset)
             target = out or str(Path("out") / f"study-{spec.name}")
