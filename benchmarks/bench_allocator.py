@@ -49,6 +49,7 @@ def child(task: str, side: str, args) -> None:
     from bench_step import conseq_stepper, peer_stepper, sbx_sac, step_config
     from stable_baselines3 import SAC
 
+    from conseq.learn.precision import resolve
     from conseq.learn.process import keep_freed_memory
 
     torch.set_num_threads(1)
@@ -68,7 +69,7 @@ def child(task: str, side: str, args) -> None:
         run(args.steps)
         seconds = time.perf_counter() - start
         faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults
-    precision = config.precision if args.learner == "conseq" else "float32"
+    precision = resolve(config.precision) if args.learner == "conseq" else "float32"
     per_step = {"ms_per_step": 1000 * seconds / args.steps, "faults_per_step": faults / args.steps}
     print(json.dumps({**per_step, "precision": precision}))
 
