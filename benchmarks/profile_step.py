@@ -4,7 +4,8 @@ Times every part of ``Trainer.train_step`` by wrapping it (the wrapping costs ab
 a call): the environment step with the policy's draws (``env_step``), replay and hindsight
 sampling (``sampler.sample``), and the update's parts: the TD targets, the critic step, the actor
 step, the entropy coefficient's step and the target averaging; the optimisers' steps are taken
-out of the critic and actor steps and shown on their own. "other" is what is left of the step
+out of the critic and actor steps and shown on their own. With ``--compile`` the update is one
+graph and is timed as one part. "other" is what is left of the step
 (the loop and the checks between the parts). Populations as the strong study's (5 agents;
 velocity 3).
 
@@ -22,6 +23,7 @@ import torch
 from bench_step import step_config
 
 from conseq.env.tasks import TASKS
+from conseq.learn import sac as sac_module
 from conseq.learn.process import prepare_cpu_process
 from conseq.run.train import Trainer
 
@@ -64,13 +66,15 @@ def profile(task: str, warmup: int, steps: int, compile: bool = False) -> tuple[
         sac = trainer.sac
         clock.wrap(trainer, "env_step", "environment step (with the policy's draws)")
         clock.wrap(trainer.sampler, "sample", "replay + hindsight sampling")
-        clock.wrap(sac, "td_targets", "update: TD targets")
-        clock.wrap(sac, "critic_step", "update: critic loss + backward")
-        clock.wrap(sac, "actor_step", "update: actor loss + backward")
-        clock.wrap(sac, "entropy_step", "update: entropy coefficient")
-        clock.wrap(sac, "target_step", "update: target + weight averages")
-        for optim in (sac.critic_optim, sac.actor_optim, sac.alpha_optim):
-            clock.wrap(optim, "step", "update: Adam steps")
+        if compile:  # one graph: its parts cannot be timed from Python
+            clock.wrap(sac, "update", "update (one compiled graph)")
+        else:
+            clock.wrap(sac, "td_targets", "update: TD targets")
+            clock.wrap(sac, "critic_step", "update: critic loss + backward")
+            clock.wrap(sac, "actor_step", "update: actor loss + backward")
+            clock.wrap(sac, "entropy_step", "update: entropy coefficient")
+            clock.wrap(sac, "target_step", "update: target + weight averages")
+            clock.wrap(sac_module, "adam_step", "update: Adam steps")
         clock.wrap(trainer, "train_step", "other (loop, checks, logging)")
         start = time.perf_counter()
         for _ in range(steps):

@@ -142,3 +142,20 @@ def test_compiled_update_gives_the_eager_losses():
                 assert torch.allclose(got[name], expected[name], rtol=1e-4, atol=1e-5), name
         for (name, a), b in zip(eager.state_dict().items(), fused.state_dict().values()):
             assert torch.allclose(a, b, rtol=1e-4, atol=1e-5), name
+
+
+def test_one_compiled_graph_serves_every_population_with_its_own_weights():
+    """A second population of the same shapes reuses the first one's compiled update (nothing in
+    the graph is tied to one optimiser or module object) and still trains its own weights."""
+    config = SACConfig(hidden=(16, 16), batch_size=8, critic_layer_norm=True, auto_alpha=True)
+    first = PopulationSAC(5, 3, [0], config, compiled=True)
+    first.update(_batch(1, b=8, seed=0))
+    graphs = torch._dynamo.utils.counters["stats"]["unique_graphs"]
+    for seed in (5, 6):
+        eager = PopulationSAC(5, 3, [seed], config)
+        compiled = PopulationSAC(5, 3, [seed], config, compiled=True)
+        for i in range(2):
+            expected, got = eager.update(_batch(1, b=8, seed=i)), compiled.update(_batch(1, b=8, seed=i))
+            for name in expected:
+                assert torch.allclose(got[name], expected[name], rtol=1e-4, atol=1e-5), name
+    assert torch._dynamo.utils.counters["stats"]["unique_graphs"] == graphs

@@ -8,17 +8,22 @@ Adam works elementwise. Losses follow the thesis (eqs 2.4-2.6) and Stable-Baseli
 operations (entropy coefficient, critic step, actor step against the updated critics, Polyak
 averaging), written as one small method each, as CleanRL and sbx write them. The actor's kind (one
 Gaussian or a mixture) is its head (conseq.learn.actor).
+
+The update is one function of tensors (:meth:`PopulationSAC._update`), gradients by
+``torch.autograd.grad`` and steps by torch's own Adam: run as it is (eager), it is the update
+torch.optim.Adam would take, to the bit; with ``compiled`` it is handed whole to torch.compile, one
+graph per update (docs/design.md, "Compiled updates").
 """
 
 from __future__ import annotations
 
-import functools
 import itertools
 import math
 from dataclasses import dataclass, field
 
 import torch
 from torch import Tensor
+from torch.optim.adam import adam
 
 from conseq.learn import checks
 from conseq.learn.actor import make_head
@@ -182,18 +187,20 @@ class PopulationSAC(torch.nn.Module):
             self.actor_average.requires_grad_(False)
         self.log_alpha = torch.nn.Parameter(torch.full((p, 1, 1), math.log(config.alpha)))
         self.to(device)
-        adam = functools.partial(torch.optim.Adam, lr=config.lr, fused=True if compiled else None)
-        self.actor_optim = adam(self.actor.parameters())
-        self.critic_optim = adam(self.critic.parameters())
-        self.alpha_optim = adam([self.log_alpha])
-        # The update's three losses are functions of tensors alone. ``compiled`` hands each to
-        # torch.compile (Inductor: elementwise work and its backward fused into C++ kernels,
-        # cached on disk across runs), and the optimisers are torch's fused Adam (one kernel per
-        # step, the same state); backward stays torch's.
-        losses = (self._next_values, self._critic_loss, self._actor_loss)
-        if compiled:
-            losses = tuple(torch.compile(f, fullgraph=True, dynamic=False) for f in losses)
-        self._next_values_fn, self._critic_loss_fn, self._actor_loss_fn = losses
+        # The optimisers hold Adam's settings and state (what checkpoints save); their steps are
+        # taken by :func:`adam_step` inside the update, so that a compiled update holds them too.
+        self.actor_optim = torch.optim.Adam(self.actor.parameters(), lr=config.lr)
+        self.critic_optim = torch.optim.Adam(self.critic.parameters(), lr=config.lr)
+        self.alpha_optim = torch.optim.Adam([self.log_alpha], lr=config.lr)
+        # ``compiled`` hands the whole update (TD targets, both losses and their gradients, the
+        # three Adam steps, the averages) to torch.compile as one graph: Inductor fuses its
+        # elementwise work, backward passes included, into C++ kernels cached on disk across
+        # runs, and torch's per-operation cost is paid once per update.
+        # The graph reads no optimiser or module object by identity (conseq.learn.sac.AdamState),
+        # so every population of the same shapes shares it: a study's worker compiles it once.
+        self._compiled_update = (
+            torch.compile(self._update, fullgraph=True, dynamic=False) if compiled else None
+        )
 
     # ----- policy -------------------------------------------------------------------------
     @property
@@ -261,33 +268,50 @@ class PopulationSAC(torch.nn.Module):
         # Both noises first, in this order: each agent's stream is the same however the steps run.
         actor_noise = self.noise(self.head.loss_noise_shape(obs.shape[1]))
         next_noise = self.noise((obs.shape[1], self.head.noise_width))
+        states = [adam_state(o) for o in (self.critic_optim, self.actor_optim, self.alpha_optim)]
+        args = (batch["action"], batch["reward"], batch["next_obs"], batch["done"])
+        discount = batch.get("discount", self.config.gamma)
+        if self._compiled_update is None:
+            return self._update(obs, *args, discount, actor_noise, next_noise, states)
+        # Dynamo traces torch.autograd.grad only where told to, and a worker that trains many
+        # shapes (a study's variants) compiles more graphs of this one function than its default 8.
+        with torch._dynamo.config.patch(trace_autograd_ops=True, recompile_limit=64):
+            return self._compiled_update(obs, *args, discount, actor_noise, next_noise, states)
+
+    def _update(
+        self,
+        obs: Tensor,
+        action: Tensor,
+        reward: Tensor,
+        next_obs: Tensor,
+        done: Tensor,
+        discount: Tensor | float,
+        actor_noise: Tensor,
+        next_noise: Tensor,
+        states: list[AdamState],
+    ) -> dict[str, Tensor]:
+        """:meth:`update` on tensors alone (what ``compiled`` compiles); ``states``: the critic's,
+        the actor's and the entropy coefficient's Adam state (:func:`adam_state`)."""
         alpha = self.alpha  # this step uses the coefficient from before its own update, as SB3 does
-        critic_loss = self.critic_step(obs, batch["action"], self.td_targets(batch, next_noise, alpha))
-        actor_loss, entropy_sample = self.actor_step(obs, actor_noise, alpha)
+        target = self.td_targets(next_obs, reward, done, discount, next_noise, alpha)
+        critic_loss = self.critic_step(obs, action, target, states[0])
+        actor_loss, entropy_sample = self.actor_step(obs, actor_noise, alpha, states[1])
         # The entropy coefficient's gradient depends only on the draw's log-probability, which the
         # critic step does not change: stepping it last is SB3's update in another order.
-        alpha_loss = self.entropy_step(entropy_sample)
+        alpha_loss = self.entropy_step(entropy_sample, states[2])
         self.target_step()
         return {"critic_loss": critic_loss, "actor_loss": actor_loss, "alpha_loss": alpha_loss}
 
-    def entropy_step(self, entropy_sample: Tensor) -> Tensor:
+    def entropy_step(self, entropy_sample: Tensor, state: AdamState) -> Tensor:
         """Adam step on log alpha towards the target entropy (with ``auto_alpha``), from the
         actor's draws' log-probability estimate (P, B, 1) before its step; its loss (P,)."""
         if not self.config.auto_alpha:
             return torch.zeros(self.num_agents)
         per_agent = -(self.log_alpha * (entropy_sample + self.config.target_entropy)).mean(dim=(1, 2))
-        self.alpha_optim.zero_grad(set_to_none=True)
-        per_agent.sum().backward()
-        self.alpha_optim.step()
+        descend(state, per_agent.sum())
         return per_agent.detach()
 
-    def td_targets(self, batch: dict[str, Tensor], noise: Tensor, alpha: Tensor) -> Tensor:
-        """Eq 2.4's targets (P, B) from the target critics at the policy's next actions, drawn
-        with standard normal ``noise`` (P, B, ``head.noise_width``)."""
-        discount = batch.get("discount", self.config.gamma)
-        return self._next_values_fn(batch["next_obs"], batch["reward"], batch["done"], discount, noise, alpha)
-
-    def _next_values(
+    def td_targets(
         self,
         next_obs: Tensor,
         reward: Tensor,
@@ -296,38 +320,33 @@ class PopulationSAC(torch.nn.Module):
         noise: Tensor,
         alpha: Tensor,
     ) -> Tensor:
+        """Eq 2.4's targets (P, B) from the target critics at the policy's next actions, drawn
+        with standard normal ``noise`` (P, B, ``head.noise_width``); ``discount``: gamma, or the
+        per-transition factors (P, B) of n-step returns."""
         with torch.no_grad():
             next_action, next_log_prob = self.head.sample(self.actor(next_obs), noise)
             next_q = self._twin_q(self.critic_target, next_obs, next_action).min(dim=1).values
             return td_target(reward, done, next_q, next_log_prob[..., 0], alpha[:, :, 0], discount)
 
-    def critic_step(self, obs: Tensor, action: Tensor, target: Tensor) -> Tensor:
+    def critic_step(self, obs: Tensor, action: Tensor, target: Tensor, state: AdamState) -> Tensor:
         """Adam step on both critics towards ``target`` (P, B); their loss (P,)."""
-        loss = self._critic_loss_fn(obs, action, target)
-        self.critic_optim.zero_grad(set_to_none=True)
-        loss.sum().backward()
-        self.critic_optim.step()
+        loss = twin_critic_loss(self._twin_q(self.critic, obs, action), target)
+        descend(state, loss.sum())
         return loss.detach()
 
-    def _critic_loss(self, obs: Tensor, action: Tensor, target: Tensor) -> Tensor:
-        return twin_critic_loss(self._twin_q(self.critic, obs, action), target)
-
-    def actor_step(self, obs: Tensor, noise: Tensor, alpha: Tensor) -> tuple[Tensor, Tensor]:
+    def actor_step(
+        self, obs: Tensor, noise: Tensor, alpha: Tensor, state: AdamState
+    ) -> tuple[Tensor, Tensor]:
         """Adam step on the actor against the updated critics (their weights held), with its
         draws from ``noise`` (P, ``head.loss_noise_shape``); its loss (P,) and the draws'
         log-probability estimate for the entropy step (P, B, 1; ``Draw.entropy_sample``)."""
-        loss, entropy_sample = self._actor_loss_fn(obs, noise, alpha)
-        self.actor_optim.zero_grad(set_to_none=True)
-        loss.sum().backward()
-        self.actor_optim.step()
-        return loss.detach(), entropy_sample
-
-    def _actor_loss(self, obs: Tensor, noise: Tensor, alpha: Tensor) -> tuple[Tensor, Tensor]:
         draw = self.head.draw(self.actor(obs), noise)
         p, b, k, a = draw.action.shape
         states = obs[:, :, None].expand(-1, -1, k, -1).reshape(p, b * k, -1) if k > 1 else obs
         q = self.q_value(states, draw.action.reshape(p, b * k, a), detach_params=True).view(p, b, k)
-        return self.head.loss(draw, q, alpha), draw.entropy_sample().detach()
+        loss = self.head.loss(draw, q, alpha)
+        descend(state, loss.sum())
+        return loss.detach(), draw.entropy_sample().detach()
 
     @torch.no_grad()
     def target_step(self) -> None:
@@ -338,3 +357,59 @@ class PopulationSAC(torch.nn.Module):
         if self.actor_average is not None:
             for average_p, p in zip(self.actor_average.parameters(), self.actor.parameters()):
                 average_p.lerp_(p, self.config.policy_average)
+
+
+@dataclass
+class AdamState:
+    """One optimiser's parameters, Adam settings and state, per parameter: the step counts
+    (float32 scalars), the first and the second moment estimates (torch.optim.Adam's ``step``,
+    ``exp_avg``, ``exp_avg_sq``). Taken out of the optimiser before a compiled update, so that
+    the graph does not depend on which optimiser object holds them."""
+
+    params: list[Tensor]
+    steps: list[Tensor]
+    exp_avgs: list[Tensor]
+    exp_avg_sqs: list[Tensor]
+    settings: dict[str, float]
+
+
+def adam_state(optim: torch.optim.Adam) -> AdamState:
+    """``optim``'s parameters and state, created as torch.optim.Adam creates it where a parameter
+    has none yet (before the first step, or after loading a checkpoint saved before it)."""
+    group = optim.param_groups[0]
+    params = group["params"]
+    for p in params:
+        state = optim.state[p]
+        if not state:
+            state["step"] = torch.tensor(0.0)
+            state["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+            state["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+    states = [optim.state[p] for p in params]
+    beta1, beta2 = group["betas"]
+    settings = {"lr": group["lr"], "beta1": beta1, "beta2": beta2, "eps": group["eps"]}
+    settings["weight_decay"] = group["weight_decay"]
+    return AdamState(params, *([s[k] for s in states] for k in ("step", "exp_avg", "exp_avg_sq")), settings)
+
+
+def descend(state: AdamState, loss: Tensor) -> None:
+    """One Adam step of ``state``'s parameters down the gradient of ``loss``: torch's own Adam
+    (``torch.optim.adam.adam``, in the single-tensor form torch.optim.Adam takes on the CPU), so
+    that eager updates are torch.optim.Adam's to the bit."""
+    adam_step(state, list(torch.autograd.grad(loss, state.params)))
+
+
+@torch.no_grad()
+def adam_step(state: AdamState, grads: list[Tensor]) -> None:
+    """torch's Adam step on ``state``'s parameters for their gradients ``grads``."""
+    adam(
+        state.params,
+        grads,
+        state.exp_avgs,
+        state.exp_avg_sqs,
+        [],
+        state.steps,
+        foreach=False,
+        amsgrad=False,
+        maximize=False,
+        **state.settings,
+    )
