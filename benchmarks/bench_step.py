@@ -4,8 +4,8 @@ For each task, in one process and at one thread count (``--core N`` pins the pro
 - conseq: a population of the strong study's size (5 agents; velocity 3, the larger of its two
   populations) on ``--config strong`` (its per-task settings: velocity's mixture actor), in the
   precision ``auto`` picks here (each step: every agent's environment step, then the config's
-  ``updates_per_step`` gradient steps), eager and with ``compile = true`` (the update's losses
-  through torch.compile; compiled before timing);
+  ``updates_per_step`` gradient steps), eager and with ``compile = true`` (the whole update
+  as one torch.compile graph; compiled before timing);
 - SB3: Stable-Baselines3's SAC on the same task and task options with the same networks
   (128-128), batch (256) and updates per step, one agent (SB3 has neither the critics' layer
   norm nor the mixture actor: its update is the Gaussian SAC's);
@@ -19,8 +19,10 @@ For each task, in one process and at one thread count (``--core N`` pins the pro
 
 Every learner is built and warmed up first, then timed in ``--rounds`` interleaved rounds of
 ``--steps`` environment steps each (the median round kept), so that a slow spell of the machine
-falls on all of them. Prints per task and learner the agent-steps per second and the ratio to
-sbx per agent (to SB3 where sbx is missing); ``--json FILE`` writes the numbers.
+falls on all of them. Prints per task and learner the agent-steps per second (the median round)
+and the ratio to sbx per agent (to SB3 where sbx is missing): the median over rounds of the
+ratio within a round, with its quartiles, which the machine's drift over minutes does not move as
+it moves each learner's own median; ``--json FILE`` writes the numbers.
 
     .venv/bin/python benchmarks/bench_step.py [--steps 100] [--rounds 3] [--threads 1] [--core 1]
         [--tasks reach via_point velocity] [--config strong | thesis | FILE] [--population P]
@@ -164,15 +166,27 @@ def sbx_sac():
     return SAC
 
 
-def interleaved(steppers: dict, steps: int, rounds: int) -> dict[str, float]:
-    """Median seconds per environment step of each stepper over ``rounds`` interleaved rounds."""
+def interleaved(steppers: dict, steps: int, rounds: int) -> dict[str, list[float]]:
+    """Seconds per environment step of each stepper in each of ``rounds`` interleaved rounds (the
+    order reversed every other round, so that no learner always runs first)."""
     times = {name: [] for name in steppers}
-    for _ in range(rounds):
-        for name, run in steppers.items():
+    for r in range(rounds):
+        for name in list(steppers)[:: 1 if r % 2 == 0 else -1]:
             start = time.perf_counter()
-            run(steps)
+            steppers[name](steps)
             times[name].append((time.perf_counter() - start) / steps)
-    return {name: statistics.median(t) for name, t in times.items()}
+    return times
+
+
+def paired_ratios(times: dict[str, list[float]], agents: dict[str, int], reference: str) -> dict:
+    """Each learner's agent-steps per second over the reference's, per round (the two timed
+    seconds apart, so that the machine's slow spells fall on both): the median and quartiles."""
+    out = {}
+    for name, t in times.items():
+        ratios = [agents[name] * ref / own for own, ref in zip(t, times[reference])]
+        q1, median, q3 = statistics.quantiles(ratios, n=4) if len(ratios) > 1 else ratios * 3
+        out[name] = {"median": median, "q1": q1, "q3": q3}
+    return out
 
 
 def main() -> None:
@@ -205,7 +219,7 @@ def main() -> None:
     reference = "sbx" if sbx else "SB3"
     print(
         f"{'task':<10}{'learner':<18}{'agents':>7}{'ms/step':>9}{'agent steps/s':>15}"
-        f"{'vs ' + reference:>9}{'of roofline':>13}"
+        f"{'vs ' + reference:>9}{'of roofline':>13}{'quartiles':>12}"
     )
     rows = []
     for task in args.tasks:
@@ -228,13 +242,15 @@ def main() -> None:
             }
             if sbx:
                 steppers["sbx"] = peer_stepper(sbx, config, args.warmup)
-            seconds = interleaved(steppers, args.steps, args.rounds)
+            times = interleaved(steppers, args.steps, args.rounds)
+        seconds = {name: statistics.median(t) for name, t in times.items()}
         obs_dim = gym.make(conseq.ENV_IDS[task], **config.task_options).observation_space.shape[0]
         flops = (
             p * sac.updates_per_step * update_flops(obs_dim, sac.hidden, sac.batch_size, sac.actor_components)
         )
         agents = {name: (p if name.startswith("conseq") else 1) for name in seconds}
         rates = {name: agents[name] / seconds[name] for name in seconds}
+        ratios = paired_ratios(times, agents, reference)
         for name in seconds:
             row = {
                 "task": task,
@@ -243,14 +259,17 @@ def main() -> None:
                 "precision": precision if name.startswith("conseq") else "float32",
                 "ms_per_step": 1e3 * seconds[name],
                 "agent_steps_per_s": rates[name],
-                f"vs_{reference.lower()}_per_agent": rates[name] / rates[reference],
+                f"vs_{reference.lower()}_per_agent": ratios[name]["median"],
+                f"vs_{reference.lower()}_quartiles": [ratios[name]["q1"], ratios[name]["q3"]],
+                "ms_per_step_rounds": [1e3 * t for t in times[name]],
                 "of_roofline": flops / seconds[name] / rate if name.startswith("conseq") else None,
             }
             rows.append(row)
             roof = f"{row['of_roofline']:>12.0%}" if row["of_roofline"] is not None else f"{'':>12}"
             print(
                 f"{task:<10}{name:<18}{agents[name]:>7}{row['ms_per_step']:>9.1f}{rates[name]:>15.1f}"
-                f"{rates[name] / rates[reference]:>8.2f}x {roof}"
+                f"{ratios[name]['median']:>8.2f}x {roof}"
+                f"{ratios[name]['q1']:>8.2f}-{ratios[name]['q3']:.2f}"
             )
     if args.json:
         meta = {

@@ -10,6 +10,7 @@ graph and is timed as one part. "other" is what is left of the step
 velocity 3).
 
     .venv/bin/python benchmarks/profile_step.py [--steps 200] [--threads 1] [--tasks velocity] [--compile]
+        [--config strong | FILE]
 """
 
 from __future__ import annotations
@@ -54,11 +55,13 @@ class Clock:
         setattr(owner, attribute, timed)
 
 
-def profile(task: str, warmup: int, steps: int, compile: bool = False) -> tuple[float, dict[str, float]]:
+def profile(
+    task: str, warmup: int, steps: int, compile: bool = False, config: str = "strong"
+) -> tuple[float, dict[str, float]]:
     """Milliseconds per step and the share of each part, for ``task`` (``compile``: the
     compiled update, compiled during the warm-up)."""
     with tempfile.TemporaryDirectory() as tmp:
-        trainer = Trainer(step_config(task, warmup // 2, compile), tmp)
+        trainer = Trainer(step_config(task, warmup // 2, compile, config), tmp)
         trainer.start()
         for _ in range(warmup):
             trainer.train_step()
@@ -90,11 +93,12 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--tasks", nargs="+", default=list(TASKS), choices=list(TASKS))
     parser.add_argument("--compile", action="store_true", help="the compiled update (compile = true)")
+    parser.add_argument("--config", default="strong", help="a shipped config or a config file")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     prepare_cpu_process()
     for task in args.tasks:
-        ms, shares = profile(task, args.warmup, args.steps, args.compile)
+        ms, shares = profile(task, args.warmup, args.steps, args.compile, args.config)
         kind = "compiled" if args.compile else "eager"
         print(f"{task}: {ms:.1f} ms per step ({args.threads} thread(s), {kind})")
         for name, share in sorted(shares.items(), key=lambda kv: -kv[1]):

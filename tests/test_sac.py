@@ -125,7 +125,7 @@ def test_auto_alpha_moves_towards_target_entropy():
 
 
 def test_compiled_update_gives_the_eager_losses():
-    """torch.compile'd losses: the eager update's losses and weights, to float32 rounding, over
+    """The update compiled as one graph: the eager update's losses and weights, to float32 rounding, over
     several updates of a Gaussian and a mixture actor with the strong recipe's options."""
     for config in (
         SACConfig(

@@ -83,9 +83,10 @@ class TrainConfig:
     #: Of the updates' matrix products: float32, bfloat16, or auto (bfloat16 where the device
     #: has it natively, float32 elsewhere: conseq.learn.precision). A run records the one it chose.
     precision: str = "float32"
-    #: Compile the update's losses with torch.compile, fused Adam (conseq.learn.sac.PopulationSAC;
-    #: docs/design.md "Compiled updates"): the same update to float32 rounding, faster; needs a C++
-    #: compiler, and the first run of a network shape compiles for about a minute (cached on disk).
+    #: Compile the whole update, Adam steps included, as one torch.compile graph
+    #: (conseq.learn.sac.PopulationSAC; docs/design.md "Compiled updates"): the same update to
+    #: float32 rounding, faster; needs a C++ compiler, and the first run of a network shape
+    #: compiles for about half a minute (cached on disk).
     compile: bool = False
     task_options: dict = field(default_factory=dict)
     backend_options: dict = field(default_factory=dict)
