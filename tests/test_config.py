@@ -118,16 +118,24 @@ def test_the_strong_config_resolves_per_task():
     for task in ("reach", "via_point"):
         assert configs[task].sac.actor_components == 1 and configs[task].sac.policy_average == 0
     assert configs["via_point"].task_options.get("phase_in_obs") is True
+    assert {task: config.sac.batch_size for task, config in configs.items()} == {
+        "reach": 256,
+        "via_point": 128,
+        "velocity": 256,
+    }
     assert "phase_in_obs" not in configs["reach"].task_options
 
 
 def test_the_shipped_strong_recipe_is_the_one_confirmed_on_held_out_seeds(monkeypatch):
     """configs/strong.toml resolves, task by task, to the config whose study on held-out seeds
-    25-29 and held-out episodes docs/recipe.md reports (docs/results/strong_lean_via2/)."""
+    25-29 and held-out episodes docs/recipe.md reports (docs/results/strong_lean_via2/), with via
+    point's batch of 128 that seeds 30-39 confirmed (docs/results/strong_batch128/)."""
     monkeypatch.chdir(Path(__file__).resolve().parents[1])  # its extends names a repository path
     confirmed = Path("docs/results/strong_lean_via2/config.toml")
-    for task in ("reach", "via_point", "velocity"):
+    for task in ("reach", "velocity"):
         assert load_config("strong", {"task": task}) == load_config(confirmed, {"task": task}), task
+    via_point = {"task": "via_point", "sac.batch_size": 128}
+    assert load_config("strong", {"task": "via_point"}) == load_config(confirmed, via_point)
 
 
 def test_old_runs_with_retired_keys_at_their_off_value_still_load(tmp_path):

@@ -297,3 +297,27 @@ def test_the_strong_recipe_learns_reach_by_episode_70(tmp_path):
     episodes = pd.read_parquet(tmp_path / "run" / "episodes.parquet")
     late = episodes[episodes.episode >= 70].groupby("seed").is_success.mean()
     assert (late >= 0.9).all(), late
+
+
+@pytest.mark.learning
+def test_the_strong_recipe_learns_via_point_at_half_the_batch(tmp_path):
+    """Via point's batch of 128 (half of every update's FLOPs) keeps the batch of 256 before it on
+    a short run: via point, 100 episodes, seeds 0-1, float32. Measured when the recipe changed (the
+    same protocol, 150 episodes): training success over episodes 80-109 was 97 / 97 % at 128
+    against 100 / 97 % at 256, and 90 / 93 % against 100 / 90 % over episodes 50-79."""
+    import pandas as pd
+
+    from conseq.run.train import train
+
+    config = load_config(
+        "strong",
+        assignments=[
+            "task=via_point", "episodes=100", "seeds=0-1", "eval_episodes=0", "log_steps=false",
+            "tensorboard=false", "precision=float32",
+        ],
+    )  # fmt: skip
+    assert config.sac.batch_size == 128
+    train(config, tmp_path / "run")
+    episodes = pd.read_parquet(tmp_path / "run" / "episodes.parquet")
+    late = episodes[episodes.episode >= 70].groupby("seed").is_success.mean()
+    assert (late >= 0.85).all(), late
