@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from conseq.learn import mixture
+from conseq.learn import sac as sac_module
 from conseq.learn.sac import PopulationSAC, SACConfig
 
 BOUNDS = (-20.0, 2.0)
@@ -150,7 +151,22 @@ def test_parameter_penalty_is_the_mean_square_of_means_and_log_stds():
     torch.testing.assert_close(penalty, torch.full((2,), mixture.PARAMETER_PENALTY * (4.0 + 1.0)))
 
 
-def test_mixture_floor_trains_a_component_the_weights_have_left():
+def _actor_gradient_of_update(sac, batch, monkeypatch, parameter):
+    """The actor loss's gradient on ``parameter`` (one of the actor's) in one update: the update
+    takes gradients with torch.autograd.grad, so they are read where its Adam step receives them."""
+    seen = {}
+    step = sac_module.adam_step
+
+    def recording(state, grads):
+        seen.update({id(p): g for p, g in zip(state.params, grads)})
+        step(state, grads)
+
+    monkeypatch.setattr(sac_module, "adam_step", recording)
+    sac.update(batch)
+    return seen[id(parameter)]
+
+
+def test_mixture_floor_trains_a_component_the_weights_have_left(monkeypatch):
     """With its weight near 0, a component's means get (almost) only the parameter penalty's
     gradient from the exact expectation; with ``sac.mixture_floor`` they get the critic's too."""
     gen = torch.Generator().manual_seed(0)
@@ -160,8 +176,8 @@ def test_mixture_floor_trains_a_component_the_weights_have_left():
         sac = PopulationSAC(5, 3, [0], SACConfig(hidden=(16,), actor_components=2, mixture_floor=floor))
         with torch.no_grad():
             sac.actor.biases[-1][..., 2 * 2 * 3 + 1] = -30.0  # component 1's logit: weight ~ 1e-13
-        sac.update(batch)
-        gradient[floor] = sac.actor.weights[-1].grad[0, :, 3:6].abs().sum()  # component 1's means
+        last = _actor_gradient_of_update(sac, batch, monkeypatch, sac.actor.weights[-1])
+        gradient[floor] = last[0, :, 3:6].abs().sum()  # component 1's means
     assert gradient[0.25] > 100 * gradient[0.0] > 0
 
 
@@ -176,7 +192,7 @@ def test_weight_penalty_acts_only_below_its_bound():
     torch.testing.assert_close(everywhere, log_weights.pow(2).mean(dim=(1, 2)))
 
 
-def test_mixture_weight_penalty_pulls_back_a_weight_that_has_fallen_to_nothing():
+def test_mixture_weight_penalty_pulls_back_a_weight_that_has_fallen_to_nothing(monkeypatch):
     """A logit 30 below the other's (weight ~ 1e-13) gets almost no gradient from the exact
     expectation, whose gradient on a weight is proportional to it; with
     ``sac.mixture_weight_penalty`` it gets a push back up (its gradient lowers the loss by
@@ -189,8 +205,8 @@ def test_mixture_weight_penalty_pulls_back_a_weight_that_has_fallen_to_nothing()
         sac = PopulationSAC(5, 3, [0], config)
         with torch.no_grad():
             sac.actor.biases[-1][..., 2 * 2 * 3 + 1] = -30.0
-        sac.update(batch)
-        gradient[coefficient] = sac.actor.biases[-1].grad[0, 0, 2 * 2 * 3 + 1]
+        last = _actor_gradient_of_update(sac, batch, monkeypatch, sac.actor.biases[-1])
+        gradient[coefficient] = last[0, 0, 2 * 2 * 3 + 1]
     assert abs(gradient[0.0]) < 1e-9
     assert gradient[1e-3] < -1e-3  # descent raises the left component's logit
 
