@@ -23,11 +23,10 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import torch
-from bench_step import step_config
+from bench_step import interleaved, paired_ratios, step_config
 
 from conseq.env.tasks import TASKS
 from conseq.learn import sac as current
@@ -55,15 +54,14 @@ def baseline_module(commit: str):
     return module
 
 
-def pairs(updates: dict, batch: dict, count: int) -> dict[str, list[float]]:
-    """Seconds of each update, ``count`` times each, in alternation (the order swapped every pair)."""
-    times = {name: [] for name in updates}
-    for i in range(count):
-        for name in list(updates)[:: 1 if i % 2 == 0 else -1]:
-            start = time.perf_counter()
-            updates[name](batch)
-            times[name].append(time.perf_counter() - start)
-    return times
+def stepper(update, batch: dict):
+    """``run(count)``: ``count`` updates on ``batch`` (a stepper as bench_step.interleaved takes)."""
+
+    def run(count: int) -> None:
+        for _ in range(count):
+            update(batch)
+
+    return run
 
 
 def main() -> None:
@@ -99,10 +97,11 @@ def main() -> None:
             sac.load_state_dict(source.state_dict())
             for _ in range(5):  # compiles, and warms up
                 sac.update(batch)
-            updates[name] = sac.update
-        times = pairs(updates, batch, args.pairs)
-        ratios = [b / c for b, c in zip(times["baseline"], times["this checkout"])]
-        q1, median, q3 = statistics.quantiles(ratios, n=4)
+            updates[name] = stepper(sac.update, batch)
+        # One update each in turn, the order swapped every pair: bench_step's rounds of one step.
+        times = interleaved(updates, 1, args.pairs)
+        ratio = paired_ratios(times, dict.fromkeys(times, 1), "baseline")["this checkout"]
+        median, q1, q3 = ratio["median"], ratio["q1"], ratio["q3"]
         ms = {name: 1e3 * statistics.median(t) for name, t in times.items()}
         rows.append({"task": task, "agents": len(config.seeds), "ms_per_update": ms, "speedup": median})
         rows[-1]["speedup_quartiles"] = [q1, q3]
