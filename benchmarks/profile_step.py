@@ -7,10 +7,10 @@ step, the entropy coefficient's step and the target averaging; the optimisers' s
 out of the critic and actor steps and shown on their own. With ``--compile`` the update is one
 graph and is timed as one part. "other" is what is left of the step
 (the loop and the checks between the parts). Populations as the strong study's (5 agents;
-velocity 3).
+velocity 3; ``--population`` sets another).
 
     .venv/bin/python benchmarks/profile_step.py [--steps 200] [--threads 1] [--tasks velocity] [--compile]
-        [--config strong | FILE]
+        [--config strong | FILE] [--population N]
 """
 
 from __future__ import annotations
@@ -56,12 +56,18 @@ class Clock:
 
 
 def profile(
-    task: str, warmup: int, steps: int, compile: bool = False, config: str = "strong"
+    task: str,
+    warmup: int,
+    steps: int,
+    compile: bool = False,
+    config: str = "strong",
+    population: int | None = None,
 ) -> tuple[float, dict[str, float]]:
     """Milliseconds per step and the share of each part, for ``task`` (``compile``: the
-    compiled update, compiled during the warm-up)."""
+    compiled update, compiled during the warm-up; ``population``: agents, default the strong
+    study's)."""
     with tempfile.TemporaryDirectory() as tmp:
-        trainer = Trainer(step_config(task, warmup // 2, compile, config), tmp)
+        trainer = Trainer(step_config(task, warmup // 2, compile, config, population), tmp)
         trainer.start()
         for _ in range(warmup):
             trainer.train_step()
@@ -94,11 +100,12 @@ def main() -> None:
     parser.add_argument("--tasks", nargs="+", default=list(TASKS), choices=list(TASKS))
     parser.add_argument("--compile", action="store_true", help="the compiled update (compile = true)")
     parser.add_argument("--config", default="strong", help="a shipped config or a config file")
+    parser.add_argument("--population", type=int, help="agents (default: the strong study's)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     prepare_cpu_process()
     for task in args.tasks:
-        ms, shares = profile(task, args.warmup, args.steps, args.compile, args.config)
+        ms, shares = profile(task, args.warmup, args.steps, args.compile, args.config, args.population)
         kind = "compiled" if args.compile else "eager"
         print(f"{task}: {ms:.1f} ms per step ({args.threads} thread(s), {kind})")
         for name, share in sorted(shares.items(), key=lambda kv: -kv[1]):
