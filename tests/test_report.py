@@ -84,7 +84,7 @@ def test_probability_of_improvement():
     assert e.value > 0.99 and e.low > 0.9
     # The vectorised form used in the bootstrap equals rliable's.
     x, y = rng.random((6, 3)), rng.random((5, 3))
-    assert S._pairwise_improvement(x, y) == pytest.approx(S.probability_of_improvement(x, y))
+    assert S._pairwise_improvement(x[None], y[None])[0] == pytest.approx(S.probability_of_improvement(x, y))
 
 
 def test_report_intervals_depend_only_on_their_data(tmp_path):

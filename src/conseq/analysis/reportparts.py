@@ -140,9 +140,11 @@ class ReportParts:
         x, y = x[np.isfinite(x)], y[np.isfinite(y)]
         if not len(x) or not len(y):
             return S.NAN_ESTIMATE
-        return S.stratified_bootstrap_ci(
-            lambda a, b: float(a.mean() - b.mean()), x, y, reps=self.reps, rng=self.rng_for(x, y)
-        )
+
+        def mean_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+            return a.mean(axis=(1, 2)) - b.mean(axis=(1, 2))
+
+        return S.stratified_bootstrap_ci(mean_difference, x, y, reps=self.reps, rng=self.rng_for(x, y))
 
     def band(self, curves: np.ndarray) -> S.Band:
         return S.bootstrap_curve(curves, reps=self.reps, rng=self.rng_for(curves))

@@ -22,6 +22,7 @@ from statistics import NormalDist
 
 import numpy as np
 from rliable import metrics as _rly
+from scipy.stats import trim_mean
 
 #: Bootstrap resamples of every interval.
 DEFAULT_REPS = 2000
@@ -177,6 +178,12 @@ def iqm(scores: np.ndarray) -> float:
     return float(_rly.aggregate_iqm(x)) if x.size else float("nan")
 
 
+def _resampled_iqm(x: np.ndarray) -> np.ndarray:
+    """:func:`iqm` of every resample of finite scores (R, runs, tasks) at once: (R,). The same
+    trimmed mean as rliable's (scipy's ``trim_mean``), taken along each resample's scores."""
+    return trim_mean(x.reshape(x.shape[0], -1), proportiontocut=0.25, axis=1)
+
+
 def probability_of_improvement(scores_x: np.ndarray, scores_y: np.ndarray) -> float:
     """P(X > Y): the probability that a run of X scores higher than a run of Y (ties count one
     half), averaged over tasks; scores are (runs,) or (runs x tasks) (rliable's definition)."""
@@ -187,40 +194,42 @@ def probability_of_improvement(scores_x: np.ndarray, scores_y: np.ndarray) -> fl
     return float(_rly.probability_of_improvement(x, y))
 
 
-def _pairwise_improvement(x: np.ndarray, y: np.ndarray) -> float:
-    """The Mann-Whitney form of :func:`probability_of_improvement`, vectorised (used inside the
-    bootstrap; equal to rliable's value)."""
-    gt = (x[:, None, :] > y[None, :, :]).mean(axis=(0, 1))
-    eq = (x[:, None, :] == y[None, :, :]).mean(axis=(0, 1))
-    return float(np.mean(gt + 0.5 * eq))
+def _pairwise_improvement(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The Mann-Whitney form of :func:`probability_of_improvement` for every resample at once:
+    x (R, runs of X, tasks), y (R, runs of Y, tasks) -> (R,) (equal to rliable's value)."""
+    gt = (x[:, :, None, :] > y[:, None, :, :]).mean(axis=(1, 2))
+    eq = (x[:, :, None, :] == y[:, None, :, :]).mean(axis=(1, 2))
+    return np.mean(gt + 0.5 * eq, axis=1)
 
 
 def stratified_bootstrap_ci(
-    statistic: Callable[..., float],
+    statistic: Callable[..., np.ndarray],
     *score_sets: np.ndarray,
     reps: int = DEFAULT_REPS,
     level: float = LEVEL,
     rng: np.random.Generator | int | None = None,
 ) -> Estimate:
-    """Percentile interval of ``statistic(*score_sets)`` where each score set is (runs x tasks)
-    (or (runs,)) and runs are resampled with replacement within each task and each set
-    independently — rliable's stratified bootstrap."""
+    """Percentile interval of ``statistic`` of the score sets, each (runs x tasks) (or (runs,)),
+    whose runs are resampled with replacement within each task and each set independently —
+    rliable's stratified bootstrap.
+
+    ``statistic`` takes every resample at once: one array (R, runs, tasks) per set, returning (R,);
+    the point estimate is its value on the sets themselves (R = 1). The resamples are drawn one
+    after the other, set by set, and the statistic is computed on all of them together."""
     sets = [np.asarray(s, dtype=np.float64) for s in score_sets]
     sets = [s[:, None] if s.ndim == 1 else s for s in sets]
     if any(s.shape[0] == 0 for s in sets):
         return NAN_ESTIMATE
-    point = float(statistic(*sets))
+    point = float(statistic(*(s[None] for s in sets))[0])
     n = min(s.shape[0] for s in sets)
     if all(s.shape[0] == 1 for s in sets):
         return Estimate(point, point, point, n)
     gen = _rng(rng)
-    boots = np.empty(reps)
+    picks = [np.empty((reps, *s.shape), dtype=np.int64) for s in sets]
     for r in range(reps):
-        resampled = []
-        for s in sets:
-            idx = gen.integers(0, s.shape[0], size=s.shape)
-            resampled.append(np.take_along_axis(s, idx, axis=0))
-        boots[r] = statistic(*resampled)
+        for s, pick in zip(sets, picks):
+            pick[r] = gen.integers(0, s.shape[0], size=s.shape)
+    boots = statistic(*(np.take_along_axis(s[None], pick, axis=1) for s, pick in zip(sets, picks)))
     low, high = np.quantile(boots, [(1 - level) / 2, (1 + level) / 2])
     return Estimate(point, float(low), float(high), n)
 
@@ -235,7 +244,7 @@ def iqm_ci(
     x = np.asarray(scores, dtype=np.float64)
     x = x[:, None] if x.ndim == 1 else x
     x = x[np.isfinite(x).all(axis=1)]
-    return stratified_bootstrap_ci(iqm, x, reps=reps, level=level, rng=rng)
+    return stratified_bootstrap_ci(_resampled_iqm, x, reps=reps, level=level, rng=rng)
 
 
 def probability_of_improvement_ci(
