@@ -124,18 +124,28 @@ def test_the_strong_config_resolves_per_task():
         "velocity": 256,
     }
     assert "phase_in_obs" not in configs["reach"].task_options
+    assert {task: config.sac.warmup_steps for task, config in configs.items()} == {
+        "reach": 100,
+        "via_point": 1000,
+        "velocity": 1000,
+    }
 
 
 def test_the_shipped_strong_recipe_is_the_one_confirmed_on_held_out_seeds(monkeypatch):
     """configs/strong.toml resolves, task by task, to the config whose study on held-out seeds
     25-29 and held-out episodes docs/recipe.md reports (docs/results/strong_lean_via2/), with via
-    point's batch of 128 that seeds 30-39 confirmed (docs/results/strong_batch128/)."""
+    point's batch of 128 that seeds 30-39 confirmed (docs/results/strong_batch128/) and reach's
+    warm-up of 100 steps that seeds 45-49 confirmed (docs/results/warmup_screen/)."""
     monkeypatch.chdir(Path(__file__).resolve().parents[1])  # its extends names a repository path
     confirmed = Path("docs/results/strong_lean_via2/config.toml")
-    for task in ("reach", "velocity"):
-        assert load_config("strong", {"task": task}) == load_config(confirmed, {"task": task}), task
-    via_point = {"task": "via_point", "sac.batch_size": 128}
-    assert load_config("strong", {"task": "via_point"}) == load_config(confirmed, via_point)
+    changes = {
+        "reach": {"sac.warmup_steps": 100},
+        "via_point": {"sac.batch_size": 128},
+        "velocity": {},
+    }
+    for task, changed in changes.items():
+        shipped = load_config("strong", {"task": task})
+        assert shipped == load_config(confirmed, {"task": task, **changed}), task
 
 
 def test_old_runs_with_retired_keys_at_their_off_value_still_load(tmp_path):

@@ -276,11 +276,11 @@ def test_pink_noise_run_draws_correlated_actions(tmp_path, components):
 
 
 @pytest.mark.learning
-def test_the_strong_recipe_learns_reach_by_episode_70(tmp_path):
-    """The lean strong recipe (one update per step on reach) keeps the recipe before it (two:
-    strong.toml of commit 4bbdcef) on a short run: reach, 100 episodes, seeds 0-1. Measured when
-    the recipe changed (seeds 0-3, the same protocol): both recipes succeed in every training
-    episode from 70 to 99 on every seed (first 30 episodes: 13-23% lean, 20-30% before)."""
+def test_the_strong_recipe_learns_reach_from_its_first_episodes(tmp_path):
+    """Reach's warm-up of 100 steps (2 episodes of random actions, where 1,000 gave 20) learns
+    sooner: reach, 70 episodes, seeds 0-1, float32. Measured when the recipe changed (15 seeds:
+    0-9 and 45-49, compiled): training success over episodes 0-29 was 40-63 % per seed with 100
+    steps against 10-23 % with 1,000, and 93-100 % against 83-97 % over episodes 40-69."""
     import pandas as pd
 
     from conseq.run.train import train
@@ -288,14 +288,16 @@ def test_the_strong_recipe_learns_reach_by_episode_70(tmp_path):
     config = load_config(
         "strong",
         assignments=[
-            "task=reach", "episodes=100", "seeds=0-1", "eval_episodes=0", "log_steps=false",
+            "task=reach", "episodes=70", "seeds=0-1", "eval_episodes=0", "log_steps=false",
             "tensorboard=false", "precision=float32",
         ],
     )  # fmt: skip
-    assert config.sac.updates_per_step == 1
+    assert (config.sac.updates_per_step, config.sac.warmup_steps) == (1, 100)
     train(config, tmp_path / "run")
     episodes = pd.read_parquet(tmp_path / "run" / "episodes.parquet")
-    late = episodes[episodes.episode >= 70].groupby("seed").is_success.mean()
+    early = episodes[episodes.episode < 30].groupby("seed").is_success.mean()
+    late = episodes[episodes.episode >= 40].groupby("seed").is_success.mean()
+    assert (early >= 0.35).all(), early
     assert (late >= 0.9).all(), late
 
 
