@@ -37,19 +37,21 @@ from conseq.run.train import Trainer
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def baseline_module(commit: str):
-    """``conseq.learn.sac`` as it was at ``commit``, imported under another name."""
+def baseline_module(commit: str, source_path: str = "src/conseq/learn/sac.py"):
+    """The module at ``source_path`` as it was at ``commit`` (default: ``conseq.learn.sac``),
+    imported under another name (``baseline_`` and its file's stem) beside this checkout's."""
     source = subprocess.run(
-        ["git", "-C", str(ROOT), "show", f"{commit}:src/conseq/learn/sac.py"],
+        ["git", "-C", str(ROOT), "show", f"{commit}:{source_path}"],
         check=True,
         capture_output=True,
         text=True,
     ).stdout
-    path = Path(tempfile.mkdtemp()) / "baseline_sac.py"
+    name = f"baseline_{Path(source_path).stem}"
+    path = Path(tempfile.mkdtemp()) / f"{name}.py"
     path.write_text(source)
-    spec = importlib.util.spec_from_file_location("baseline_sac", path)
+    spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
-    sys.modules["baseline_sac"] = module  # dataclasses look their module up while defining
+    sys.modules[name] = module  # dataclasses look their module up while defining
     spec.loader.exec_module(module)
     return module
 

@@ -1,0 +1,73 @@
+"""The report's bootstrap intervals of this checkout against an earlier commit's, in one process.
+
+The IQM and P(improvement) intervals of a study report (``conseq.analysis.stats.iqm_ci`` and
+``probability_of_improvement_ci``, ``--reps`` resamples each) on scores of ``--runs`` runs x
+``--tasks`` tasks, as the quick study's table of them has (3 seeds, 3 tasks). This checkout's
+``src/conseq/analysis/stats.py`` and ``--baseline``'s (read with ``git show``) compute the same
+intervals in alternation, ``--rounds`` times; the intervals must be equal to the bit, and the ratio
+is the baseline's time over this checkout's, per round (median and quartiles).
+
+    .venv/bin/python benchmarks/bench_bootstrap.py --baseline c70603c~1 [--rounds 20] [--reps 2000]
+        [--runs 3] [--tasks 3] [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+import numpy as np
+from bench_update import baseline_module
+
+from conseq.analysis import stats as current
+from conseq.run.rundir import atomic_write, provenance
+
+
+def intervals(module, x: np.ndarray, y: np.ndarray, reps: int) -> tuple[tuple[float, ...], float]:
+    """Both intervals of ``module`` for scores x and y, as numbers, and the seconds they took."""
+    start = time.perf_counter()
+    iqm = module.iqm_ci(x, reps=reps, rng=1)
+    poi = module.probability_of_improvement_ci(x, y, reps=reps, rng=2)
+    seconds = time.perf_counter() - start
+    return (iqm.value, iqm.low, iqm.high, poi.value, poi.low, poi.high), seconds
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--baseline", required=True, help="the commit whose stats.py is the baseline")
+    parser.add_argument("--rounds", type=int, default=20)
+    parser.add_argument("--reps", type=int, default=current.DEFAULT_REPS)
+    parser.add_argument("--runs", type=int, default=3)
+    parser.add_argument("--tasks", type=int, default=3)
+    parser.add_argument("--json", help="also write the numbers to this file")
+    args = parser.parse_args()
+    baseline = baseline_module(args.baseline, "src/conseq/analysis/stats.py")
+    rng = np.random.default_rng(0)
+    times: dict[str, list[float]] = {"current": [], "baseline": []}
+    for round_ in range(args.rounds):
+        x, y = rng.random((args.runs, args.tasks)), rng.random((args.runs, args.tasks))
+        order = [("current", current), ("baseline", baseline)]
+        results = {}
+        for name, module in order if round_ % 2 == 0 else order[::-1]:
+            results[name], seconds = intervals(module, x, y, args.reps)
+            times[name].append(seconds)
+        assert results["current"] == results["baseline"], results
+    ratios = [b / c for b, c in zip(times["baseline"], times["current"])]
+    q1, median, q3 = statistics.quantiles(ratios, n=4)
+    ms = {name: 1e3 * statistics.median(t) for name, t in times.items()}
+    print(
+        f"IQM + P(improvement) intervals, {args.runs} runs x {args.tasks} tasks, {args.reps} resamples: "
+        f"{ms['baseline']:.1f} ms at {args.baseline}, {ms['current']:.1f} ms here; "
+        f"{median:.2f}x [{q1:.2f}, {q3:.2f}], the intervals equal to the bit in every round"
+    )
+    if args.json:
+        row = {"ms_baseline": ms["baseline"], "ms_current": ms["current"], "ratio": [q1, median, q3]}
+        text = json.dumps({**provenance(), **vars(args), **row}, indent=1) + "\n"
+        atomic_write(args.json, lambda tmp: tmp.write_text(text))
+        print(f"-> {args.json}")
+
+
+if __name__ == "__main__":
+    main()
