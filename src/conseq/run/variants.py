@@ -277,6 +277,7 @@ THESIS_SAC = {
         "her_ratio": 0.0,
         "n_step": 1,
         "critic_layer_norm": False,
+        "warmup_steps": 1000,
     },
     "task_options": {"goal_relative": False},
 }
