@@ -4,8 +4,9 @@ The IQM and P(improvement) intervals of a study report (``conseq.analysis.stats.
 ``probability_of_improvement_ci``, ``--reps`` resamples each) on scores of ``--runs`` runs x
 ``--tasks`` tasks, as the quick study's table of them has (3 seeds, 3 tasks). This checkout's
 ``src/conseq/analysis/stats.py`` and ``--baseline``'s (read with ``git show``) compute the same
-intervals in alternation, ``--rounds`` times; the intervals must be equal to the bit, and the ratio
-is the baseline's time over this checkout's, per round (median and quartiles).
+intervals in alternation, ``--rounds`` times; the intervals must agree to 1e-12 (the same draws;
+a trimmed mean of tied scores may sum in another order), and the ratio is the baseline's time over
+this checkout's, per round (median and quartiles).
 
     .venv/bin/python benchmarks/bench_bootstrap.py --baseline c70603c~1 [--rounds 20] [--reps 2000]
         [--runs 3] [--tasks 3] [--json FILE]
@@ -43,6 +44,8 @@ def main() -> None:
     parser.add_argument("--tasks", type=int, default=3)
     parser.add_argument("--json", help="also write the numbers to this file")
     args = parser.parse_args()
+    if args.rounds < 2:
+        parser.error(f"--rounds {args.rounds}: at least 2 (the ratio's quartiles)")
     baseline = baseline_module(args.baseline, "src/conseq/analysis/stats.py")
     rng = np.random.default_rng(0)
     times: dict[str, list[float]] = {"current": [], "baseline": []}
@@ -53,14 +56,14 @@ def main() -> None:
         for name, module in order if round_ % 2 == 0 else order[::-1]:
             results[name], seconds = intervals(module, x, y, args.reps)
             times[name].append(seconds)
-        assert results["current"] == results["baseline"], results
+        assert np.allclose(results["current"], results["baseline"], rtol=0, atol=1e-12), results
     ratios = [b / c for b, c in zip(times["baseline"], times["current"])]
     q1, median, q3 = statistics.quantiles(ratios, n=4)
     ms = {name: 1e3 * statistics.median(t) for name, t in times.items()}
     print(
         f"IQM + P(improvement) intervals, {args.runs} runs x {args.tasks} tasks, {args.reps} resamples: "
         f"{ms['baseline']:.1f} ms at {args.baseline}, {ms['current']:.1f} ms here; "
-        f"{median:.2f}x [{q1:.2f}, {q3:.2f}], the intervals equal to the bit in every round"
+        f"{median:.2f}x [{q1:.2f}, {q3:.2f}], the intervals equal to 1e-12 in every round"
     )
     if args.json:
         row = {"ms_baseline": ms["baseline"], "ms_current": ms["current"], "ratio": [q1, median, q3]}

@@ -6,11 +6,14 @@ run whose only failures are its first ``k`` episodes converges at episode
 
     0 (k = 0),   20 k - 1 (1 <= k <= 5),   k + 94 (k >= 5),
 
-so an aim of 60 episodes allows at most 3 failed episodes in the whole run, and 100 at most 6.
-A seed's *floor* is the episode it would converge at had every episode after its warm-up (the
-``warmup_steps`` of random actions, whose episodes fail) succeeded: what a learner that is perfect
-from its first update would score under the measure. Per seed of each run directory: the
-convergence episode, the warm-up's episodes, the floor, the failures in all, the last failure.
+so an aim of 60 episodes allows at most 3 failed episodes among the first 61, and 100 at most 6
+among the first 101 (later failures count only within their own window of 100). A seed's *floor* is
+the episode it would converge at had every episode after its warm-up (the ``warmup_steps`` of
+random actions, whose episodes mostly time out) succeeded, as it went in the warm-up: what a
+learner that is perfect from its first update would score under the measure (the episode that
+straddles the warm-up's end counts as a success, so the floor is a little low). Per seed of each
+run directory: the convergence episode, the warm-up's episodes, the floor, the failures in all,
+the last failure.
 
     .venv/bin/python benchmarks/convergence_floor.py RUN [RUN ...] [--json FILE]
 """
@@ -31,21 +34,21 @@ from conseq.run.rundir import atomic_write, provenance
 def failures_floor(failures: int) -> int:
     """The convergence episode of a run whose ``failures`` failed episodes come first and whose
     every later episode succeeds (the closed form in this module's docstring)."""
-    ones = np.ones(failures + 200)
-    ones[:failures] = 0.0
-    return int(metrics.convergence_episode(ones))
+    success = np.ones(failures + 200)
+    success[:failures] = 0.0
+    return int(metrics.convergence_episode(success))
 
 
 def seed_row(episodes, warmup_steps: int) -> dict[str, int | None]:
     """The measures of one seed's training episodes (a frame ordered by episode)."""
     success = episodes["is_success"].to_numpy(dtype=np.float64)
-    warmup = int((episodes["env_steps"].to_numpy() <= warmup_steps).sum())
+    warmup_episodes = int((episodes["env_steps"].to_numpy() <= warmup_steps).sum())
     perfect_after_warmup = success.copy()
-    perfect_after_warmup[warmup:] = 1.0
+    perfect_after_warmup[warmup_episodes:] = 1.0
     failed = np.flatnonzero(success < 0.5)
     return {
         "convergence": metrics.convergence_episode(success),
-        "warmup_episodes": warmup,
+        "warmup_episodes": warmup_episodes,
         "floor": metrics.convergence_episode(perfect_after_warmup),
         "failures": int(failed.size),
         "last_failure": int(failed[-1]) if failed.size else None,

@@ -488,3 +488,30 @@ def test_peers_table_sets_the_field_s_recipes_beside_the_study_s_sac(study, tmp_
         args = ["report", str(study), "--out", str(tmp_path / "x"), "--peers", str(bad)]
         result = CliRunner().invoke(app, args)
         assert result.exit_code == 2 and message in result.stderr and not (tmp_path / "x").exists()
+
+
+def test_the_bootstrap_on_every_resample_at_once_is_the_loop_over_resamples():
+    """iqm_ci and probability_of_improvement_ci against the plain bootstrap: draw each resample in
+    turn (set by set), compute rliable's statistic on it, take the percentiles. The same draws, so
+    the same intervals up to float rounding (a trimmed mean of tied scores may sum its middle in
+    another order)."""
+    from rliable import metrics as rly
+
+    def reference(statistic, *sets, reps, seed):
+        gen = np.random.default_rng(seed)
+        boots = []
+        for _ in range(reps):
+            picks = [gen.integers(0, s.shape[0], size=s.shape) for s in sets]
+            boots.append(statistic(*(np.take_along_axis(s, pick, axis=0) for s, pick in zip(sets, picks))))
+        return tuple(np.quantile(boots, [0.025, 0.975]))
+
+    rng = np.random.default_rng(5)
+    for runs_x, runs_y, tasks in ((3, 3, 3), (5, 4, 1), (2, 6, 2)):
+        x, y = np.round(rng.random((runs_x, tasks)), 1), rng.random((runs_y, tasks))  # ties in x
+        iqm = S.iqm_ci(x, reps=300, rng=11)
+        iqm_reference = reference(rly.aggregate_iqm, x, reps=300, seed=11)
+        assert (iqm.low, iqm.high) == pytest.approx(iqm_reference, abs=1e-12)
+        assert iqm.value == pytest.approx(rly.aggregate_iqm(x), abs=1e-12)
+        poi = S.probability_of_improvement_ci(x, y, reps=300, rng=12)
+        poi_reference = reference(lambda a, b: rly.probability_of_improvement(a, b), x, y, reps=300, seed=12)
+        assert (poi.low, poi.high) == pytest.approx(poi_reference, abs=1e-12)

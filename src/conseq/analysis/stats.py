@@ -229,7 +229,10 @@ def stratified_bootstrap_ci(
     for r in range(reps):
         for s, pick in zip(sets, picks):
             pick[r] = gen.integers(0, s.shape[0], size=s.shape)
-    boots = statistic(*(np.take_along_axis(s[None], pick, axis=1) for s, pick in zip(sets, picks)))
+    resamples = [np.take_along_axis(s[None], pick, axis=1) for s, pick in zip(sets, picks)]
+    boots = np.asarray(statistic(*resamples))
+    if boots.shape != (reps,):
+        raise ValueError(f"the statistic gave shape {boots.shape} for {reps} resamples, not ({reps},)")
     low, high = np.quantile(boots, [(1 - level) / 2, (1 + level) / 2])
     return Estimate(point, float(low), float(high), n)
 

@@ -21,7 +21,7 @@ HELD_OUT_SEED = 7_000_000
 RANGE = 1_000_000
 #: Training seeds for confirmations of a finished choice, never for screening: 20-29 (spent by the
 #: confirmations of docs/spec.md section 8), 30-39 (named when 20-29 ran out) and 40-59 (named when
-#: 30-39 ran out).
+#: 30-39 ran out; all used since: the next range, 60 and up, is named there first).
 HELD_OUT_TRAINING_SEEDS = range(20, 60)
 
 #: The ways a trained policy is run on fresh episodes: name -> TrainedPolicy keyword arguments.
