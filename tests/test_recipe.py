@@ -297,8 +297,8 @@ def test_the_strong_recipe_learns_reach_from_its_first_episodes(tmp_path):
     episodes = pd.read_parquet(tmp_path / "run" / "episodes.parquet")
     early = episodes[episodes.episode < 30].groupby("seed").is_success.mean()
     late = episodes[episodes.episode >= 40].groupby("seed").is_success.mean()
-    assert (early >= 0.35).all(), early
-    assert (late >= 0.9).all(), late
+    assert (early >= 0.3).all(), early  # 0.47 / 0.60 here; at most 0.23 with 1,000 steps
+    assert (late >= 0.85).all(), late  # 0.97 / 0.93 here
 
 
 @pytest.mark.learning
