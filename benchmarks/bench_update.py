@@ -31,7 +31,7 @@ from bench_step import interleaved, paired_ratios, step_config
 from conseq.env.tasks import TASKS
 from conseq.learn import sac as current
 from conseq.learn.process import prepare_cpu_process
-from conseq.run.rundir import provenance
+from conseq.run.rundir import atomic_write, provenance
 from conseq.run.train import Trainer
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -114,8 +114,8 @@ def main() -> None:
         )
     if args.json:
         meta = {"baseline": args.baseline, "config": args.config, "compiled": not args.eager}
-        with open(args.json, "w") as f:
-            json.dump({**meta, **provenance(), "rows": rows}, f, indent=2)
+        text = json.dumps({**meta, **provenance(), "rows": rows}, indent=2) + "\n"
+        atomic_write(args.json, lambda tmp: tmp.write_text(text))
 
 
 if __name__ == "__main__":
