@@ -121,6 +121,10 @@ class TrainConfig:
             (len(set(self.seeds)) == len(self.seeds), f"seeds must be distinct, got {list(self.seeds)}"),
             (self.device in ("cpu", "cuda"), f"unknown device {self.device!r}; valid: cpu, cuda"),
             (
+                not (self.sac.critic_layer_norm and self.sac.critic_batch_norm),
+                "sac.critic_layer_norm and sac.critic_batch_norm exclude each other; set one to false",
+            ),
+            (
                 self.precision in precisions.PRECISIONS,
                 f"unknown precision {self.precision!r}; valid: {', '.join(precisions.PRECISIONS)}",
             ),
