@@ -34,3 +34,26 @@ def test_module_imports(module, monkeypatch):
     assert any(
         callable(v) and getattr(v, "__module__", None) == "benchmark_under_test" for v in namespace.values()
     )
+
+
+def test_paired_evals_pairs_agents_by_seed(tmp_path, monkeypatch, capsys):
+    """benchmarks/paired_evals.py matches agents by training seed across files and prints the
+    paired difference; files of other episodes are one line, exit 2."""
+    import json
+
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    from paired_evals import main
+
+    def write(name, successes, eval_seed=2_000_000):
+        agents = {str(s): {"success": v} for s, v in successes.items()}
+        data = {"task": "reach", "eval_seed": eval_seed, "modes": {"deterministic": {"agents": agents}}}
+        (tmp_path / name).write_text(json.dumps(data))
+        return str(tmp_path / name)
+
+    a = [write("a1.json", {0: 0.99, 1: 0.98}), write("a2.json", {2: 0.97})]
+    b = [write("b.json", {2: 0.99, 1: 0.98, 0: 1.0})]
+    assert main(["--a", *a, "--b", *b]) == 0
+    out = capsys.readouterr().out
+    assert "seed 2: 97.0 -> 99.0 %" in out and "B - A, paired: 1.00 [" in out
+    held_out = write("c.json", {0: 1.0}, eval_seed=7_000_000)
+    assert main(["--a", *a, "--b", held_out]) == 2
