@@ -42,7 +42,8 @@ def main(argv: list[str] | None = None) -> int:
     a, a_eval, a_tasks = seed_success(args.a, args.mode)
     b, b_eval, b_tasks = seed_success(args.b, args.mode)
     if a_eval != b_eval or a_tasks != b_tasks or len(a_tasks) != 1:
-        print(f"error: not one task on the same episodes ({a_tasks} {a_eval}; {b_tasks} {b_eval})", file=sys.stderr)
+        found = f"{a_tasks} {a_eval}; {b_tasks} {b_eval}"
+        print(f"error: not one task on the same episodes ({found})", file=sys.stderr)
         return 2
     seeds = sorted(set(a) & set(b))
     if not seeds:

@@ -104,8 +104,13 @@ def test_the_strong_config_resolves_per_task():
     recipe's shared ingredients hold on every task (docs/recipe.md, "What it changes")."""
     configs = {task: load_config("strong", {"task": task}) for task in ("reach", "via_point", "velocity")}
     for config in configs.values():
-        assert config.sac.hidden == (128, 128) and config.sac.her_ratio == 0.8
+        assert config.sac.her_ratio == 0.8
         assert config.task_options["goal_relative"] is True
+    assert {task: config.sac.hidden for task, config in configs.items()} == {
+        "reach": (128, 128),
+        "via_point": (128, 128),
+        "velocity": (64, 64),
+    }
     velocity = configs["velocity"].sac
     assert (velocity.actor_components, velocity.mixture_floor, velocity.policy_average) == (2, 0.5, 0.002)
     # The lean recipe: one update per step, except via point's two.
@@ -134,14 +139,15 @@ def test_the_strong_config_resolves_per_task():
 def test_the_shipped_strong_recipe_is_the_one_confirmed_on_held_out_seeds(monkeypatch):
     """configs/strong.toml resolves, task by task, to the config whose study on held-out seeds
     25-29 and held-out episodes docs/recipe.md reports (docs/results/strong_lean_via2/), with via
-    point's batch of 128 that seeds 30-39 confirmed (docs/results/strong_batch128/) and reach's
-    warm-up of 100 steps that seeds 45-49 confirmed (docs/results/warmup_screen/)."""
+    point's batch of 128 that seeds 30-39 confirmed (docs/results/strong_batch128/), reach's
+    warm-up of 100 steps that seeds 45-49 confirmed (docs/results/warmup_screen/) and velocity's
+    64-64 networks that seeds 65-69 confirmed (docs/results/strong_v64_65_69/)."""
     monkeypatch.chdir(Path(__file__).resolve().parents[1])  # its extends names a repository path
     confirmed = Path("docs/results/strong_lean_via2/config.toml")
     changes = {
         "reach": {"sac.warmup_steps": 100},
         "via_point": {"sac.batch_size": 128},
-        "velocity": {},
+        "velocity": {"sac.hidden": [64, 64]},
     }
     for task, changed in changes.items():
         shipped = load_config("strong", {"task": task})
