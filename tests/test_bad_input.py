@@ -75,11 +75,6 @@ CASES = [
     ("train", ["--set", "sac.mixture_floor=-1"], "sac.mixture_floor must not be negative, got -1.0"),
     (
         "train",
-        ["--config", "strong", "--set", "sac.critic_batch_norm=true"],
-        "sac.critic_layer_norm and sac.critic_batch_norm exclude each other",
-    ),
-    (
-        "train",
         ["--set", "sac.mixture_weight_penalty=-1"],
         "sac.mixture_weight_penalty must not be negative, got -1.0",
     ),

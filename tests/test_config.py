@@ -181,6 +181,9 @@ def test_old_runs_with_retired_keys_at_their_off_value_still_load(tmp_path):
     old["sac"]["quantiles"] = 25
     with pytest.raises(ConfigError, match=f"'sac.quantiles' = 25 was retired.*git commit {RETIRED_AT}"):
         config_from_dict(old)
+    old["sac"].update(quantiles=0, critic_batch_norm=True)  # retired later, at its own commit
+    with pytest.raises(ConfigError, match=r"'sac\.critic_batch_norm' = True was retired.*git commit 8bcb7d4"):
+        config_from_dict(old)
     blob["sac"]["mixture_weight_target"] = True
     torch.save(blob, run / "policy.pt")
     with pytest.raises(ValueError, match=r"'sac\.mixture_weight_target' = True was retired"):

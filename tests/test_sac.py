@@ -125,15 +125,13 @@ def test_auto_alpha_moves_towards_target_entropy():
 
 
 def test_compiled_update_gives_the_eager_losses():
-    """The update compiled as one graph: the eager update's losses and weights (and running
-    statistics), to float32 rounding, over several updates of a Gaussian and a mixture actor with
-    the strong recipe's options, and of CrossQ's critics."""
+    """The update compiled as one graph: the eager update's losses and weights, to float32 rounding, over
+    several updates of a Gaussian and a mixture actor with the strong recipe's options."""
     for config in (
         SACConfig(
             hidden=(32, 32), batch_size=16, critic_layer_norm=True, auto_alpha=True, policy_average=0.01
         ),
         SACConfig(hidden=(32, 32), batch_size=16, actor_components=3, mixture_floor=0.5, auto_alpha=True),
-        SACConfig(hidden=(32, 32), batch_size=16, critic_batch_norm=True, auto_alpha=True),
     ):
         eager = PopulationSAC(5, 3, [0, 1], config)
         fused = PopulationSAC(5, 3, [0, 1], config, compiled=True)
@@ -161,74 +159,3 @@ def test_one_compiled_graph_serves_every_population_with_its_own_weights():
             for name in expected:
                 assert torch.allclose(got[name], expected[name], rtol=1e-4, atol=1e-5), name
     assert torch._dynamo.utils.counters["stats"]["unique_graphs"] == graphs
-
-
-def _reference_mlp(net, group: int, x, training: bool):
-    """Group ``group`` of a batch-normalised StackedMLP written with torch.nn.functional's
-    batch_norm and linear layers (running statistics copied, so ``net``'s stay untouched)."""
-    import torch.nn.functional as F
-
-    def norm(j, h):
-        mean = getattr(net, f"running_mean{j}")[group, 0].clone()
-        var = getattr(net, f"running_var{j}")[group, 0].clone()
-        shift = net.norm_shifts[j - 1][group, 0] if j else None  # the input's has none
-        return F.batch_norm(h, mean, var, net.norm_scales[j][group, 0], shift, training=training, eps=1e-3)
-
-    h = norm(0, x)
-    for i, w in enumerate(net.weights[:-1]):  # no biases before a normalisation
-        h = norm(i + 1, F.linear(h, w[group].T)).relu()
-    return F.linear(h, net.weights[-1][group].T, net.biases[0][group, 0])
-
-
-def test_batch_norm_layers_match_torch_and_move_their_running_statistics():
-    """A batch-normalised StackedMLP is torch's batch_norm per group: by the batch's statistics in a
-    training pass (which moves the running mean at rate 0.01), by the running ones otherwise, where
-    a state's value does not depend on the batch it is in."""
-    from conseq.learn.sac import StackedMLP
-
-    net = StackedMLP(2, (5, 8, 1), [torch.Generator().manual_seed(s) for s in (0, 1)], batch_norm=True)
-    with torch.no_grad():
-        for p in [*net.norm_scales, *net.norm_shifts]:
-            p.uniform_(0.5, 1.5)
-        net.running_mean1.normal_()
-    x = torch.randn(2, 32, 5, generator=torch.Generator().manual_seed(3)) * 3 + 1
-    expected = [_reference_mlp(net, g, x[g], training=True) for g in range(2)]
-    before = net.running_mean0.clone()
-    got = net(x, batch_stats=True)
-    for g in range(2):
-        assert torch.allclose(got[g], expected[g], atol=1e-5)
-    assert torch.allclose(net.running_mean0, before.lerp(x.mean(dim=1, keepdim=True), 0.01))
-    assert torch.allclose(net.running_var0[:, 0], 0.99 + 0.01 * x.var(dim=1, unbiased=False))
-    evaluated = net(x)
-    for g in range(2):
-        assert torch.allclose(evaluated[g], _reference_mlp(net, g, x[g], training=False), atol=1e-5)
-    assert torch.allclose(net(x[:, :1]), evaluated[:, :1], atol=1e-6)  # alone as in the batch
-    assert not torch.allclose(evaluated, got)
-
-
-def test_crossq_critics_take_their_targets_from_one_pass_over_both_halves():
-    """With ``critic_batch_norm`` there are no target critics; the first update's critic loss is
-    the TD error of the critics on the batch, against targets from the same critics on the next
-    states with the policy's next actions, both halves normalised together (a reference written
-    with torch's batch_norm), and the deterministic policy's noise stream is the other update's."""
-    config = SACConfig(hidden=(16, 8), batch_size=6, critic_batch_norm=True, gamma=0.9)
-    sac = PopulationSAC(5, 3, [0, 1], config)
-    twin = PopulationSAC(5, 3, [0, 1], config)  # the same weights and random streams
-    assert sac.critic_target is None
-    batch = _batch(2, b=6)
-    twin.noise(twin.head.loss_noise_shape(6))  # the update draws the actor's noise first
-    next_action, next_log_prob = twin.head.sample(twin.actor(batch["next_obs"]), twin.noise((6, 3)))
-    losses = sac.update(batch)
-    for agent in range(2):
-        x = torch.cat(
-            [
-                torch.cat([batch["obs"][agent], batch["action"][agent]], dim=-1),
-                torch.cat([batch["next_obs"][agent], next_action[agent]], dim=-1),
-            ]
-        )
-        q = torch.stack([_reference_mlp(twin.critic, 2 * agent + k, x, training=True)[:, 0] for k in (0, 1)])
-        next_v = q[:, 6:].min(dim=0).values - 0.2 * next_log_prob[agent, :, 0]
-        target = batch["reward"][agent] + 0.9 * (1 - batch["done"][agent]) * next_v
-        expected = 0.5 * (q[:, :6] - target).pow(2).mean(dim=1).sum()
-        assert losses["critic_loss"][agent].item() == pytest.approx(expected.item(), rel=1e-5)
-    assert not torch.equal(sac.critic.running_mean0, twin.critic.running_mean0)  # moved by the pass

@@ -107,24 +107,6 @@ def test_compiled_training_resumes_bitwise(tmp_path):
         pd.testing.assert_frame_equal(frame, _frames(tmp_path / "stopped")[name], check_exact=True, obj=name)
 
 
-def test_crossq_critics_resume_bitwise(tmp_path):
-    """CrossQ's critics (batch normalisation, no target critics): a run stopped at a checkpoint
-    and resumed writes the uninterrupted run's logs exactly, the running statistics included."""
-    config = load_config(assignments=[*TINY, "sac.critic_batch_norm=true"])
-    whole = tmp_path / "whole"
-    train(config, whole)
-    stopped = Trainer(config, tmp_path / "stopped")
-    stopped.start()
-    while stopped.step_count < 200:
-        stopped.train_step()
-    stopped.save()
-    resume(tmp_path / "stopped")
-    for name, frame in _frames(whole).items():
-        pd.testing.assert_frame_equal(frame, _frames(tmp_path / "stopped")[name], check_exact=True, obj=name)
-    saved = torch.load(whole / "checkpoint.pt", weights_only=True)["sac"]
-    assert "critic.running_mean0" in saved and not any(k.startswith("critic_target") for k in saved)
-
-
 @pytest.mark.learning
 def test_reach_shows_learning(tmp_path):
     """Two agents, 120 episodes (about 4,500 steps) with small networks.

@@ -56,11 +56,6 @@ class SACConfig:
     updates_per_step: int = field(default=1, metadata=checks.at_least(1))
     #: Layer normalisation (without learned scale) before each hidden ReLU of the critics.
     critic_layer_norm: bool = False
-    #: CrossQ's critics (Bhatt et al., ICLR 2024): batch normalisation of the critics' input and
-    #: before each hidden ReLU, and no target critics: the TD target's next-state values come from
-    #: the critics themselves, in one pass over the batch and its next states (see
-    #: :meth:`PopulationSAC.crossq_critic_step`). Excludes ``critic_layer_norm``; ``tau`` is unused.
-    critic_batch_norm: bool = False
     #: Rewards summed per TD target (1: the one-step target of eq 2.4).
     n_step: int = field(default=1, metadata=checks.at_least(1))
     #: Fraction of each batch given a hindsight goal (0: none; see conseq.learn.sampler).
@@ -98,38 +93,17 @@ def twin_critic_loss(q: Tensor, target: Tensor) -> Tensor:
     return 0.5 * (q - target[:, None, :]).pow(2).mean(dim=2).sum(dim=1)
 
 
-#: Batch normalisation's rate of its running statistics [per training pass] and the variance's
-#: offset: CrossQ's (sbx 0.28: momentum 0.99, epsilon 0.001).
-BATCH_NORM_RATE = 0.01
-BATCH_NORM_EPS = 1e-3
-
-
 class StackedMLP(torch.nn.Module):
-    """G independent ReLU MLPs stored as stacked weights; input (G, B, in) -> (G, B, out).
-
-    ``batch_norm`` normalises the input (a learned scale per feature) and every hidden layer's
-    pre-activation (a learned scale and shift) per group over the batch; the hidden layers then
-    have no biases, which the normalisation would remove. Each normalisation keeps running
-    statistics (buffers, (G, 1, width)) that a pass with ``batch_stats=False`` uses instead of the
-    batch's."""
+    """G independent ReLU MLPs stored as stacked weights; input (G, B, in) -> (G, B, out)."""
 
     def __init__(
-        self,
-        groups: int,
-        sizes: tuple[int, ...],
-        generators: list[torch.Generator],
-        layer_norm: bool = False,
-        batch_norm: bool = False,
+        self, groups: int, sizes: tuple[int, ...], generators: list[torch.Generator], layer_norm: bool = False
     ) -> None:
         super().__init__()
-        if layer_norm and batch_norm:
-            raise ValueError("a StackedMLP takes layer or batch normalisation, not both")
         self.layer_norm = layer_norm
-        self.batch_norm = batch_norm
         self.weights = torch.nn.ParameterList()
-        self.biases = torch.nn.ParameterList()  # with batch_norm: the output layer's alone
-        layers = len(sizes) - 1
-        for i, (fan_in, fan_out) in enumerate(itertools.pairwise(sizes)):
+        self.biases = torch.nn.ParameterList()
+        for fan_in, fan_out in itertools.pairwise(sizes):
             bound = 1.0 / math.sqrt(fan_in)  # torch.nn.Linear's default initialisation
             w = torch.empty(groups, fan_in, fan_out)
             b = torch.empty(groups, 1, fan_out)
@@ -138,66 +112,24 @@ class StackedMLP(torch.nn.Module):
                 w[g].copy_(torch.rand(fan_out, fan_in, generator=gen).T.mul(2 * bound).sub(bound))
                 b[g].copy_(torch.rand(1, fan_out, generator=gen).mul(2 * bound).sub(bound))
             self.weights.append(torch.nn.Parameter(w))
-            if not batch_norm or i == layers - 1:
-                self.biases.append(torch.nn.Parameter(b))
-        self.norm_scales = torch.nn.ParameterList()  # normalisation j: the input (0), hidden layer j
-        self.norm_shifts = torch.nn.ParameterList()  # normalisation j >= 1 (the input's would be removed)
-        if batch_norm:
-            for j, width in enumerate(sizes[:-1]):
-                self.norm_scales.append(torch.nn.Parameter(torch.ones(groups, 1, width)))
-                if j > 0:
-                    self.norm_shifts.append(torch.nn.Parameter(torch.zeros(groups, 1, width)))
-                self.register_buffer(f"running_mean{j}", torch.zeros(groups, 1, width))
-                self.register_buffer(f"running_var{j}", torch.ones(groups, 1, width))
+            self.biases.append(torch.nn.Parameter(b))
 
-    def _batch_norm(self, j: int, x: Tensor, batch_stats: bool, detach_params: bool) -> Tensor:
-        """Normalisation ``j`` (0: the input) of x (G, B, width): by the batch's mean and (biased)
-        variance, which also move the running statistics at :data:`BATCH_NORM_RATE`, or by the
-        running statistics."""
-        running_mean, running_var = getattr(self, f"running_mean{j}"), getattr(self, f"running_var{j}")
-        if batch_stats:
-            mean = x.mean(dim=1, keepdim=True)
-            var = (x - mean).square().mean(dim=1, keepdim=True)
-            with torch.no_grad():
-                running_mean.lerp_(mean.detach(), BATCH_NORM_RATE)
-                running_var.lerp_(var.detach(), BATCH_NORM_RATE)
-        else:
-            mean, var = running_mean, running_var
-        scale = self.norm_scales[j].detach() if detach_params else self.norm_scales[j]
-        x = (x - mean) * (torch.rsqrt(var + BATCH_NORM_EPS) * scale)
-        if j == 0:
-            return x
-        return x + (self.norm_shifts[j - 1].detach() if detach_params else self.norm_shifts[j - 1])
-
-    def forward(self, x: Tensor, detach_params: bool = False, batch_stats: bool = False) -> Tensor:
-        """The G networks on x (G, B, in); ``batch_stats``: batch normalisation by the batch's
-        statistics (a training pass, which moves the running ones), else by the running ones."""
+    def forward(self, x: Tensor, detach_params: bool = False) -> Tensor:
         last = len(self.weights) - 1
-        if self.batch_norm:
-            x = self._batch_norm(0, x, batch_stats, detach_params)
-        for i, w in enumerate(self.weights):
-            if not self.batch_norm:
-                b = self.biases[i]
-            else:
-                b = self.biases[0] if i == last else None
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
             if detach_params:
-                w = w.detach()
-                b = None if b is None else b.detach()
+                w, b = w.detach(), b.detach()
             if w.shape[-1] == 1:
                 # A single output (the critics' value) as a product and a sum over features: the
                 # batched matrix product of width 1 and its backward (an outer product and a
                 # matrix-vector product) run several times slower per FLOP on the CPU.
                 x = torch.sum(x * w.mT, dim=-1, keepdim=True) + b
-            elif b is None:
-                x = torch.bmm(x, w)
             else:
                 x = torch.baddbmm(b, x, w)
             if i < last:
                 if self.layer_norm:
                     x = torch.nn.functional.layer_norm(x, x.shape[-1:])
-                elif self.batch_norm:
-                    x = self._batch_norm(i + 1, x, batch_stats, detach_params)
-                x = x.relu_()  # in place: no normalisation or product needs its output for backward
+                x = x.relu_()  # in place: neither baddbmm nor layer_norm needs its output for backward
         return x
 
 
@@ -243,14 +175,11 @@ class PopulationSAC(torch.nn.Module):
         self.head.start(self.actor.biases[-1])
         # Critic k of agent a is group 2a + k: twin critics interleaved per agent.
         twin_gens = [g for g in init_generators for _ in range(2)]
-        critic_sizes = (obs_dim + act_dim, *h, 1)
-        norms = {"layer_norm": config.critic_layer_norm, "batch_norm": config.critic_batch_norm}
-        self.critic = StackedMLP(2 * p, critic_sizes, twin_gens, **norms)
-        self.critic_target: StackedMLP | None = None  # CrossQ's critics have none
-        if not config.critic_batch_norm:
-            self.critic_target = StackedMLP(2 * p, critic_sizes, twin_gens, **norms)
-            self.critic_target.load_state_dict(self.critic.state_dict())
-            self.critic_target.requires_grad_(False)
+        critic_sizes, norm = (obs_dim + act_dim, *h, 1), config.critic_layer_norm
+        self.critic = StackedMLP(2 * p, critic_sizes, twin_gens, layer_norm=norm)
+        self.critic_target = StackedMLP(2 * p, critic_sizes, twin_gens, layer_norm=norm)
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        self.critic_target.requires_grad_(False)
         self.actor_average: StackedMLP | None = None
         if config.policy_average > 0:
             self.actor_average = StackedMLP(p, actor_sizes, init_generators)
@@ -307,18 +236,10 @@ class PopulationSAC(torch.nn.Module):
         return self.head.sample(self.actor(obs[:, None, :]), noise)[0]
 
     # ----- critics ------------------------------------------------------------------------
-    def _twin_q(
-        self,
-        net: StackedMLP,
-        obs: Tensor,
-        action: Tensor,
-        detach_params: bool = False,
-        batch_stats: bool = False,
-    ) -> Tensor:
-        """Both critics' values (P, 2, B) for obs (P, B, o) and actions (P, B, a); ``batch_stats``:
-        see :meth:`StackedMLP.forward` (batch-normalised critics only)."""
+    def _twin_q(self, net: StackedMLP, obs: Tensor, action: Tensor, detach_params: bool = False) -> Tensor:
+        """Both critics' values (P, 2, B) for obs (P, B, o) and actions (P, B, a)."""
         x = torch.cat([obs, action], dim=-1).repeat_interleave(2, dim=0)
-        return net(x, detach_params=detach_params, batch_stats=batch_stats).view(self.num_agents, 2, -1)
+        return net(x, detach_params=detach_params).view(self.num_agents, 2, -1)
 
     def q_value(self, obs: Tensor, action: Tensor, detach_params: bool = False) -> Tensor:
         """The value the actor maximises (P, B): the smaller twin."""
@@ -372,12 +293,8 @@ class PopulationSAC(torch.nn.Module):
         """:meth:`update` on tensors alone (what ``compiled`` compiles); ``states``: the critic's,
         the actor's and the entropy coefficient's Adam state (:func:`adam_state`)."""
         alpha = self.alpha  # this step uses the coefficient from before its own update, as SB3 does
-        if self.critic_target is None:
-            transitions = (obs, action, reward, next_obs, done, discount)
-            critic_loss = self.crossq_critic_step(*transitions, next_noise, alpha, states[0])
-        else:
-            target = self.td_targets(next_obs, reward, done, discount, next_noise, alpha)
-            critic_loss = self.critic_step(obs, action, target, states[0])
+        target = self.td_targets(next_obs, reward, done, discount, next_noise, alpha)
+        critic_loss = self.critic_step(obs, action, target, states[0])
         actor_loss, entropy_sample = self.actor_step(obs, actor_noise, alpha, states[1])
         # The entropy coefficient's gradient depends only on the draw's log-probability, which the
         # critic step does not change: stepping it last is SB3's update in another order.
@@ -417,36 +334,6 @@ class PopulationSAC(torch.nn.Module):
         descend(state, loss.sum())
         return loss.detach()
 
-    def crossq_critic_step(
-        self,
-        obs: Tensor,
-        action: Tensor,
-        reward: Tensor,
-        next_obs: Tensor,
-        done: Tensor,
-        discount: Tensor | float,
-        noise: Tensor,
-        alpha: Tensor,
-        state: AdamState,
-    ) -> Tensor:
-        """CrossQ's critic step (batch-normalised critics, no target critics): the critics on the
-        batch and on its next states with the policy's next actions (drawn from ``noise``) in one
-        pass, normalised by the statistics of both halves together; eq 2.4's targets from the
-        second half's values, their gradient stopped, and an Adam step on the first half's loss
-        towards them; the loss (P,). CrossQ's batch renormalisation is its batch normalisation
-        for its first 100,000 steps (sbx 0.28's ``renorm_warmup_steps``), longer than any run here,
-        so this is that normalisation alone."""
-        with torch.no_grad():
-            next_action, next_log_prob = self.head.sample(self.actor(next_obs), noise)
-        b = obs.shape[1]
-        both = (torch.cat([obs, next_obs], dim=1), torch.cat([action, next_action], dim=1))
-        q = self._twin_q(self.critic, *both, batch_stats=True)
-        next_q = q[..., b:].detach().min(dim=1).values
-        target = td_target(reward, done, next_q, next_log_prob[..., 0], alpha[:, :, 0], discount)
-        loss = twin_critic_loss(q[..., :b], target)
-        descend(state, loss.sum())
-        return loss.detach()
-
     def actor_step(
         self, obs: Tensor, noise: Tensor, alpha: Tensor, state: AdamState
     ) -> tuple[Tensor, Tensor]:
@@ -463,11 +350,10 @@ class PopulationSAC(torch.nn.Module):
 
     @torch.no_grad()
     def target_step(self) -> None:
-        """Polyak averaging of the target critics (rate ``tau``; none with ``critic_batch_norm``)
-        and of the deployed actor's weight average (rate ``policy_average``)."""
-        if self.critic_target is not None:
-            for target_p, p in zip(self.critic_target.parameters(), self.critic.parameters()):
-                target_p.lerp_(p, self.config.tau)
+        """Polyak averaging of the target critics (rate ``tau``) and of the deployed actor's
+        weight average (rate ``policy_average``)."""
+        for target_p, p in zip(self.critic_target.parameters(), self.critic.parameters()):
+            target_p.lerp_(p, self.config.tau)
         if self.actor_average is not None:
             for average_p, p in zip(self.actor_average.parameters(), self.actor.parameters()):
                 average_p.lerp_(p, self.config.policy_average)

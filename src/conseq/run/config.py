@@ -121,10 +121,6 @@ class TrainConfig:
             (len(set(self.seeds)) == len(self.seeds), f"seeds must be distinct, got {list(self.seeds)}"),
             (self.device in ("cpu", "cuda"), f"unknown device {self.device!r}; valid: cpu, cuda"),
             (
-                not (self.sac.critic_layer_norm and self.sac.critic_batch_norm),
-                "sac.critic_layer_norm and sac.critic_batch_norm exclude each other; set one to false",
-            ),
-            (
                 self.precision in precisions.PRECISIONS,
                 f"unknown precision {self.precision!r}; valid: {', '.join(precisions.PRECISIONS)}",
             ),
@@ -193,7 +189,15 @@ RETIRED_KEYS = {
     "sac.mixture_explore": 0.0,
     "sac.mixture_weight_target": False,
     "task_options.corner_steps": False,
+    "sac.critic_batch_norm": False,
 }
+#: Retired keys whose last commit is not :data:`RETIRED_AT` (docs/results/research.md names each).
+RETIRED_LATER = {"sac.critic_batch_norm": "8bcb7d4"}
+
+
+def retired_at(key: str) -> str:
+    """The last commit that still has the retired config key ``key`` (dotted)."""
+    return RETIRED_LATER.get(key, RETIRED_AT)
 
 
 def without_retired(values: dict[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -208,7 +212,7 @@ def without_retired(values: dict[str, Any], prefix: str = "") -> dict[str, Any]:
             if value != off or isinstance(value, bool) != isinstance(off, bool):
                 raise ConfigError(
                     f"config key {name!r} = {_show(value)} was retired (only its off value {off!r} is "
-                    f"read); it still exists at git commit {RETIRED_AT}"
+                    f"read); it still exists at git commit {retired_at(name)}"
                 )
             continue
         if isinstance(value, dict) and any(r.startswith(name + ".") for r in RETIRED_KEYS):
