@@ -7,8 +7,8 @@ For each task, in one process and at one thread count (``--core N`` pins the pro
   ``updates_per_step`` gradient steps), eager and with ``compile = true`` (the whole update
   as one torch.compile graph; compiled before timing);
 - SB3: Stable-Baselines3's SAC on the same task and task options with the same networks (the
-  config's: 128-128, velocity 64-64), batch and updates per step, one agent (SB3 has neither the critics' layer
-  norm nor the mixture actor: its update is the Gaussian SAC's);
+  config's: 128-128, velocity 64-64), batch and updates per step, one agent (SB3 has neither
+  the critics' layer norm nor the mixture actor: its update is the Gaussian SAC's);
 - sbx: sbx's SAC (JAX; ``pip install sbx-rl``), the same settings as SB3's, where it is installed
   (XLA on one thread with ``--threads 1``);
 - the roofline: one update counts 2 x batch x (4 x actor MACs + (8 + 4K) x critic MACs) FLOPs,

@@ -177,6 +177,52 @@ def test_hindsight_goals_come_from_the_same_episode_and_later():
     assert (batch["reward"][0].numpy()[own] == 1.0).all()
 
 
+def _step_by_step(sampler, batch_size, generators):
+    """The n-step, hindsight batch gathered and relabeled one step at a time (the sampler's
+    algorithm before its steps were gathered together): the reference for its batches."""
+    index = sampler.replay.sample_index(batch_size, generators)
+    newer = sampler.replay.newer(index)
+    relabel, goal = sampler._hindsight_goals(index, generators)
+    first = sampler._step(index, relabel, goal)
+    reward, done, next_obs = first["reward"].clone(), first["done"].clone(), first["next_obs"].clone()
+    discount = torch.full_like(reward, sampler.gamma)
+    alive = (first["ended"] == 0) & (newer >= 1)
+    for k in range(1, sampler.n_step):
+        step = sampler._step(index + k, relabel, goal)
+        reward = torch.where(alive, reward + sampler.gamma**k * step["reward"], reward)
+        done = torch.where(alive, step["done"], done)
+        next_obs = torch.where(alive[..., None], step["next_obs"], next_obs)
+        discount = torch.where(alive, torch.full_like(discount, sampler.gamma ** (k + 1)), discount)
+        alive = alive & (step["ended"] == 0) & (newer >= k + 1)
+    return {"obs": first["obs"], "action": first["action"], "reward": reward, "next_obs": next_obs}, {
+        "done": done,
+        "discount": discount,
+    }
+
+
+@pytest.mark.parametrize("task", ["via_point", "velocity"])
+def test_n_step_hindsight_batches_equal_gathering_one_step_at_a_time(tmp_path, task):
+    """The strong recipe's sampler (3-step returns, 80% hindsight goals) gathers and relabels its
+    n steps together; its batches are those of gathering and relabeling step by step, to the bit
+    and in the same layout, on a replay that warm-up episodes filled."""
+    trainer = Trainer(
+        load_config("strong", {"task": task, "seeds": [0, 1], "episodes": 40, "eval_episodes": 0}),
+        tmp_path / "run",
+    )
+    trainer.start()
+    for _ in range(600):
+        trainer.train_step()
+    sampler = trainer.sampler
+    assert sampler.n_step == 3 and sampler.her_ratio == 0.8
+    seeds = [7, 8]
+    batch = sampler.sample(256, [torch.Generator().manual_seed(s) for s in seeds])
+    fields, flags = _step_by_step(sampler, 256, [torch.Generator().manual_seed(s) for s in seeds])
+    for name, expected in {**fields, **flags}.items():
+        assert torch.equal(batch[name], expected), name
+    for name, expected in fields.items():  # laid out alike, so a compiled update sees the same strides
+        assert batch[name].stride() == expected.stride(), name
+
+
 def test_colored_noise_is_correlated_and_white_noise_is_not():
     def lag1(beta):
         x = torch.stack([colored_noise(beta, 50, 3, torch.Generator().manual_seed(s)) for s in range(200)])

@@ -102,8 +102,8 @@ class PopulationReplay:
         return packed[..., self._columns[name]]
 
     def gather(self, index: Tensor, names: tuple[str, ...] = _FIELDS) -> dict[str, Tensor]:
-        """The transitions at slots ``index`` (P, B): a dict of (P, B, ...) tensors, views into
-        one gathered copy (writing to one leaves the replay as it was)."""
+        """The transitions at slots ``index`` (..., P, B): a dict of (..., P, B, ...) tensors,
+        views into one gathered copy (writing to one leaves the replay as it was)."""
         flat = (
             torch.arange(self.num_agents, device=self.device)[:, None] * self.capacity + index % self.capacity
         )

@@ -66,12 +66,18 @@ class BatchSampler:
         goal = relabel = None
         if self.her_ratio > 0:
             relabel, goal = self._hindsight_goals(index, generators)
-        first = self._step(index, relabel, goal)
+        # The n steps of every transition in one gather and one relabeling: (n, P, B, ...), each
+        # step's fields laid out as a gather of that step alone would lay them out.
+        offsets = torch.arange(self.n_step, device=index.device)[:, None, None]
+        steps = self._step(
+            index + offsets, relabel, None if goal is None else goal.expand(self.n_step, -1, -1, -1)
+        )
+        first = {name: value[0] for name, value in steps.items()}
         reward, done, next_obs = first["reward"].clone(), first["done"].clone(), first["next_obs"].clone()
         discount = torch.full_like(reward, self.gamma)
         alive = (first["ended"] == 0) & (newer >= 1)
         for k in range(1, self.n_step):
-            step = self._step(index + k, relabel, goal)
+            step = {name: steps[name][k] for name in ("reward", "done", "next_obs", "ended")}
             reward = torch.where(alive, reward + self.gamma**k * step["reward"], reward)
             done = torch.where(alive, step["done"], done)
             next_obs = torch.where(alive[..., None], step["next_obs"], next_obs)
@@ -100,7 +106,8 @@ class BatchSampler:
         return relabel, goal
 
     def _step(self, index: Tensor, relabel: Tensor | None, goal: Tensor | None) -> dict[str, Tensor]:
-        """The transitions at ``index``, with hindsight goals where ``relabel`` says."""
+        """The transitions at ``index`` ((n,) P, B), with hindsight goals ((n,) P, B, 3) where
+        ``relabel`` (P, B) says."""
         step = self.replay.gather(index)
         if relabel is None or not relabel.any():
             return step
