@@ -200,20 +200,28 @@ def _step_by_step(sampler, batch_size, generators):
     }
 
 
-@pytest.mark.parametrize("task", ["via_point", "velocity"])
-def test_n_step_hindsight_batches_equal_gathering_one_step_at_a_time(tmp_path, task):
+@pytest.mark.parametrize(
+    "task, replay_size", [("reach", 250), ("via_point", 1_000_000), ("velocity", 1_000_000)]
+)
+def test_n_step_hindsight_batches_equal_gathering_one_step_at_a_time(tmp_path, task, replay_size):
     """The strong recipe's sampler (3-step returns, 80% hindsight goals) gathers and relabels its
     n steps together; its batches are those of gathering and relabeling step by step, to the bit
-    and in the same layout, on a replay that warm-up episodes filled."""
-    trainer = Trainer(
-        load_config("strong", {"task": task, "seeds": [0, 1], "episodes": 40, "eval_episodes": 0}),
-        tmp_path / "run",
-    )
+    and in the same layout, on a replay that warm-up episodes filled (reach's ring of 250 slots
+    wrapped: n-step windows run across its end)."""
+    values = {
+        "task": task,
+        "seeds": [0, 1],
+        "episodes": 40,
+        "eval_episodes": 0,
+        "sac.replay_size": replay_size,
+    }
+    trainer = Trainer(load_config("strong", values), tmp_path / "run")
     trainer.start()
     for _ in range(600):
         trainer.train_step()
     sampler = trainer.sampler
     assert sampler.n_step == 3 and sampler.her_ratio == 0.8
+    assert sampler.replay.position < sampler.replay.size or replay_size > 600  # reach's ring wrapped
     seeds = [7, 8]
     batch = sampler.sample(256, [torch.Generator().manual_seed(s) for s in seeds])
     fields, flags = _step_by_step(sampler, 256, [torch.Generator().manual_seed(s) for s in seeds])
