@@ -16,6 +16,7 @@ spells fall on both)::
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import statistics
@@ -23,22 +24,12 @@ import tempfile
 
 import torch
 from bench_step import interleaved, paired_ratios, step_config  # benchmarks/bench_step.py
-from bench_update import baseline_module  # benchmarks/bench_update.py
+from bench_update import baseline_module, stepper  # benchmarks/bench_update.py
 
 from conseq.env.tasks import TASKS
 from conseq.learn.process import prepare_cpu_process
 from conseq.run.rundir import atomic_write, provenance
 from conseq.run.train import Trainer
-
-
-def drawer(sampler, batch_size: int, generators: list[torch.Generator]):
-    """``run(count)``: ``count`` batches from ``sampler`` (a stepper as bench_step.interleaved takes)."""
-
-    def run(count: int) -> None:
-        for _ in range(count):
-            sampler.sample(batch_size, generators)
-
-    return run
 
 
 def time_samplers(task: str, args: argparse.Namespace, baseline) -> dict:
@@ -55,7 +46,8 @@ def time_samplers(task: str, args: argparse.Namespace, baseline) -> dict:
                 now.replay, now.task, now.gamma, now.n_step, now.her_ratio, now.bootstrap_at_goal
             )
         size, generators = config.sac.batch_size, trainer.sac.generators
-        steppers = {name: drawer(s, size, generators) for name, s in samplers.items()}
+        # bench_update's stepper calls update(batch): here sample(size, generators), one batch a call
+        steppers = {n: stepper(functools.partial(s.sample, size), generators) for n, s in samplers.items()}
         for run in steppers.values():
             run(10)
         times = interleaved(steppers, args.batches, args.rounds)
