@@ -6,7 +6,9 @@ script's command line up to its usage message, in this process.
 
 from __future__ import annotations
 
+import json
 import runpy
+import subprocess
 import sys
 from pathlib import Path
 
@@ -57,3 +59,22 @@ def test_paired_evals_pairs_agents_by_seed(tmp_path, monkeypatch, capsys):
     assert "seed 2: 97.0 -> 99.0 %" in out and "B - A, paired: 1.00 [" in out
     held_out = write("c.json", {0: 1.0}, eval_seed=7_000_000)
     assert main(["--a", *a, "--b", held_out]) == 2
+
+
+def _has_avx2() -> bool:
+    try:
+        return " avx2 " in f" {Path('/proc/cpuinfo').read_text()} ".replace("\n", " ")
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not _has_avx2(), reason="needs an x86 CPU with AVX2 (Linux)")
+def test_as_avx2_limits_every_library_to_avx2():
+    """benchmarks/as_avx2.sh: torch's kernels, Inductor's code and numpy's loops at AVX2, and
+    precision "auto" at float32 (oneDNN's bfloat16 emulated), whatever this CPU has."""
+    command = ["bash", str(BENCHMARKS / "as_avx2.sh"), sys.executable, str(BENCHMARKS / "show_isa.py")]
+    out = subprocess.run([*command, "--json", "--no-rates"], capture_output=True, text=True, check=True)
+    isa = json.loads(out.stdout)
+    assert isa["torch"] == "AVX2" and isa["inductor"] == "avx2"
+    assert "X86_V4" not in isa["numpy"] and "AVX512_ICL" not in isa["numpy"]
+    assert isa["precision_auto"] == "float32"

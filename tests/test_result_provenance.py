@@ -298,9 +298,13 @@ def test_the_machine_names_its_cpu_and_vector_instructions(tmp_path, monkeypatch
     monkeypatch.setattr(rundir, "Path", lambda p: cpuinfo if p == "/proc/cpuinfo" else real_path(p))
     monkeypatch.setattr(rundir.os, "cpu_count", lambda: 2)
     monkeypatch.setattr(rundir.platform, "machine", lambda: "x86_64")
+    monkeypatch.delenv("ATEN_CPU_CAPABILITY", raising=False)
     assert rundir.machine() == "x86_64, 2 cores, AMD EPYC 7B13, AVX2"
     cpuinfo.write_text("model name\t: Xeon\nflags\t\t: avx2 avx512f avx512_bf16\n")
     assert rundir.machine().endswith("Xeon, AVX-512 BF16")
+    monkeypatch.setenv("ATEN_CPU_CAPABILITY", "avx2")  # benchmarks/as_avx2.sh
+    assert rundir.machine().endswith("Xeon, AVX-512 BF16 limited to AVX2")
+    monkeypatch.delenv("ATEN_CPU_CAPABILITY")
     cpuinfo.unlink()  # not Linux
     assert rundir.machine() == "x86_64, 2 cores"
     assert rundir.provenance()["machine"] == "x86_64, 2 cores"

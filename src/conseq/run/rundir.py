@@ -105,7 +105,9 @@ def machine() -> str:
     """The machine a result was measured on, as a speed figure needs it: architecture, cores, the
     CPU's model and its widest vector instructions (``AVX-512 BF16``, ``AVX-512``, ``AVX2``: what
     float32 and bfloat16 products run at), e.g. ``x86_64, 2 cores, AMD EPYC, AVX2``. The model and
-    instructions come from /proc/cpuinfo, and are left out where it is missing (not Linux)."""
+    instructions come from /proc/cpuinfo, and are left out where it is missing (not Linux). Where
+    ``ATEN_CPU_CAPABILITY`` limits torch's kernels (``benchmarks/as_avx2.sh``), the limit follows:
+    ``AMD EPYC, AVX-512 BF16 limited to AVX2``."""
     model, flags = "", set()
     with contextlib.suppress(OSError):
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -115,6 +117,9 @@ def machine() -> str:
             elif key.strip() == "flags" and not flags:
                 flags = set(value.split())
     isa = next((name for flag, name in VECTOR_ISAS if flag in flags), "")
+    limit = os.environ.get("ATEN_CPU_CAPABILITY", "").strip()
+    if isa and limit:
+        isa = f"{isa} limited to {limit.upper()}"
     return ", ".join(p for p in (platform.machine(), f"{os.cpu_count()} cores", model, isa) if p)
 
 
