@@ -33,7 +33,7 @@ import sys
 import tempfile
 import time
 
-from peers import ONE_THREAD_XLA  # benchmarks/peers.py
+from peers import xla_on_one_thread  # benchmarks/peers.py
 
 SIDES = ("glibc's default", "freed memory kept")
 WARMUP = 400
@@ -44,7 +44,7 @@ def child(task: str, side: str, args) -> None:
     steps once a line comes on stdin, then prints {"ms_per_step", "faults_per_step",
     "precision"} as JSON."""
     os.sched_setaffinity(0, {args.core})
-    os.environ.setdefault("XLA_FLAGS", ONE_THREAD_XLA)  # before jax is imported, as bench_step.py
+    xla_on_one_thread()  # before jax is imported, as bench_step.py
     import torch
     from bench_step import conseq_stepper, peer_stepper, sbx_sac, step_config
     from stable_baselines3 import SAC

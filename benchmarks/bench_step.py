@@ -44,7 +44,7 @@ import time
 
 import gymnasium as gym
 import torch
-from peers import ONE_THREAD_XLA  # benchmarks/peers.py
+from peers import xla_on_one_thread  # benchmarks/peers.py
 from stable_baselines3 import SAC
 
 import conseq
@@ -206,7 +206,7 @@ def main() -> None:
     if args.core is not None:
         os.sched_setaffinity(0, {args.core})
     if args.threads == 1:  # before jax is imported: XLA's CPU client on one thread, as torch
-        os.environ.setdefault("XLA_FLAGS", ONE_THREAD_XLA)
+        xla_on_one_thread()
     torch.set_num_threads(args.threads)
     prepare_cpu_process()  # all sides: flushed denormals, and glibc keeping freed memory
     config_name = None if args.config == "thesis" else args.config

@@ -163,8 +163,17 @@ PEERS = {
 HER = {"goal_selection_strategy": "future", "n_sampled_goal": 4}
 #: How a crossq job asks for sbx where it is missing (one line).
 SBX_MISSING = "the crossq peer needs sbx, which is not installed: pip install sbx-rl (it pulls jax)"
-#: XLA on one thread, as torch (set before jax is imported, where the user has not set XLA_FLAGS).
+#: XLA on one thread, as torch (added to XLA_FLAGS before jax is imported: :func:`xla_on_one_thread`).
 ONE_THREAD_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+
+
+def xla_on_one_thread() -> None:
+    """Add :data:`ONE_THREAD_XLA` to ``XLA_FLAGS`` (call before jax is imported), after the flags
+    already there (benchmarks/as_avx2.sh's instruction-set limit), unless they set XLA's CPU
+    threading themselves."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_cpu_multi_thread_eigen" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} {ONE_THREAD_XLA}".strip()
 
 
 class PeerUnavailable(RuntimeError):
@@ -318,7 +327,7 @@ def algorithm(peer: str):
     PeerUnavailable (one line) where it is not installed."""
     algo = PEERS[peer]["algo"]
     if algo == "crossq":
-        os.environ.setdefault("XLA_FLAGS", ONE_THREAD_XLA)
+        xla_on_one_thread()
         try:
             from sbx import CrossQ
         except ImportError:

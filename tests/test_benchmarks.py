@@ -7,6 +7,7 @@ script's command line up to its usage message, in this process.
 from __future__ import annotations
 
 import json
+import os
 import runpy
 import subprocess
 import sys
@@ -78,3 +79,15 @@ def test_as_avx2_limits_every_library_to_avx2():
     assert isa["torch"] == "AVX2" and isa["inductor"] == "avx2"
     assert "X86_V4" not in isa["numpy"] and "AVX512_ICL" not in isa["numpy"]
     assert isa["precision_auto"] == "float32"
+
+
+def test_xla_on_one_thread_keeps_the_flags_already_set(monkeypatch):
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    from peers import ONE_THREAD_XLA, xla_on_one_thread
+
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_max_isa=AVX2")  # benchmarks/as_avx2.sh
+    xla_on_one_thread()
+    assert os.environ["XLA_FLAGS"] == f"--xla_cpu_max_isa=AVX2 {ONE_THREAD_XLA}"
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=true")  # the user's own threading
+    xla_on_one_thread()
+    assert os.environ["XLA_FLAGS"] == "--xla_cpu_multi_thread_eigen=true"
