@@ -3,8 +3,8 @@
 ``conseq.learn.process.keep_freed_memory`` raises glibc's mmap and trim thresholds so that the
 memory an update frees is reused by the next one instead of being returned to the kernel and
 faulted in again. The setting is process-wide and cannot be undone, so each side runs in its own
-child process: the strong study's population on each task (``bench_step.step_config``: 5 agents,
-velocity 3), built, warmed up (and compiled, unless ``--eager``), then ``--steps`` environment
+child process: the strong study's population on each task (``bench_step.step_config``: 5 agents),
+built, warmed up (and compiled, unless ``--eager``), then ``--steps`` environment
 steps timed, one torch thread, denormals flushed on both sides. The two sides run at the same
 time, one on each of the first two cores, and start their timed steps together; they swap cores
 each round, for ``--rounds`` rounds per task, and the median of each is kept. So a spell in which

@@ -1,6 +1,6 @@
 """The strong recipe's training batches: milliseconds per batch of replay and hindsight sampling.
 
-For each task, a population of the strong study's size (5 agents; velocity 3) on ``--config
+For each task, a population of the strong study's size (5 agents) on ``--config
 strong`` fills its replay with ``--fill`` environment steps of random actions, then draws batches
 (the config's batch per agent, hindsight goals for 80% of them, 3-step returns). With
 ``--baseline COMMIT`` the sampler of that commit (``conseq.learn.sampler`` as it was there) draws

@@ -1,11 +1,11 @@
 """The strong recipe's training step on each task: against Stable-Baselines3, sbx and the roofline.
 
 For each task, in one process and at one thread count (``--core N`` pins the process to a core):
-- conseq: a population of the strong study's size (5 agents; velocity 3, the larger of its two
-  populations) on ``--config strong`` (its per-task settings: velocity's mixture actor), in the
-  precision ``auto`` picks here (each step: every agent's environment step, then the config's
-  ``updates_per_step`` gradient steps), eager and with ``compile = true`` (the whole update
-  as one torch.compile graph; compiled before timing);
+- conseq: a population of the strong study's size (5 agents) on ``--config strong`` (its
+  per-task settings: velocity's mixture actor), in the precision ``auto`` picks here (each step:
+  every agent's environment step, then the config's ``updates_per_step`` gradient steps), eager
+  and with ``compile = true`` (the whole update as one torch.compile graph; compiled before
+  timing);
 - SB3: Stable-Baselines3's SAC on the same task and task options with the same networks (the
   config's: 128-128, velocity 64-64), batch and updates per step, one agent (SB3 has neither
   the critics' layer norm nor the mixture actor: its update is the Gaussian SAC's);
@@ -56,8 +56,8 @@ from conseq.run.config import load_config
 from conseq.run.rundir import provenance
 from conseq.run.train import Trainer
 
-#: Agents per population in the strong study (velocity: the larger of its split populations).
-POPULATION = {"reach": 5, "via_point": 5, "velocity": 3}
+#: Agents per population in the strong study.
+POPULATION = {"reach": 5, "via_point": 5, "velocity": 5}
 
 
 def mlp_macs(sizes) -> int:

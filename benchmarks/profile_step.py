@@ -7,7 +7,7 @@ step, the entropy coefficient's step and the target averaging; the optimisers' s
 out of the critic and actor steps and shown on their own. With ``--compile`` the update is one
 graph and is timed as one part. "other" is what is left of the step
 (the loop and the checks between the parts). Populations as the strong study's (5 agents;
-velocity 3; ``--population`` sets another).
+``--population`` sets another).
 
     .venv/bin/python benchmarks/profile_step.py [--steps 200] [--threads 1] [--tasks velocity] [--compile]
         [--config strong | FILE] [--population N]
