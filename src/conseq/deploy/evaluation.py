@@ -21,8 +21,9 @@ HELD_OUT_SEED = 7_000_000
 RANGE = 1_000_000
 #: Training seeds for confirmations of a finished choice, never for screening: 20-29 (spent by the
 #: confirmations of docs/spec.md section 8), 30-39 (named when 20-29 ran out), 40-59 (named when
-#: 30-39 ran out; all used since) and 60-79 (named when 40-59 ran out).
-HELD_OUT_TRAINING_SEEDS = range(20, 80)
+#: 30-39 ran out), 60-79 (named when 40-59 ran out; all used since) and 80-99 (named when 60-79
+#: ran out).
+HELD_OUT_TRAINING_SEEDS = range(20, 100)
 
 #: The ways a trained policy is run on fresh episodes: name -> TrainedPolicy keyword arguments.
 POLICY_MODES = {
