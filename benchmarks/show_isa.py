@@ -1,7 +1,8 @@
 """Which vector instructions each library of a speed figure runs in this process, and the
 one-thread rate of a 1024 x 1024 matrix product in float32 and bfloat16 [GFLOP/s]: the check that
-``benchmarks/as_avx2.sh`` limited them (torch ``AVX2``, Inductor ``avx2``, numpy without
-``X86_V4``, bfloat16 products emulated at about 1 GFLOP/s)::
+``benchmarks/as_avx2.sh`` limited them (torch ``AVX2``; Inductor ``avx2`` code compiled for
+``x86-64-v3``; numpy's loops ``X86_V3`` at most; oneDNN, MKL and XLA limited by their settings;
+bfloat16 products emulated at about 1 GFLOP/s)::
 
     .venv/bin/python benchmarks/show_isa.py [--json] [--no-rates]
     benchmarks/as_avx2.sh .venv/bin/python benchmarks/show_isa.py [--json] [--no-rates]
@@ -11,16 +12,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 
 import numpy as np
 import torch
 
-from conseq.learn.precision import resolve
+from conseq.learn.precision import onednn_limited_below_bfloat16, resolve
 
 
 def matmul_rate(dtype: torch.dtype, size: int = 1024, repeats: int = 3) -> float:
-    """GFLOP/s of one ``size`` x ``size`` product on one thread (best of ``repeats``)."""
+    """GFLOP/s of one ``size`` x ``size`` product at torch's thread count (best of ``repeats``)."""
     a, b = torch.randn(size, size).to(dtype), torch.randn(size, size).to(dtype)
     a @ b
     best = float("inf")
@@ -32,23 +34,34 @@ def matmul_rate(dtype: torch.dtype, size: int = 1024, repeats: int = 3) -> float
 
 
 def numpy_simd() -> list[str]:
-    """numpy's dispatch targets that run here (``X86_V3``, ``X86_V4``, ...)."""
-    from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
-
+    """numpy's dispatch targets that run here (numpy 2.4: ``X86_V3``, ``X86_V4``, ...; earlier:
+    ``AVX2``, ``AVX512F``, ...)."""
+    try:
+        from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
+    except ImportError:  # numpy < 2
+        from numpy.core._multiarray_umath import __cpu_dispatch__, __cpu_features__
     return [name for name in __cpu_dispatch__ if __cpu_features__.get(name)]
 
 
 def report(rates: bool = True) -> dict:
-    """The instruction sets, and with ``rates`` the product rates (about 5 s where bfloat16 is
-    emulated)."""
+    """The instruction sets (and the settings that limit the libraries that report none), and with
+    ``rates`` the product rates on one thread (about 5 s where bfloat16 is emulated)."""
+    from torch._inductor import config as inductor_config
     from torch._inductor.cpu_vec_isa import pick_vec_isa
 
     torch.set_num_threads(1)
+    vec_isa = pick_vec_isa()
     isas = {
         "torch": torch.backends.cpu.get_cpu_capability(),
-        "inductor": str(pick_vec_isa()) or "none",
+        "inductor": str(vec_isa) if vec_isa else "none",
+        "inductor_march": inductor_config.cpp.march or "native",
         "numpy": numpy_simd(),
         "numpy_version": np.__version__,
+        "onednn_limit": os.environ.get("ONEDNN_MAX_CPU_ISA") or os.environ.get("DNNL_MAX_CPU_ISA") or "none",
+        "onednn_bfloat16": "emulated" if onednn_limited_below_bfloat16() else "as the CPU has it",
+        "mkl_limit": os.environ.get("MKL_ENABLE_INSTRUCTIONS", "none"),
+        "openblas_coretype": os.environ.get("OPENBLAS_CORETYPE", "auto"),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "precision_auto": resolve("auto"),
     }
     if not rates:
@@ -70,7 +83,7 @@ def main(argv: list[str] | None = None) -> None:
         print(json.dumps(result))
     else:
         for key, value in result.items():
-            print(f"{key:16s} {value}")
+            print(f"{key:18s} {value}")
 
 
 if __name__ == "__main__":

@@ -74,17 +74,22 @@ def test_as_avx2_limits_every_library_to_avx2():
     """benchmarks/as_avx2.sh: torch's kernels, Inductor's code and numpy's loops at AVX2, and
     precision "auto" at float32 (oneDNN's bfloat16 emulated), whatever this CPU has."""
     command = ["bash", str(BENCHMARKS / "as_avx2.sh"), sys.executable, str(BENCHMARKS / "show_isa.py")]
-    out = subprocess.run([*command, "--json", "--no-rates"], capture_output=True, text=True, check=True)
+    out = subprocess.run([*command, "--json", "--no-rates"], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
     isa = json.loads(out.stdout)
-    assert isa["torch"] == "AVX2" and isa["inductor"] == "avx2"
-    assert "X86_V4" not in isa["numpy"] and "AVX512_ICL" not in isa["numpy"]
-    assert isa["precision_auto"] == "float32"
+    assert isa["torch"] == "AVX2" and isa["inductor"] == "avx2" and isa["inductor_march"] == "x86-64-v3"
+    assert not [name for name in isa["numpy"] if "512" in name or name == "X86_V4"], isa["numpy"]
+    assert isa["onednn_bfloat16"] == "emulated" and isa["precision_auto"] == "float32"
+    assert isa["mkl_limit"] == "AVX2" and isa["xla_flags"].startswith("--xla_cpu_max_isa=AVX2")
 
 
 def test_xla_on_one_thread_keeps_the_flags_already_set(monkeypatch):
     monkeypatch.syspath_prepend(str(BENCHMARKS))
     from peers import ONE_THREAD_XLA, xla_on_one_thread
 
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+    xla_on_one_thread()
+    assert os.environ["XLA_FLAGS"] == ONE_THREAD_XLA
     monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_max_isa=AVX2")  # benchmarks/as_avx2.sh
     xla_on_one_thread()
     assert os.environ["XLA_FLAGS"] == f"--xla_cpu_max_isa=AVX2 {ONE_THREAD_XLA}"

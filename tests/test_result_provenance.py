@@ -304,6 +304,13 @@ def test_the_machine_names_its_cpu_and_vector_instructions(tmp_path, monkeypatch
     assert rundir.machine().endswith("Xeon, AVX-512 BF16")
     monkeypatch.setenv("ATEN_CPU_CAPABILITY", "avx2")  # benchmarks/as_avx2.sh
     assert rundir.machine().endswith("Xeon, AVX-512 BF16 limited to AVX2")
+    monkeypatch.setenv("ATEN_CPU_CAPABILITY", "avx512")  # torch's widest: no limit
+    assert rundir.machine().endswith("Xeon, AVX-512 BF16")
+    cpuinfo.write_text("model name\t: AMD EPYC 7B13\nflags\t\t: avx2\n")
+    monkeypatch.setenv("ATEN_CPU_CAPABILITY", "avx2")  # as_avx2.sh on an AVX2 machine limits nothing
+    assert rundir.machine().endswith("AMD EPYC 7B13, AVX2")
+    monkeypatch.setenv("ATEN_CPU_CAPABILITY", "default")
+    assert rundir.machine().endswith("AMD EPYC 7B13, AVX2 limited to DEFAULT")
     monkeypatch.delenv("ATEN_CPU_CAPABILITY")
     cpuinfo.unlink()  # not Linux
     assert rundir.machine() == "x86_64, 2 cores"

@@ -20,7 +20,9 @@ import torch
 #: Precisions a config may name.
 PRECISIONS = ("auto", "float32", "bfloat16")
 
-#: oneDNN's instruction-set limits (its ``*_MAX_CPU_ISA`` values) without bfloat16 dot products.
+#: oneDNN's instruction-set limits (its ``*_MAX_CPU_ISA`` values) without bfloat16 dot products
+#: (``AVX2_VNNI_2`` converts to and from bfloat16 but has no bfloat16 dot product; AVX-512 BF16 and
+#: AMX have them).
 ONEDNN_ISAS_WITHOUT_BF16 = frozenset(
     {"SSE41", "AVX", "AVX2", "AVX2_VNNI", "AVX2_VNNI_2", "AVX512_CORE", "AVX512_CORE_VNNI"}
 )

@@ -99,6 +99,11 @@ def git_commit() -> str | None:
 
 #: CPU flags of /proc/cpuinfo and the instructions they name, widest first (:func:`machine`).
 VECTOR_ISAS = (("avx512_bf16", "AVX-512 BF16"), ("avx512f", "AVX-512"), ("avx2", "AVX2"))
+#: Each of them ranked (AVX2 0, AVX-512 1, AVX-512 BF16 2), and the rank of the widest that each
+#: ``ATEN_CPU_CAPABILITY`` value lets torch use (``default``: none of them; ``avx512`` is torch's
+#: widest, bfloat16 included, so it limits nothing).
+VECTOR_ISA_RANK = {name: len(VECTOR_ISAS) - 1 - i for i, (_, name) in enumerate(VECTOR_ISAS)}
+ATEN_LIMITS = {"default": -1, "avx2": 0, "avx512": 2}
 
 
 def machine() -> str:
@@ -106,8 +111,8 @@ def machine() -> str:
     CPU's model and its widest vector instructions (``AVX-512 BF16``, ``AVX-512``, ``AVX2``: what
     float32 and bfloat16 products run at), e.g. ``x86_64, 2 cores, AMD EPYC, AVX2``. The model and
     instructions come from /proc/cpuinfo, and are left out where it is missing (not Linux). Where
-    ``ATEN_CPU_CAPABILITY`` limits torch's kernels (``benchmarks/as_avx2.sh``), the limit follows:
-    ``AMD EPYC, AVX-512 BF16 limited to AVX2``."""
+    ``ATEN_CPU_CAPABILITY`` limits torch's kernels below the CPU's widest (``benchmarks/as_avx2.sh``),
+    the limit follows: ``AMD EPYC, AVX-512 BF16 limited to AVX2``."""
     model, flags = "", set()
     with contextlib.suppress(OSError):
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -117,8 +122,8 @@ def machine() -> str:
             elif key.strip() == "flags" and not flags:
                 flags = set(value.split())
     isa = next((name for flag, name in VECTOR_ISAS if flag in flags), "")
-    limit = os.environ.get("ATEN_CPU_CAPABILITY", "").strip()
-    if isa and limit:
+    limit = os.environ.get("ATEN_CPU_CAPABILITY", "").strip().lower()
+    if isa and ATEN_LIMITS.get(limit, len(VECTOR_ISAS)) < VECTOR_ISA_RANK[isa]:
         isa = f"{isa} limited to {limit.upper()}"
     return ", ".join(p for p in (platform.machine(), f"{os.cpu_count()} cores", model, isa) if p)
 
