@@ -13,24 +13,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import time
 
 import numpy as np
 import torch
 
-from conseq.learn.precision import onednn_limited_below_bfloat16, resolve
-
-
-def matmul_rate(dtype: torch.dtype, size: int = 1024, repeats: int = 3) -> float:
-    """GFLOP/s of one ``size`` x ``size`` product at torch's thread count (best of ``repeats``)."""
-    a, b = torch.randn(size, size).to(dtype), torch.randn(size, size).to(dtype)
-    a @ b
-    best = float("inf")
-    for _ in range(repeats):
-        start = time.perf_counter()
-        a @ b
-        best = min(best, time.perf_counter() - start)
-    return 2 * size**3 / best / 1e9
+from conseq.learn.precision import onednn_limit, onednn_limited_below_bfloat16, resolve
 
 
 def numpy_simd() -> list[str]:
@@ -45,7 +32,8 @@ def numpy_simd() -> list[str]:
 
 def report(rates: bool = True) -> dict:
     """The instruction sets (and the settings that limit the libraries that report none), and with
-    ``rates`` the product rates on one thread (about 5 s where bfloat16 is emulated)."""
+    ``rates`` the rates of bench_step's 1024 x 1024 product on one thread (about 5 s where
+    bfloat16 is emulated)."""
     from torch._inductor import config as inductor_config
     from torch._inductor.cpu_vec_isa import pick_vec_isa
 
@@ -57,7 +45,7 @@ def report(rates: bool = True) -> dict:
         "inductor_march": inductor_config.cpp.march or "native",
         "numpy": numpy_simd(),
         "numpy_version": np.__version__,
-        "onednn_limit": os.environ.get("ONEDNN_MAX_CPU_ISA") or os.environ.get("DNNL_MAX_CPU_ISA") or "none",
+        "onednn_limit": onednn_limit() or "none",
         "onednn_bfloat16": "emulated" if onednn_limited_below_bfloat16() else "as the CPU has it",
         "mkl_limit": os.environ.get("MKL_ENABLE_INSTRUCTIONS", "none"),
         "openblas_coretype": os.environ.get("OPENBLAS_CORETYPE", "auto"),
@@ -66,10 +54,12 @@ def report(rates: bool = True) -> dict:
     }
     if not rates:
         return isas
+    from bench_step import matmul_rate  # benchmarks/bench_step.py (imports SB3: only when timing)
+
     return {
         **isas,
-        "float32_gflops": round(matmul_rate(torch.float32), 1),
-        "bfloat16_gflops": round(matmul_rate(torch.bfloat16, repeats=1), 1),
+        "float32_gflops": round(matmul_rate(torch.float32) / 1e9, 1),
+        "bfloat16_gflops": round(matmul_rate(torch.bfloat16) / 1e9, 1),
     }
 
 

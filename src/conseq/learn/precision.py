@@ -28,10 +28,15 @@ ONEDNN_ISAS_WITHOUT_BF16 = frozenset(
 )
 
 
+def onednn_limit() -> str:
+    """The instruction set the environment limits oneDNN to (``ONEDNN_MAX_CPU_ISA``, else
+    ``DNNL_MAX_CPU_ISA``), upper case; "" where it sets none."""
+    return (os.environ.get("ONEDNN_MAX_CPU_ISA") or os.environ.get("DNNL_MAX_CPU_ISA") or "").strip().upper()
+
+
 def onednn_limited_below_bfloat16() -> bool:
     """Whether the environment limits oneDNN to an instruction set without bfloat16 products."""
-    limit = os.environ.get("ONEDNN_MAX_CPU_ISA") or os.environ.get("DNNL_MAX_CPU_ISA") or ""
-    return limit.strip().upper() in ONEDNN_ISAS_WITHOUT_BF16
+    return onednn_limit() in ONEDNN_ISAS_WITHOUT_BF16
 
 
 def native_bfloat16(device: str | torch.device = "cpu") -> bool:
